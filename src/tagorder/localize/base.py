@@ -1,0 +1,107 @@
+"""The interface every localizer implements.
+
+A localizer takes a survey (reads with antenna positions resolved, poses, metadata) and
+returns one :class:`~tagorder.model.TagEstimate` per tag it can place. Per-tag methods
+implement :meth:`Localizer._locate_tag`; methods that compare tags with each other (STPP)
+override :meth:`Localizer._locate_all`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tagorder.model import Poses, Survey, TagEstimate, TagReads
+
+
+class NotLocatable(Exception):
+    """Raised by a method for a tag it cannot place (too few reads, ...): the pipeline
+    lists the tag under ``unplaced`` with this message instead of guessing."""
+
+
+@dataclass
+class Context:
+    """What a localizer may know besides a tag's reads.
+
+    Attributes
+    ----------
+    survey : Survey
+    poses : Poses
+        Odometry (not speed-calibrated: positions in the reads already are).
+    region_m : ndarray, shape (3, 2)
+        Search bounds ``[[x_lo, x_hi], [y_lo, y_hi], [z_lo, z_hi]]`` in metres, from
+        ``search_region``, else the ``shelf`` hint, else the antennas' reach.
+    """
+
+    survey: Survey
+    poses: Poses
+    region_m: np.ndarray
+
+    @property
+    def frequencies_hz(self) -> np.ndarray | None:
+        return self.survey.frequencies_hz
+
+
+class Localizer(ABC):
+    """Base class of every method in the registry.
+
+    Subclasses set ``name`` (the registry key), ``locates`` (False for methods that only
+    order and leave ``x_m`` None) and a numpydoc docstring citing the paper's equations.
+    Options are keyword-only constructor arguments; unknown ones are refused.
+    """
+
+    name: ClassVar[str] = ""
+    locates: ClassVar[bool] = True
+    min_reads: ClassVar[int] = 8
+
+    def __init__(self, **options: Any) -> None:
+        if options:
+            raise TypeError(f"{type(self).__name__} got unknown options: {sorted(options)}")
+
+    def locate(
+        self,
+        tags: Iterable[TagReads],
+        ctx: Context,
+        *,
+        progress: Callable[[int], None] | None = None,
+    ) -> tuple[list[TagEstimate], dict[str, str]]:
+        """Place every tag.
+
+        Returns
+        -------
+        estimates : list of TagEstimate
+        unplaced : dict
+            EPC -> reason, for tags the method could not place.
+        """
+        tags = list(tags)
+        for t in tags:
+            if t.reads.antenna_xyz_m is None:
+                raise ValueError("antenna positions are not resolved; use tagorder.pipeline")
+        return self._locate_all(tags, ctx, progress)
+
+    def _locate_all(
+        self,
+        tags: list[TagReads],
+        ctx: Context,
+        progress: Callable[[int], None] | None,
+    ) -> tuple[list[TagEstimate], dict[str, str]]:
+        out: list[TagEstimate] = []
+        unplaced: dict[str, str] = {}
+        for t in tags:
+            if len(t) < self.min_reads:
+                unplaced[t.epc] = f"only {len(t)} reads (need {self.min_reads})"
+            else:
+                try:
+                    out.append(self._locate_tag(t, ctx))
+                except NotLocatable as exc:
+                    unplaced[t.epc] = str(exc)
+            if progress is not None:
+                progress(1)
+        return out, unplaced
+
+    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:  # pragma: no cover
+        raise NotImplementedError(f"{type(self).__name__} must implement _locate_tag")

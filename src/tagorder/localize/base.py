@@ -46,7 +46,7 @@ class Context:
         return self.survey.frequencies_hz
 
 
-class Localizer(ABC):
+class Localizer(ABC):  # noqa: B024  (hooks have default bodies)
     """Base class of every method in the registry.
 
     Subclasses set ``name`` (the registry key), ``locates`` (False for methods that only

@@ -4,6 +4,7 @@ only when it is used."""
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import Any
 
 from tagorder.localize.base import Localizer
@@ -11,7 +12,6 @@ from tagorder.localize.base import Localizer
 _METHODS: dict[str, str] = {
     # name: "module:Class"
     "default": "tagorder.localize.default:DefaultLocalizer",
-    "hologram": "tagorder.localize.plain:PlainHologram",
     "mobitagbot-mf": "tagorder.localize.mobitagbot:MobiTagbotMF",
     "mobitagbot": "tagorder.localize.mobitagbot:MobiTagbot",
     "tagoram-nh": "tagorder.localize.tagoram:TagoramNH",

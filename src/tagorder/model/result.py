@@ -106,6 +106,12 @@ class Result:
     unplaced: list[str] = field(default_factory=list)
     """EPCs the method could not place (e.g. too few reads), with the reason in ``notes``."""
     notes: dict[str, str] = field(default_factory=dict)
+    uncertain: list[str] = field(default_factory=list)
+    """Catalogue diff: items one position off and within the measurement tolerance."""
+    missing: list[str] = field(default_factory=list)
+    """Catalogue items the survey did not place."""
+    ignored: list[str] = field(default_factory=list)
+    """EPCs read but unknown to the catalogue (stray tags), left out."""
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -118,6 +124,9 @@ class Result:
             out["misplaced_detail"] = [m.to_json() for m in self.misplacements]
         if self.unplaced:
             out["unplaced"] = [{"epc": e, "reason": self.notes.get(e, "")} for e in self.unplaced]
+        for key in ("uncertain", "missing", "ignored"):
+            if getattr(self, key):
+                out[key] = list(getattr(self, key))
         return out
 
     def by_epc(self) -> dict[str, TagEstimate]:

@@ -1,0 +1,243 @@
+"""The ``tagorder`` command line (Typer). A thin shell over :mod:`tagorder.pipeline`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+from tagorder.errors import TagorderError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Find the spatial order of RFID-tagged items from phase readings.")
+bench_app = typer.Typer(no_args_is_help=True, help="Accuracy and speed benchmarks.")
+app.add_typer(bench_app, name="bench")
+console = Console()
+err = Console(stderr=True)
+
+
+def _fail(exc: Exception) -> None:
+    err.print(f"[bold red]error:[/] {exc}")
+    raise typer.Exit(code=2)
+
+
+def _parse_options(opts: list[str] | None) -> dict:
+    out: dict = {}
+    for o in opts or []:
+        if "=" not in o:
+            raise typer.BadParameter(f"--option wants KEY=VALUE, got {o!r}")
+        k, v = o.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+@app.command()
+def simulate(
+    preset: Annotated[str, typer.Argument(help="Scene preset (see --list).")] = "library-demo",
+    seed: Annotated[int, typer.Option(help="Random seed: the same seed gives the same survey.")]
+    = 0,
+    out: Annotated[Path, typer.Option(help="Bundle directory to write.")] = Path("bundle"),
+    parquet: Annotated[bool, typer.Option(help="Write reads.parquet instead of reads.csv.")]
+    = False,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a scene field, "
+                                                   "KEY=VALUE (JSON value).")] = None,
+    list_: Annotated[bool, typer.Option("--list", help="List the presets and exit.")] = False,
+) -> None:
+    """Simulate a survey with ground truth and write it as a bundle."""
+    from tagorder import sim
+    from tagorder.io import write_bundle
+
+    if list_:
+        for name, desc in sim.PRESETS.items():
+            console.print(f"[bold]{name}[/]: {desc}")
+        return
+    try:
+        bundle = sim.simulate(preset, seed=seed, **_parse_options(set_))
+    except (KeyError, TypeError, ValueError) as exc:
+        _fail(exc)
+    path = write_bundle(bundle, out, reads_format="parquet" if parquet else "csv")
+    console.print(f"wrote {path}: {len(bundle.reads)} reads of {bundle.reads.n_tags} tags")
+
+
+@app.command("import")
+def import_(
+    source: Annotated[Path, typer.Argument(help="ItemTest CSV export or sllurp JSON-lines.")],
+    out: Annotated[Path, typer.Option(help="Bundle directory to write.")] = Path("bundle"),
+    kind: Annotated[str, typer.Option(help="auto, itemtest or sllurp.")] = "auto",
+    hop_table: Annotated[str | None, typer.Option(
+        help="sllurp: comma-separated hop table in Hz (ChannelIndex is 1-based into it).")]
+    = None,
+) -> None:
+    """Import another tool's recording (Impinj ItemTest, sllurp tag reports) as a bundle."""
+    from tagorder.io import import_any, write_bundle
+
+    hops = [float(v) for v in hop_table.split(",")] if hop_table else None
+    try:
+        bundle = import_any(source, kind=kind, hop_table_hz=hops)
+    except (TagorderError, ValueError) as exc:
+        _fail(exc)
+    path = write_bundle(bundle, out)
+    console.print(f"wrote {path}: {len(bundle.reads)} reads of {bundle.reads.n_tags} tags")
+
+
+@app.command()
+def inspect(
+    bundle_dir: Annotated[Path, typer.Argument(help="Survey bundle directory.")],
+    plot: Annotated[Path | None, typer.Option(help="Write a PNG of phase profiles.")] = None,
+    max_tags: Annotated[int, typer.Option(help="Tags shown in the table.")] = 50,
+) -> None:
+    """Summarise a bundle: tags, reads per tag per channel and antenna, duration, RSSI."""
+    from tagorder.inspect import summarize
+    from tagorder.io import load_bundle
+
+    try:
+        bundle = load_bundle(bundle_dir)
+    except TagorderError as exc:
+        _fail(exc)
+    s = summarize(bundle)
+    console.print(f"[bold]{bundle_dir}[/]: {s['n_reads']} reads, {s['n_tags']} tags, "
+                  f"{s['duration_s']:.1f} s, {s['n_channels']} channels, antennas "
+                  f"{s['antennas']}")
+    for note in bundle.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    table = Table("epc", "reads", "channels", "reads/channel", *[f"ant {a}" for a in
+                  s["antennas"]], "RSSI dBm (median)")
+    for row in s["tags"][:max_tags]:
+        table.add_row(row["epc"], str(row["reads"]), str(row["channels"]),
+                      f"{row['reads_per_channel']:.1f}",
+                      *[str(row["per_antenna"].get(a, 0)) for a in s["antennas"]],
+                      "-" if row["rssi_median_dbm"] is None else f"{row['rssi_median_dbm']:.1f}")
+    console.print(table)
+    if plot is not None:
+        from tagorder.plots import plot_phase_profiles
+
+        plot_phase_profiles(bundle, plot)
+        console.print(f"wrote {plot}")
+
+
+def _progress() -> Progress:
+    return Progress("[progress.description]{task.description}", BarColumn(),
+                    MofNCompleteColumn(), TimeElapsedColumn(), console=err,
+                    transient=True, disable=not sys.stderr.isatty())
+
+
+@app.command()
+def locate(
+    bundle_dir: Annotated[Path, typer.Argument(help="Survey bundle directory.")],
+    method: Annotated[str, typer.Option(help="Method name (see `tagorder methods`).")]
+    = "default",
+    out: Annotated[Path | None, typer.Option(help="Result JSON to write.")] = None,
+    option: Annotated[list[str] | None, typer.Option(
+        "--option", "-o", help="Method option KEY=VALUE (JSON value).")] = None,
+) -> None:
+    """Locate and order the tags of a bundle; list misplaced items if it has a catalogue."""
+    from tagorder.io import load_bundle
+    from tagorder.io.resultio import write_result
+    from tagorder.pipeline import locate_bundle
+    from tagorder.report import print_result
+
+    try:
+        bundle = load_bundle(bundle_dir)
+        with _progress() as prog:
+            task = prog.add_task(f"{method}", total=bundle.reads.n_tags)
+            result = locate_bundle(bundle, method, options=_parse_options(option),
+                                   progress=lambda n: prog.advance(task, n))
+    except (TagorderError, KeyError, TypeError, ValueError) as exc:
+        _fail(exc)
+    print_result(console, result, bundle)
+    if out is not None:
+        write_result(result, out)
+        console.print(f"wrote {out}")
+
+
+@app.command()
+def score(
+    bundle_dir: Annotated[Path, typer.Argument(help="Bundle with truth.json.")],
+    result_json: Annotated[Path, typer.Argument(help="Result JSON from `locate`.")],
+) -> None:
+    """Score a result against truth: ordering accuracy, localization error, misplaced P/R."""
+    from tagorder.io import load_bundle
+    from tagorder.io.resultio import read_result
+    from tagorder.score import score_result
+
+    try:
+        bundle = load_bundle(bundle_dir, resolve=False)
+        result = read_result(result_json)
+    except TagorderError as exc:
+        _fail(exc)
+    if bundle.truth is None:
+        _fail(TagorderError(f"{bundle_dir}: no truth.json to score against"))
+    s = score_result(result, bundle.truth)
+    console.print_json(json.dumps(s.to_json()))
+
+
+@app.command()
+def methods() -> None:
+    """List the methods in the registry."""
+    from tagorder.localize import available_methods, method_class
+
+    for name in available_methods():
+        doc = (method_class(name).__doc__ or "").strip().splitlines()[0]
+        console.print(f"[bold]{name}[/]: {doc}")
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Folder for the bundle, result and pictures.")]
+    = Path("demo-output"),
+    seed: Annotated[int, typer.Option(help="Scene seed.")] = 7,
+) -> None:
+    """Simulate a library shelf in a cluttered room with misplaced books, locate them, show
+    the order beside the catalogue's and write pictures."""
+    from tagorder.demo import run_demo
+
+    run_demo(out, seed=seed, console=console)
+
+
+@bench_app.command("accuracy")
+def bench_accuracy(
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 20,
+    quick: Annotated[bool, typer.Option(help="A small run (few seeds and settings).")] = False,
+) -> None:
+    """MobiTagbot's evaluation reproduced on the simulator, for every hologram method."""
+    from tagorder.bench.accuracy import run
+
+    run(out, seeds=seeds, quick=quick)
+
+
+@bench_app.command("stpp")
+def bench_stpp(
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 20,
+    quick: Annotated[bool, typer.Option(help="A small run.")] = False,
+) -> None:
+    """STPP's evaluation reproduced on the simulator (STPP, G-RSSI, OTrack)."""
+    from tagorder.bench.stpp import run
+
+    run(out, seeds=seeds, quick=quick)
+
+
+@bench_app.command("load")
+def bench_load(
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    n_reads: Annotated[int, typer.Option(help="Reads in the synthetic bundle.")] = 1_000_000,
+    repeats: Annotated[int, typer.Option(help="Timed repeats.")] = 5,
+) -> None:
+    """Time loading a 1 M-read bundle from CSV and from Parquet."""
+    from tagorder.bench.load import run
+
+    console.print_json(json.dumps(run(out, n_reads=n_reads, repeats=repeats)))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

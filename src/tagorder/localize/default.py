@@ -1,0 +1,143 @@
+"""tagorder's own default method.
+
+Built on the shared hologram engine and designed from the physics, not tuned to a seed:
+
+1. **Offsets cancelled per row.** Each (antenna, channel) row has its own unknown offset
+   (tag diversity, reader and tag frequency response); the image is the sum over rows of
+   each row's coherent magnitude (the maximum-likelihood combination for unknown
+   per-row offsets), so no single reference read is trusted (DAH's weakness).
+2. **Noise model per virtual antenna.** Repeated reads in a bin give a resultant length R
+   and a count n; the weight R·√n rewards consistent, well-read bins and discounts bins
+   where the phase wandered (dynamic multipath, MobiTagbot §7's per-location variance).
+3. **π ambiguity** detected per tag and handled with doubled phases.
+4. **Robust reweighting (IRLS).** After a first estimate, each virtual antenna's residual
+   from the fitted model (after its row's offset) is computed; bins and whole reader
+   locations whose residuals are outliers (multipath-prevalent locations, as MobiTagbot's
+   suppression intends, but judged against the fitted geometry instead of an entropy) are
+   down-weighted with a Cauchy weight, and the peak is searched again.
+5. **Continuous refinement** of the peak (Nelder–Mead on the same objective) below the grid
+   step, in 2D or 3D as the search region allows.
+6. **Confidence** from the normalised peak value, the margin over the best competing
+   lobe, and the residual spread.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from tagorder.localize.base import Context, NotLocatable
+from tagorder.localize.holobase import HologramLocalizer, tag_region
+from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, image, search
+from tagorder.localize.preprocess import VirtualArray
+from tagorder.model import TagEstimate, TagReads
+
+
+def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
+    """Residual phase of every virtual antenna at ``xyz_m`` after its row's best offset,
+    wrapped to (−π, π], shape (K,)."""
+    d = np.linalg.norm(prob.ant_xyz_m - xyz_m[None, :], axis=1)
+    z = np.exp(1j * (prob.theta_rad - prob.k_rad_m * d))
+    sums = np.add.reduceat(prob.weight * z, prob.row_start[:-1])
+    rows = np.repeat(np.arange(prob.n_rows), np.diff(prob.row_start))
+    ref = sums[rows]
+    return np.angle(z * np.conj(ref / np.maximum(np.abs(ref), 1e-300)))
+
+
+def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
+    return 1.0 / (1.0 + (r / scale) ** 2)
+
+
+class DefaultLocalizer(HologramLocalizer):
+    """``default``: tagorder's method (grouped multi-frequency hologram with a noise model,
+    π handling, robust reweighting of bins and locations, and continuous refinement).
+
+    Parameters
+    ----------
+    irls_iterations : int
+        Robust reweighting rounds after the first estimate.
+    robust_scale : float
+        Cauchy scale in units of the residuals' robust standard deviation.
+    refine : bool
+        Continuous (Nelder–Mead) refinement below the grid step.
+    """
+
+    name = "default"
+
+    def __init__(self, *, irls_iterations: int = 2, robust_scale: float = 2.0,
+                 refine: bool = True, **options: Any) -> None:
+        super().__init__(**options)
+        self.irls_iterations = irls_iterations
+        self.robust_scale = robust_scale
+        self.refine = refine
+
+    def base_weights(self, va: VirtualArray) -> np.ndarray:
+        return np.abs(va.phasor) * np.sqrt(va.count)
+
+    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
+        return va.problem(Combine.GROUPED, self.base_weights(va))
+
+    def _robust_weights(self, va: VirtualArray, prob: Problem, w0: np.ndarray,
+                        xyz: np.ndarray) -> np.ndarray:
+        r = row_residuals(prob, xyz)
+        a = np.abs(r)
+        s = max(1.4826 * float(np.median(a)), 0.05 * va.mult)
+        w = w0 * cauchy(r, self.robust_scale * s)
+        # whole reader locations: their mean |residual| against the others
+        n_loc = int(va.location.max()) + 1
+        cnt = np.bincount(va.location, minlength=n_loc)
+        loc_mean = np.bincount(va.location, a, n_loc) / np.maximum(cnt, 1)
+        ok = cnt > 0
+        med = float(np.median(loc_mean[ok]))
+        mad = max(1.4826 * float(np.median(np.abs(loc_mean[ok] - med))), 0.02 * va.mult)
+        excess = np.maximum(loc_mean - med, 0.0) / mad
+        w *= cauchy(excess, self.robust_scale)[va.location]
+        return w
+
+    def _refine(self, prob: Problem, x0: np.ndarray, region: np.ndarray) -> np.ndarray:
+        free = region[:, 1] > region[:, 0]
+
+        def f(v: np.ndarray) -> float:
+            p = x0.copy()
+            p[free] = v
+            p = np.clip(p, region[:, 0], region[:, 1])
+            return -float(image(prob, p[None, :])[0])
+
+        v0 = x0[free]
+        simplex = np.vstack([v0] + [v0 + 0.003 * e for e in np.eye(len(v0))])
+        res = minimize(f, v0, method="Nelder-Mead",
+                       options={"xatol": 5e-5, "fatol": 1e-9, "maxiter": 600,
+                                "initial_simplex": simplex})
+        out = x0.copy()
+        out[free] = res.x
+        return np.clip(out, region[:, 0], region[:, 1])
+
+    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
+        va = self.virtual_antennas(tag)
+        if len(va) < 3:
+            raise NotLocatable(f"only {len(va)} virtual antennas")
+        region = tag_region(tag, ctx)
+        w0 = self.base_weights(va)
+        prob = va.problem(Combine.GROUPED, w0)
+        pk = search(prob, region, coarse_step_m=self.coarse_step_m,
+                    fine_step_m=self.fine_step_m)
+        xyz = pk.xyz_m
+        sharp = pk.sharpness
+        for _ in range(self.irls_iterations):
+            w = self._robust_weights(va, prob, w0, xyz)
+            prob = prob.with_weight(w)
+            hw = np.where(region[:, 1] > region[:, 0], 0.03, 0.0)
+            g = Grid.around(xyz, hw, self.fine_step_m * 2, region)
+            xyz = find_peak(prob, g)[0].xyz_m
+        if self.refine:
+            xyz = self._refine(prob, xyz, region)
+        value = float(image(prob, xyz[None, :])[0])
+        r = row_residuals(prob, xyz)
+        spread = float(np.sqrt(np.average(r ** 2, weights=prob.weight))) / va.mult
+        conf = float(np.clip(value, 0, 1) * (0.5 + 0.5 * sharp) * np.exp(-spread))
+        x, y, z = (float(v) for v in xyz)
+        return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,
+                           info={"peak": value, "sharpness": sharp, "residual_rad": spread,
+                                 "virtual_antennas": len(va), "phase_mult": va.mult})

@@ -1,0 +1,78 @@
+"""The common frame of every hologram method: virtual antennas → problem → peak."""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tagorder.localize.base import Context, Localizer, NotLocatable
+from tagorder.localize.hologram import Problem, search
+from tagorder.localize.preprocess import VirtualArray, virtual_array
+from tagorder.model import TagEstimate, TagReads
+
+
+def tag_region(tag: TagReads, ctx: Context, *, reach_m: float = 0.6) -> np.ndarray:
+    """The survey's search region, cut along x to where this tag's antennas were (a tag is
+    only read within the beam, so it lies within ``reach_m`` of the antennas' x span)."""
+    reg = np.array(ctx.region_m, dtype=np.float64)
+    xyz = tag.reads.antenna_xyz_m
+    assert xyz is not None
+    lo = max(reg[0, 0], float(xyz[:, 0].min()) - reach_m)
+    hi = min(reg[0, 1], float(xyz[:, 0].max()) + reach_m)
+    if hi >= lo:
+        reg[0] = (lo, hi)
+    return reg
+
+
+class HologramLocalizer(Localizer):
+    """Base of the hologram methods.
+
+    Parameters
+    ----------
+    bin_m : float
+        Virtual antenna bin along the path, metres.
+    coarse_step_m, fine_step_m : float
+        Coarse grid step and final refinement step, metres.
+    pi_ambiguity : bool or None
+        Work with 2θ to survive the θ/θ+π ambiguity; None detects it (default).
+    location_m : float
+        Path length of one reader location (all channels; MobiTagbot's A_k), metres.
+    """
+
+    combine_name: ClassVar[str] = ""
+
+    def __init__(self, *, bin_m: float = 0.005, coarse_step_m: float = 0.02,
+                 fine_step_m: float = 0.002, pi_ambiguity: bool | None = None,
+                 location_m: float = 0.05, **options: Any) -> None:
+        super().__init__(**options)
+        if bin_m <= 0 or coarse_step_m <= 0 or fine_step_m <= 0:
+            raise ValueError("bin_m, coarse_step_m and fine_step_m must be positive")
+        self.bin_m = bin_m
+        self.coarse_step_m = coarse_step_m
+        self.fine_step_m = fine_step_m
+        self.pi_ambiguity = pi_ambiguity
+        self.location_m = location_m
+
+    def virtual_antennas(self, tag: TagReads) -> VirtualArray:
+        return virtual_array(tag, bin_m=self.bin_m, location_m=self.location_m,
+                             pi_ambiguity=self.pi_ambiguity)
+
+    @abstractmethod
+    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
+        """The hologram problem of this method for one tag."""
+
+    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
+        va = self.virtual_antennas(tag)
+        if len(va) < 3:
+            raise NotLocatable(f"only {len(va)} virtual antennas")
+        prob = self.problem(va, tag, ctx)
+        region = tag_region(tag, ctx)
+        pk = search(prob, region, coarse_step_m=self.coarse_step_m,
+                    fine_step_m=self.fine_step_m)
+        x, y, z = (float(v) for v in pk.xyz_m)
+        conf = float(np.clip(pk.value, 0, 1) * (0.5 + 0.5 * pk.sharpness))
+        return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,
+                           info={"peak": pk.value, "sharpness": pk.sharpness,
+                                 "virtual_antennas": len(va), "phase_mult": va.mult})

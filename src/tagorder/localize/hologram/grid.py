@@ -1,0 +1,79 @@
+"""Regular 2D/3D grids of candidate tag positions, one layout: (N, 3) points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """A regular grid, points in C order over (x, y, z).
+
+    Attributes
+    ----------
+    axes : tuple of three ndarrays
+        Coordinates along x, y, z in metres (an axis of length 1 is a known coordinate:
+        a 2D grid).
+    """
+
+    axes: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+    @classmethod
+    def regular(cls, region_m: np.ndarray, step_m: float | tuple[float, float, float]) -> Grid:
+        """A grid covering ``region_m`` (shape (3, 2): lo/hi per axis) at ``step_m``.
+
+        A degenerate axis (lo == hi) becomes a single point. Each axis is centred on its
+        range so the ends are covered symmetrically.
+        """
+        region = np.asarray(region_m, dtype=np.float64)
+        if region.shape != (3, 2):
+            raise ValueError(f"region_m must have shape (3, 2), got {region.shape}")
+        steps = np.broadcast_to(np.asarray(step_m, dtype=np.float64), (3,))
+        if np.any(steps <= 0):
+            raise ValueError(f"grid steps must be positive, got {steps}")
+        axes = []
+        for (lo, hi), st in zip(region, steps, strict=True):
+            if hi < lo:
+                raise ValueError(f"grid range [{lo}, {hi}] is empty")
+            n = int(np.floor((hi - lo) / st + 1e-9)) + 1
+            mid = 0.5 * (lo + hi)
+            axes.append(mid + (np.arange(n) - (n - 1) / 2.0) * st)
+        return cls(tuple(axes))  # type: ignore[arg-type]
+
+    @classmethod
+    def around(cls, center_m: np.ndarray, half_width_m: np.ndarray, step_m: float,
+               region_m: np.ndarray | None = None) -> Grid:
+        """A finer grid centred on ``center_m`` (coarse-to-fine refinement), clipped to
+        ``region_m``. Axes with zero half-width stay single points."""
+        c = np.asarray(center_m, dtype=np.float64)
+        hw = np.broadcast_to(np.asarray(half_width_m, dtype=np.float64), (3,))
+        reg = np.stack([c - hw, c + hw], axis=1)
+        if region_m is not None:
+            r = np.asarray(region_m, dtype=np.float64)
+            reg[:, 0] = np.maximum(reg[:, 0], r[:, 0])
+            reg[:, 1] = np.minimum(reg[:, 1], r[:, 1])
+            reg[:, 1] = np.maximum(reg[:, 1], reg[:, 0])
+        steps = np.where(hw > 0, step_m, 1.0)
+        return cls.regular(reg, tuple(steps))  # type: ignore[arg-type]
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(len(a) for a in self.axes)  # type: ignore[return-value]
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def steps_m(self) -> np.ndarray:
+        return np.array([a[1] - a[0] if len(a) > 1 else 0.0 for a in self.axes])
+
+    def points(self) -> np.ndarray:
+        """All grid points, shape (N, 3), C order over (x, y, z)."""
+        mesh = np.meshgrid(*self.axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1)
+
+    def unravel(self, flat_index: int) -> tuple[int, int, int]:
+        return tuple(int(i) for i in np.unravel_index(flat_index, self.shape))  # type: ignore

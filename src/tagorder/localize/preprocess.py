@@ -1,0 +1,170 @@
+"""Preprocessing shared by the hologram methods.
+
+* virtual antennas: a tag's reads binned per (antenna port, channel, position bin along
+  the antenna's path); stop-and-go stops fall into single bins, continuous motion into
+  bins of ``bin_m``;
+* circular means of repeated reads in a bin (mean of e^{jθ}, never the arithmetic mean);
+* the π ambiguity (Impinj readers may report θ or θ+π): detected from the bins'
+  resultants of e^{jθ} vs e^{j2θ}, and handled by working with 2θ (and 2·k);
+* per-(antenna, channel) offsets: every virtual antenna carries its row, so kernels can
+  cancel each row's unknown offset before channels are combined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tagorder import C_M_S
+from tagorder.localize.hologram.engine import Combine, Problem
+from tagorder.model import TagReads
+
+
+@dataclass(frozen=True, eq=False)
+class VirtualArray:
+    """A tag's virtual antennas, sorted by row (antenna, channel) then path position.
+
+    Attributes
+    ----------
+    xyz_m : ndarray, shape (K, 3)
+        Mean antenna position of the reads in each bin.
+    freq_hz : ndarray, shape (K,)
+    phasor : ndarray, shape (K,), complex
+        Mean of e^{j·mult·θ} over the bin's reads (|phasor| ≤ 1 is the resultant length).
+    count : ndarray, shape (K,), int
+        Reads in the bin.
+    row : ndarray, shape (K,), int
+        Row id: one per (antenna port, channel).
+    row_start : ndarray, shape (R + 1,)
+    row_antenna : ndarray, shape (R,)
+    row_freq_hz : ndarray, shape (R,)
+    location : ndarray, shape (K,), int
+        Reader location id (per antenna, a path bin of ``location_m`` spanning every
+        channel), for MobiTagbot's per-location entropy.
+    path_m : ndarray, shape (K,)
+        Mean path coordinate (distance travelled by that antenna) of the bin.
+    mult : int
+        1, or 2 when the π ambiguity is handled by doubling phases.
+    """
+
+    xyz_m: np.ndarray
+    freq_hz: np.ndarray
+    phasor: np.ndarray
+    count: np.ndarray
+    row: np.ndarray
+    row_start: np.ndarray
+    row_antenna: np.ndarray
+    row_freq_hz: np.ndarray
+    location: np.ndarray
+    path_m: np.ndarray
+    mult: int
+
+    def __len__(self) -> int:
+        return len(self.freq_hz)
+
+    def problem(self, combine: Combine, weight: np.ndarray | None = None, *,
+                sigma_rad: float = 0.1, robust_reference: bool = True) -> Problem:
+        """The engine problem for these virtual antennas."""
+        w = np.ones(len(self)) if weight is None else np.asarray(weight, dtype=np.float64)
+        return Problem(
+            ant_xyz_m=np.ascontiguousarray(self.xyz_m),
+            k_rad_m=np.ascontiguousarray(self.mult * 4.0 * np.pi * self.freq_hz / C_M_S),
+            theta_rad=np.ascontiguousarray(np.angle(self.phasor)),
+            weight=np.ascontiguousarray(w),
+            row_start=np.ascontiguousarray(self.row_start, dtype=np.int64),
+            combine=combine,
+            sigma_rad=sigma_rad * self.mult,
+            robust_reference=robust_reference,
+        )
+
+
+def path_coordinate(xyz_m: np.ndarray, antenna: np.ndarray) -> np.ndarray:
+    """Distance travelled by each read's antenna since its first read (time-ordered)."""
+    s = np.zeros(len(antenna))
+    for a in np.unique(antenna):
+        m = np.flatnonzero(antenna == a)
+        step = np.linalg.norm(np.diff(xyz_m[m], axis=0), axis=1)
+        s[m] = np.concatenate(([0.0], np.cumsum(step)))
+    return s
+
+
+def detect_pi_ambiguity(phase_rad: np.ndarray, key: np.ndarray, *, min_reads: int = 3) -> bool:
+    """True when repeated reads in a bin disagree by π far more than thermal noise explains.
+
+    For each bin with ≥ ``min_reads`` reads, compare the resultant length of e^{jθ} with
+    that of e^{j2θ}: π flips shrink the first and leave the second. Declared when the
+    median bin has R1 < 0.7·R2.
+    """
+    uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    z1 = np.bincount(inv, np.cos(phase_rad), len(uniq)) + 1j * np.bincount(
+        inv, np.sin(phase_rad), len(uniq))
+    z2 = np.bincount(inv, np.cos(2 * phase_rad), len(uniq)) + 1j * np.bincount(
+        inv, np.sin(2 * phase_rad), len(uniq))
+    ok = cnt >= min_reads
+    if not np.any(ok):
+        return False
+    r1 = np.abs(z1[ok]) / cnt[ok]
+    r2 = np.abs(z2[ok]) / cnt[ok]
+    return bool(np.median(r1) < 0.7 * np.median(r2))
+
+
+def virtual_array(
+    tag: TagReads,
+    *,
+    bin_m: float = 0.005,
+    location_m: float = 0.05,
+    pi_ambiguity: bool | None = None,
+) -> VirtualArray:
+    """Bin a tag's reads into virtual antennas.
+
+    Parameters
+    ----------
+    tag : TagReads
+        With ``antenna_xyz_m`` resolved.
+    bin_m : float
+        Path length of one virtual antenna bin, metres.
+    location_m : float
+        Path length of one reader location (all channels), metres.
+    pi_ambiguity : bool or None
+        Double phases to remove θ/θ+π ambiguity; None detects it from the data.
+    """
+    r = tag.reads
+    xyz = r.antenna_xyz_m
+    assert xyz is not None
+    freqs, ch = np.unique(r.frequency_hz, return_inverse=True)
+    ports, ant = np.unique(r.antenna, return_inverse=True)
+    s = path_coordinate(xyz, r.antenna)
+    sbin = np.floor(s / bin_m).astype(np.int64)
+    n_ch = len(freqs)
+    row = ant * n_ch + ch
+    nb_bins = int(sbin.max()) + 1 if len(sbin) else 1
+    key = row.astype(np.int64) * nb_bins + sbin
+    if pi_ambiguity is None:
+        pi_ambiguity = detect_pi_ambiguity(r.phase_rad, key)
+    mult = 2 if pi_ambiguity else 1
+    uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    m = len(uniq)
+    ph = mult * r.phase_rad
+    phasor = (np.bincount(inv, np.cos(ph), m) + 1j * np.bincount(inv, np.sin(ph), m)) / cnt
+    pos = np.stack([np.bincount(inv, xyz[:, j], m) for j in range(3)], axis=1) / cnt[:, None]
+    path = np.bincount(inv, s, m) / cnt
+    vrow_full = uniq // nb_bins
+    rows_used, vrow = np.unique(vrow_full, return_inverse=True)
+    row_start = np.concatenate(([0], np.cumsum(np.bincount(vrow, minlength=len(rows_used)))))
+    loc_bin = np.floor(path / location_m).astype(np.int64)
+    vant = (vrow_full // n_ch).astype(np.int64)
+    location = np.unique(vant * (int(loc_bin.max()) + 1) + loc_bin, return_inverse=True)[1]
+    return VirtualArray(
+        xyz_m=pos,
+        freq_hz=freqs[vrow_full % n_ch],
+        phasor=phasor,
+        count=cnt,
+        row=vrow,
+        row_start=row_start,
+        row_antenna=ports[rows_used // n_ch],
+        row_freq_hz=freqs[rows_used % n_ch],
+        location=location,
+        path_m=path,
+        mult=mult,
+    )

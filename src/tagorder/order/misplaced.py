@@ -1,0 +1,117 @@
+"""The catalogue diff: which books a clerk must move.
+
+The smallest set of items whose moving restores the catalogue order is the complement of
+a longest increasing subsequence (LIS) of catalogue positions read along the measured
+order. Ties between equally long subsequences are broken towards keeping the books the
+method is most confident of.
+
+An item displaced by a single position whose measured position is within
+``swap_tolerance_m`` of its catalogue slot is indistinguishable from a measurement swap of
+two close neighbours: it is reported under ``uncertain``, not as misplaced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tagorder.model import Catalog, Misplacement, TagEstimate
+
+
+def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
+    """Indices of a maximum-weight strictly increasing subsequence of ``seq``
+    (O(n²), fine for a shelf; n is one shelf's books)."""
+    n = len(seq)
+    best = np.zeros(n)
+    prev = np.full(n, -1)
+    for i in range(n):
+        best[i] = weight[i]
+        for j in range(i):
+            if seq[j] < seq[i] and best[j] + weight[i] > best[i]:
+                best[i] = best[j] + weight[i]
+                prev[i] = j
+    if n == 0:
+        return []
+    i = int(np.argmax(best))
+    out = []
+    while i >= 0:
+        out.append(i)
+        i = int(prev[i])
+    return out[::-1]
+
+
+def find_misplaced(measured: Sequence[str], expected: Sequence[str],
+                   confidence: Sequence[float] | None = None) -> list[str]:
+    """EPCs to move so that ``measured`` (left to right) follows ``expected``.
+
+    EPCs of ``measured`` that are not in ``expected`` are ignored.
+    """
+    pos = {e: i for i, e in enumerate(expected)}
+    seq = [e for e in measured if e in pos]
+    conf = [1.0] * len(seq) if confidence is None else [
+        c for e, c in zip(measured, confidence, strict=True) if e in pos]
+    keep = set(_weighted_lis([pos[e] for e in seq], [1.0 + 1e-3 * c for c in conf]))
+    return [e for i, e in enumerate(seq) if i not in keep]
+
+
+@dataclass
+class MisplacedReport:
+    misplaced: list[Misplacement] = field(default_factory=list)
+    uncertain: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    """Catalogue items the survey did not place."""
+
+
+def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
+                     swap_tolerance_m: float = 0.015) -> MisplacedReport:
+    """Misplaced books with where they are and where they belong, per catalogue shelf.
+
+    Parameters
+    ----------
+    estimates : list of TagEstimate
+        Ranked (``assign_ranks``).
+    catalog : Catalog
+    swap_tolerance_m : float
+        See the module docstring.
+    """
+    report = MisplacedReport()
+    labels = catalog.label_of()
+    by_epc = {e.epc: e for e in estimates}
+    for shelf in catalog.shelves():
+        expected = catalog.expected_order(shelf)
+        exp_pos = {e: i for i, e in enumerate(expected)}
+        placed = sorted((by_epc[e] for e in expected if e in by_epc), key=lambda t: t.rank)
+        report.missing += [e for e in expected if e not in by_epc]
+        measured = [t.epc for t in placed]
+        moved = set(find_misplaced(measured, expected, [t.confidence for t in placed]))
+        kept = [t for t in placed if t.epc not in moved]
+        kept_pos = [exp_pos[t.epc] for t in kept]
+        for idx, t in enumerate(placed):
+            if t.epc not in moved:
+                continue
+            p = exp_pos[t.epc]
+            slot = int(np.searchsorted(kept_pos, p))
+            left = kept[slot - 1] if slot > 0 else None
+            right = kept[slot] if slot < len(kept) else None
+            # how many correctly placed books stand between it and its slot
+            here = sum(1 for k in kept if k.rank < t.rank)
+            displacement = abs(here - slot)
+            xs = [k.x_m if k.x_m is not None else k.order_key for k in (left, right) if k]
+            x_here = t.x_m if t.x_m is not None else t.order_key
+            gap = min((abs(x_here - x) for x in xs), default=np.inf)
+            if displacement <= 1 and gap <= swap_tolerance_m:
+                report.uncertain.append(t.epc)
+                continue
+            report.misplaced.append(Misplacement(
+                epc=t.epc,
+                label=labels.get(t.epc, ""),
+                found_rank=int(t.rank or 0),
+                found_x_m=t.x_m,
+                found_between=(placed[idx - 1].epc if idx > 0 else None,
+                               placed[idx + 1].epc if idx + 1 < len(placed) else None),
+                expected_position=p,
+                belongs_between=(left.epc if left else None, right.epc if right else None),
+            ))
+    return report

@@ -1,0 +1,92 @@
+"""Survey bundle → per-tag work → localizer → ordering → report.
+
+The CLI, the service and the benchmarks all call :func:`locate_bundle`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from tagorder.localize import Context, get_method
+from tagorder.model import Bundle, Poses, Result, Survey
+from tagorder.model.geometry import resolve_antenna_positions
+from tagorder.order import assign_ranks, misplaced_report
+
+DEFAULT_METHOD = "default"
+
+
+def search_region(survey: Survey, poses: Poses, antenna_xyz_m: np.ndarray | None) -> np.ndarray:
+    """Search bounds, shape (3, 2): ``search_region`` where given, else guessed.
+
+    Missing axes are guessed from the ``shelf`` hint (y = shelf ± 0.3 m) and the antennas'
+    reach (x over the antennas' span ± 0.6 m; z over their heights ± 0.4 m; y from 0.2 to
+    2.0 m in front of the path when no shelf is given).
+    """
+    reg = np.full((3, 2), np.nan)
+    sr = survey.search_region
+    if sr is not None:
+        for i, ax in enumerate((sr.x_m, sr.y_m, sr.z_m)):
+            if ax is not None:
+                reg[i] = ax
+    if antenna_xyz_m is not None and len(antenna_xyz_m):
+        lo, hi = antenna_xyz_m.min(axis=0), antenna_xyz_m.max(axis=0)
+    else:
+        lo = hi = np.array([poses.x_m.min(), poses.y_m.min(), poses.z_m.min()])
+    if np.isnan(reg[0, 0]):
+        reg[0] = (lo[0] - 0.6, hi[0] + 0.6)
+    if np.isnan(reg[1, 0]):
+        reg[1] = ((survey.shelf_y_m - 0.3, survey.shelf_y_m + 0.3)
+                  if survey.shelf_y_m is not None else (hi[1] + 0.2, hi[1] + 2.0))
+    if np.isnan(reg[2, 0]):
+        reg[2] = (max(lo[2] - 0.4, 0.0), hi[2] + 0.4)
+    return reg
+
+
+def prepare(bundle: Bundle) -> tuple[Bundle, list[str]]:
+    """Resolve antenna positions and, when there is a catalogue, drop reads of EPCs the
+    catalogue does not know (stray tags in the room). Returns the bundle to work on and
+    the ignored EPCs."""
+    reads = bundle.reads
+    ignored: list[str] = []
+    if bundle.catalog is not None:
+        known = np.isin(reads.epcs, bundle.catalog.epc)
+        ignored = [str(e) for e in reads.epcs[~known]]
+        if ignored:
+            reads = reads.take(known[reads.epc_index]).compact()
+    if reads.antenna_xyz_m is None:
+        reads = resolve_antenna_positions(reads, bundle.poses, bundle.survey)
+    out = Bundle(bundle.survey, reads, bundle.poses, bundle.catalog, None, bundle.path,
+                 list(bundle.notes))
+    return out, ignored
+
+
+def locate_bundle(
+    bundle: Bundle,
+    method: str = DEFAULT_METHOD,
+    *,
+    options: dict[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Result:
+    """Locate and order every tag of ``bundle`` with ``method`` and diff the catalogue.
+
+    ``truth`` is never passed on to the method.
+    """
+    work, ignored = prepare(bundle)
+    loc = get_method(method, **(options or {}))
+    ctx = Context(work.survey, work.poses,
+                  search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
+    estimates, unplaced = loc.locate(work.reads.by_tag(), ctx, progress=progress)
+    ranked = assign_ranks(estimates)
+    result = Result(method=loc.name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
+    result.notes.update({e: "not in the catalogue (ignored)" for e in ignored})
+    if work.catalog is not None:
+        rep = misplaced_report(ranked, work.catalog)
+        result.misplaced = [m.epc for m in rep.misplaced]
+        result.misplacements = rep.misplaced
+        result.uncertain = rep.uncertain
+        result.missing = rep.missing
+    result.ignored = ignored
+    return result

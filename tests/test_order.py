@@ -1,0 +1,66 @@
+"""Ranks and the catalogue diff."""
+
+import numpy as np
+
+from tagorder.model import Catalog, TagEstimate
+from tagorder.order import assign_ranks, find_misplaced, misplaced_report
+
+
+def est(epc, x, conf=1.0):
+    return TagEstimate(epc, x, 1.0, 0.4, order_key=x, confidence=conf)
+
+
+def test_ranks_unique_and_along_x():
+    ranked = assign_ranks([est("B", 0.2), est("A", 0.1), est("C", 0.2)])
+    assert [t.epc for t in ranked] == ["A", "B", "C"]
+    assert [t.rank for t in ranked] == [0, 1, 2]
+
+
+def test_smallest_set_of_moves():
+    expected = list("ABCDEFGHIJ")
+    measured = list("ABCEFGDIHJ")  # D moved 3 places right; H and I swapped
+
+    assert sorted(find_misplaced(measured, expected)) in (["D", "I"], ["D", "H"])
+    assert find_misplaced(expected, expected) == []
+    assert find_misplaced(list("BCDEA"), list("ABCDE")) == ["A"]
+    # unknown EPCs in the measurement are ignored
+    assert find_misplaced(["Z", *expected], expected) == []
+
+
+def catalog(order):
+    n = len(order)
+    return Catalog(np.array(order), np.array(["A"] * n), np.arange(n),
+                   np.array([f"book {e}" for e in order]))
+
+
+def test_report_where_found_and_where_it_belongs():
+    expected = list("ABCDEFGH")
+    xs = {e: 0.03 * i for i, e in enumerate("ABDEFCGH")}  # C moved 3 places right
+    ranked = assign_ranks([est(e, x) for e, x in xs.items()])
+    rep = misplaced_report(ranked, catalog(expected))
+    assert [m.epc for m in rep.misplaced] == ["C"]
+    m = rep.misplaced[0]
+    assert m.found_between == ("F", "G")
+    assert m.belongs_between == ("B", "D")
+    assert m.expected_position == 2
+    assert m.label == "book C"
+
+
+def test_close_neighbour_swap_is_uncertain_not_misplaced():
+    expected = list("ABCDE")
+    xs = {"A": 0.0, "B": 0.030, "C": 0.025, "D": 0.06, "E": 0.09}  # B, C 5 mm apart, swapped
+    rep = misplaced_report(assign_ranks([est(e, x) for e, x in xs.items()]),
+                           catalog(expected))
+    assert rep.misplaced == []
+    assert len(rep.uncertain) == 1
+    # the same swap with books 4 cm apart is a real misplacement
+    xs = {"A": 0.0, "B": 0.08, "C": 0.04, "D": 0.12, "E": 0.16}
+    rep = misplaced_report(assign_ranks([est(e, x) for e, x in xs.items()]),
+                           catalog(expected))
+    assert len(rep.misplaced) == 1
+
+
+def test_missing_catalogue_items_are_listed():
+    rep = misplaced_report(assign_ranks([est("A", 0.0), est("C", 0.1)]), catalog(list("ABC")))
+    assert rep.missing == ["B"]
+    assert rep.misplaced == []

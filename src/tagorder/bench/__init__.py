@@ -1,0 +1,1 @@
+"""Benchmarks: accuracy (MobiTagbot's evaluation), STPP's evaluation, speed, loading."""

@@ -1,0 +1,266 @@
+"""``tagorder bench accuracy``: MobiTagbot's evaluation (§6, Tables 2–6, Figs. 12–22)
+reproduced on the simulator for every hologram method, with the paper's numbers beside.
+
+Each setting runs ``seeds`` seeded scenes; every method sees the same scenes. Metrics are
+pooled over the scenes' tags: exact and ±1 ordering accuracy, along-shelf error median and
+90th percentile, misplaced-item precision and recall (pooled TP/FP/FN).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "default"]
+EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
+         "tagoram-dah-first": ("tagoram-dah", {"reference": "first"})}
+
+PAPER = {
+    "prevalent-1m": "MobiTagbot Table 2/3 (prevalent, 1 m): exact MobiTagbot 84–88 %, Tagoram "
+                    "66–74 %, STPP 38–52 %; ±1 MobiTagbot 98–100 %, Tagoram 88–92 %; Fig. 12 "
+                    "error median/p90 MobiTagbot 3.4/4.8 cm, Tagoram 5.6/6.8, STPP 8.6/11.2",
+    "low-1m": "Table 4/5 (low, 1 m): exact MobiTagbot 86–90 %, Tagoram 82–86 %, STPP 42–54 %; "
+              "±1 MobiTagbot 100 %, Tagoram 90–94 %; Fig. 15 median/p90 MobiTagbot 2.8/3.3 "
+              "cm, Tagoram 3.8/4.2, STPP 7.4/8.8",
+    "suppression": "Table 6 (±1, 3 cm spacing): without suppression 88–92 %, with 98–100 %; "
+                   "Fig. 19 median/p90 4.3/6.4 cm without, 2.9/4.1 cm with",
+    "distance": "Figs. 13/16: error grows with distance for all; MobiTagbot flattest",
+    "channels": "Fig. 20: error falls with channels, flat beyond ~10",
+    "spacing": "Fig. 22: flat above 3 cm, degrades at 1 and 0.5 cm (coupling)",
+    "read-rate": "Figs. 14/17: STPP degrades sharply at low read rate, holograms less so",
+}
+
+
+@dataclass
+class Setting:
+    name: str
+    group: str
+    preset: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+
+
+def settings(quick: bool = False) -> list[Setting]:
+    """Every setting of the benchmark (``quick``: the two headline ones)."""
+    prev, low = "mobitagbot-prevalent", "mobitagbot-low"
+    main = [
+        Setting("prevalent 1-3 cm", "prevalent-1m", prev,
+                {"spacing_min_m": 0.01, "spacing_max_m": 0.03}, METHODS + list(EXTRA)),
+        Setting("prevalent 3-6 cm", "prevalent-1m", prev,
+                {"spacing_min_m": 0.03, "spacing_max_m": 0.06}),
+        Setting("low 1-3 cm", "low-1m", low, {"spacing_min_m": 0.01, "spacing_max_m": 0.03}),
+        Setting("low 3-6 cm", "low-1m", low, {"spacing_min_m": 0.03, "spacing_max_m": 0.06}),
+    ]
+    if quick:
+        return main[:1] + main[2:3]
+    out = main + [
+        Setting("prevalent misplaced 1-3", "misplaced", prev, {"n_misplaced": -1}),
+        Setting("suppression 3 cm", "suppression", prev,
+                {"spacing_min_m": 0.03, "spacing_max_m": 0.03},
+                ["mobitagbot-mf", "mobitagbot", "mobitagbot-weight", "default"]),
+    ]
+    for d in (0.4, 0.6, 0.8, 1.0, 1.2):
+        out.append(Setting(f"distance {d:.1f} m", "distance", prev, {"shelf_distance_m": d}))
+    for keep in (1.0, 0.5, 0.25, 0.1):
+        out.append(Setting(f"read rate x{keep:g}", "read-rate", prev,
+                           {"read_miss_prob": 1.0 - 0.98 * keep}))
+    for n in (4, 8, 12, 16):
+        out.append(Setting(f"channels {n}", "channels", prev, {"n_channels": n}))
+    for step in (0.02, 0.05, 0.1, 0.2):
+        out.append(Setting(f"stop-and-go step {100 * step:g} cm", "locations", prev,
+                           {"motion": "stop-and-go", "stop_step_m": step}))
+    for s in (0.005, 0.01, 0.02, 0.03, 0.05):
+        out.append(Setting(f"spacing {100 * s:g} cm", "spacing", prev,
+                           {"spacing_min_m": s, "spacing_max_m": s}))
+    out += [
+        Setting("continuous", "motion", prev, {"motion": "continuous"}),
+        Setting("stop-and-go", "motion", prev, {"motion": "stop-and-go"}),
+        Setting("drift 5% calibrated", "drift", prev, {"speed_drift": 0.05, "calibration": True}),
+        Setting("drift 5% uncalibrated", "drift", prev,
+                {"speed_drift": 0.05, "calibration": False}),
+        Setting("pi ambiguity", "pi", prev, {"pi_ambiguity": True}),
+    ]
+    return out
+
+
+def _method(name: str) -> tuple[str, dict[str, Any]]:
+    return EXTRA.get(name, (name, {}))
+
+
+def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
+    """One scene: simulate, run every method of the setting, score each."""
+    from tagorder import sim
+    from tagorder.pipeline import locate_bundle
+    from tagorder.score import score_result
+
+    ov = dict(setting.overrides)
+    if ov.get("n_misplaced") == -1:
+        ov["n_misplaced"] = 1 + seed % 3
+    bundle = sim.simulate(setting.preset, seed=seed, **ov)
+    out: dict[str, Any] = {}
+    for m in setting.methods:
+        base, opts = _method(m)
+        t0 = time.perf_counter()
+        res = locate_bundle(bundle, base, options=opts)
+        dt = time.perf_counter() - t0
+        js = res.to_json()
+        s = score_result(js, bundle.truth)
+        found = set(js.get("misplaced", []))
+        real = set(bundle.truth.misplaced)
+        out[m] = {"n": s.n_tags, "exact": s.exact * s.n_tags, "within1": s.within1 * s.n_tags,
+                  "x_err": s.x_errors_m, "tp": len(found & real), "fp": len(found - real),
+                  "fn": len(real - found), "time_s": dt}
+    return out
+
+
+def _init_worker() -> None:
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # pragma: no cover
+        pass
+
+
+def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
+    agg: dict[str, Any] = {}
+    for m in methods:
+        rows = [s[m] for s in scenes]
+        n = sum(r["n"] for r in rows)
+        xe = np.concatenate([r["x_err"] for r in rows]) if rows else np.array([])
+        tp, fp, fn = (sum(r[k] for r in rows) for k in ("tp", "fp", "fn"))
+        agg[m] = {
+            "scenes": len(rows),
+            "exact": sum(r["exact"] for r in rows) / n if n else None,
+            "within1": sum(r["within1"] for r in rows) / n if n else None,
+            "x_err_median_cm": float(100 * np.median(xe)) if len(xe) else None,
+            "x_err_p90_cm": float(100 * np.percentile(xe, 90)) if len(xe) else None,
+            "misplaced_precision": tp / (tp + fp) if tp + fp else None,
+            "misplaced_recall": tp / (tp + fn) if tp + fn else None,
+            "time_per_scene_s": float(np.median([r["time_s"] for r in rows])),
+            "x_err_cdf_cm": [round(float(v), 3) for v in np.percentile(
+                100 * xe, np.arange(0, 101, 5))] if len(xe) else [],
+        }
+    return agg
+
+
+def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | None = None,
+        progress: bool = True) -> dict[str, Any]:
+    """Run the benchmark; write ``accuracy.json``, ``accuracy.md`` and plots to ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sets = settings(quick)
+    jobs = [(s, seed) for s in sets for seed in range(seeds)]
+    workers = workers or min(2, os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
+    if workers > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker) as ex:
+            futs = [(s.name, ex.submit(run_scene, s, seed)) for s, seed in jobs]
+            for i, (name, f) in enumerate(futs):
+                results[name].append(f.result())
+                if progress and (i + 1) % 20 == 0:
+                    print(f"  {i + 1}/{len(futs)} scenes", file=sys.stderr, flush=True)
+    else:
+        for s, seed in jobs:
+            results[s.name].append(run_scene(s, seed))
+    report = {
+        "command": f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else ""),
+        "seeds_per_setting": seeds,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "python": platform.python_version(),
+        "paper": PAPER,
+        "settings": [{"name": s.name, "group": s.group, "preset": s.preset,
+                      "overrides": s.overrides, "results": aggregate(results[s.name], s.methods)}
+                     for s in sets],
+    }
+    (out_dir / "accuracy.json").write_text(json.dumps(report, indent=1))
+    (out_dir / "accuracy.md").write_text(markdown(report))
+    try:
+        plot(report, out_dir)
+    except Exception as exc:  # pragma: no cover - plots are a convenience
+        print(f"plots failed: {exc}", file=sys.stderr)
+    return report
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def markdown(report: dict[str, Any]) -> str:
+    lines = [f"# Accuracy benchmark\n\n`{report['command']}` — {report['seeds_per_setting']} "
+             f"seeded scenes per setting, {report['wall_s']} s wall.\n",
+             "exact / ±1: ordering accuracy (% of tags); |Δx|: along-shelf error (cm); "
+             "P / R: misplaced-book precision / recall (%).\n"]
+    group = None
+    for s in report["settings"]:
+        if s["group"] != group:
+            group = s["group"]
+            lines.append(f"\n## {group}\n")
+            if group in report["paper"]:
+                lines.append(f"Paper: {report['paper'][group]}\n")
+            lines.append("| setting | method | exact | ±1 | |Δx| median | |Δx| p90 | P | R |")
+            lines.append("|---|---|---|---|---|---|---|---|")
+        for m, r in s["results"].items():
+            lines.append(
+                f"| {s['name']} | {m} | {_pct(r['exact'])} | {_pct(r['within1'])} | "
+                f"{r['x_err_median_cm']:.2f} | {r['x_err_p90_cm']:.2f} | "
+                f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(report: dict[str, Any], out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_group: dict[str, list[dict[str, Any]]] = {}
+    for s in report["settings"]:
+        by_group.setdefault(s["group"], []).append(s)
+    # CDFs (Figs. 12 and 15)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, name in zip(axes, ("prevalent 1-3 cm", "low 1-3 cm"), strict=True):
+        s = next((s for s in report["settings"] if s["name"] == name), None)
+        if s is None:
+            continue
+        for m, r in s["results"].items():
+            ax.plot(r["x_err_cdf_cm"], np.arange(0, 101, 5) / 100, label=m)
+        ax.set_xlabel("along-shelf error (cm)")
+        ax.set_ylabel("CDF")
+        ax.set_title(name)
+        ax.set_xlim(0, 6)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "accuracy_cdf.png", dpi=100)
+    plt.close(fig)
+    sweeps = [g for g in ("distance", "read-rate", "channels", "locations", "spacing")
+              if g in by_group]
+    if not sweeps:
+        return
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(4 * len(sweeps), 3.4), squeeze=False)
+    for ax, g in zip(axes[0], sweeps, strict=True):
+        names = [s["name"] for s in by_group[g]]
+        for m in METHODS:
+            ys = [s["results"].get(m, {}).get("x_err_median_cm") for s in by_group[g]]
+            ax.plot(range(len(names)), [np.nan if y is None else y for y in ys], "o-", label=m)
+        ax.set_xticks(range(len(names)), [n.split(" ", 1)[-1] for n in names], rotation=30,
+                      fontsize=7)
+        ax.set_title(g)
+        ax.set_ylabel("median |Δx| (cm)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "accuracy_sweeps.png", dpi=100)
+    plt.close(fig)

@@ -1,0 +1,47 @@
+"""The papers' metrics on hand-made results."""
+
+import numpy as np
+import pytest
+
+from tagorder.model import Truth
+from tagorder.score import score_result
+
+
+def truth():
+    return Truth(np.array(["A", "B", "C", "D"]),
+                 np.array([[0.0, 1, 0.4], [0.02, 1, 0.4], [0.04, 1, 0.4], [0.06, 1, 0.4]]),
+                 np.arange(4), ["C"])
+
+
+def tag(epc, rank, x):
+    return {"epc": epc, "rank": rank, "x_m": x, "y_m": 1.0, "z_m": 0.4, "confidence": 1}
+
+
+def test_perfect_result():
+    res = {"tags": [tag(e, i, 0.02 * i) for i, e in enumerate("ABCD")], "misplaced": ["C"]}
+    s = score_result(res, truth())
+    assert s.exact == 1.0 and s.within1 == 1.0
+    assert s.x_err_median_m == pytest.approx(0.0, abs=1e-12)
+    assert s.misplaced_precision == 1.0 and s.misplaced_recall == 1.0
+
+
+def test_swap_and_missing_tag():
+    # B and C swapped; D not placed: exact counts A only, ±1 counts A, B, C; D is wrong
+    res = {"tags": [tag("A", 0, 0.0), tag("C", 1, 0.03), tag("B", 2, 0.031)],
+           "misplaced": ["B", "C"]}
+    s = score_result(res, truth())
+    assert s.exact == pytest.approx(1 / 4)
+    assert s.within1 == pytest.approx(3 / 4)
+    assert s.n_placed == 3
+    assert s.misplaced_precision == pytest.approx(0.5)
+    assert s.misplaced_recall == 1.0
+    np.testing.assert_allclose(sorted(s.x_errors_m), [0.0, 0.01, 0.011], atol=1e-12)
+
+
+def test_order_only_methods_have_no_errors():
+    res = {"tags": [{"epc": e, "rank": i, "x_m": None, "y_m": None, "z_m": None}
+                    for i, e in enumerate("ABCD")]}
+    s = score_result(res, truth())
+    assert s.exact == 1.0
+    assert s.x_err_median_m is None
+    assert s.misplaced_precision is None

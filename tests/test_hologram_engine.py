@@ -66,3 +66,13 @@ def test_peak_found_with_subgrid_precision_and_offsets_per_row():
     coh = Problem(prob.ant_xyz_m, prob.k_rad_m, prob.theta_rad, prob.weight, row_start,
                   Combine.COHERENT)
     assert search(coh, np.array([[0.0, 1.2], [0.8, 1.2], [0.45, 0.45]])).value < 0.9
+
+
+def test_point_objective_matches_kernel():
+    from tagorder.localize.hologram.point import grouped_value
+
+    rng = np.random.default_rng(5)
+    prob = random_problem(rng, Combine.GROUPED)
+    pts = rng.uniform([0, 0.8, 0.3], [1, 1.2, 0.5], (20, 3))
+    np.testing.assert_allclose([grouped_value(prob, p) for p in pts], image(prob, pts),
+                               rtol=1e-9)

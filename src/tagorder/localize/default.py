@@ -29,8 +29,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tagorder.localize.base import Context, NotLocatable
+from tagorder.localize.hologram.point import grouped_value
 from tagorder.localize.holobase import HologramLocalizer, tag_region
-from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, image, search
+from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
@@ -103,7 +104,7 @@ class DefaultLocalizer(HologramLocalizer):
             p = x0.copy()
             p[free] = v
             p = np.clip(p, region[:, 0], region[:, 1])
-            return -float(image(prob, p[None, :])[0])
+            return -grouped_value(prob, p)
 
         v0 = x0[free]
         simplex = np.vstack([v0] + [v0 + 0.003 * e for e in np.eye(len(v0))])
@@ -133,7 +134,7 @@ class DefaultLocalizer(HologramLocalizer):
             xyz = find_peak(prob, g)[0].xyz_m
         if self.refine:
             xyz = self._refine(prob, xyz, region)
-        value = float(image(prob, xyz[None, :])[0])
+        value = grouped_value(prob, xyz)
         r = row_residuals(prob, xyz)
         spread = float(np.sqrt(np.average(r ** 2, weights=prob.weight))) / va.mult
         conf = float(np.clip(value, 0, 1) * (0.5 + 0.5 * sharp) * np.exp(-spread))

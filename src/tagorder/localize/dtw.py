@@ -100,21 +100,45 @@ def _point_distance(p: np.ndarray, q: np.ndarray, circular: bool) -> np.ndarray:
 
 
 @nb.njit(cache=True)
+def _range_distance(pl: float, pu: float, ql: float, qu: float, dist_mode: int) -> float:
+    if dist_mode == 0:
+        if pl > qu:
+            return pl - qu
+        if ql > pu:
+            return ql - pu
+        return 0.0
+    return abs(pl - ql) + abs(pu - qu)
+
+
+@nb.njit(cache=True)
 def _segment_distance(pl: np.ndarray, pu: np.ndarray, pt: np.ndarray,
-                      ql: np.ndarray, qu: np.ndarray, qt: np.ndarray) -> np.ndarray:
-    """``min(T_P, T_Q)`` times the gap between the ranges ``[L, U]`` (0 if they overlap)."""
+                      ql: np.ndarray, qu: np.ndarray, qt: np.ndarray,
+                      weight_mode: int, dist_mode: int, circular: bool) -> np.ndarray:
+    """Weighted local distance between segments.
+
+    ``dist_mode`` 0: the gap between the ranges ``[L, U]`` (0 if they overlap, the paper's);
+    1: ``|L_P − L_Q| + |U_P − U_Q|``. ``circular``: the smallest distance over shifting the
+    query segment by −2π, 0 or +2π (a segment never straddles a jump, so it can be moved
+    whole). ``weight_mode`` 0: ``min(T_P, T_Q)`` (the paper's); 1: ``T_P`` (the reference
+    segment's interval).
+    """
     n = pl.shape[0]
     m = ql.shape[0]
     D = np.empty((n, m))
     for i in range(n):
         for j in range(m):
-            if pl[i] > qu[j]:
-                d = pl[i] - qu[j]
-            elif ql[j] > pu[i]:
-                d = ql[j] - pu[i]
+            d = _range_distance(pl[i], pu[i], ql[j], qu[j], dist_mode)
+            if circular:
+                d1 = _range_distance(pl[i], pu[i], ql[j] + TWO_PI, qu[j] + TWO_PI, dist_mode)
+                d2 = _range_distance(pl[i], pu[i], ql[j] - TWO_PI, qu[j] - TWO_PI, dist_mode)
+                if d1 < d:
+                    d = d1
+                if d2 < d:
+                    d = d2
+            if weight_mode == 0:
+                t = pt[i] if pt[i] < qt[j] else qt[j]
             else:
-                d = 0.0
-            t = pt[i] if pt[i] < qt[j] else qt[j]
+                t = pt[i]
             D[i, j] = t * d
     return D
 
@@ -284,7 +308,12 @@ def subsequence_dtw(reference: np.ndarray, query: np.ndarray, *,
     return _align(_point_distance(p, q, bool(circular)))
 
 
-def segmented_dtw(reference: Segments, query: Segments) -> Alignment:
+WEIGHTS = {"min": 0, "reference": 1}
+DISTANCES = {"gap": 0, "bounds": 1}
+
+
+def segmented_dtw(reference: Segments, query: Segments, *, weight: str = "min",
+                  distance: str = "gap", circular: bool = False) -> Alignment:
     """Subsequence segmented DTW (STPP §3.1.2) of reference segments inside query segments.
 
     ``D[i, j]`` is the gap between ranges ``[L_i, U_i]`` and ``[L_j, U_j]`` (``L_P − U_Q`` if
@@ -292,12 +321,140 @@ def segmented_dtw(reference: Segments, query: Segments) -> Alignment:
     garbled indices, we read them as the two non-overlap cases of segment ``i`` of P against
     segment ``j`` of Q) and ``C[i, j] = min(T_i, T_j)·D[i, j] + min(C[i, j-1], C[i-1, j],
     C[i-1, j-1])``.
+
+    ``weight="reference"`` weighs by the reference segment's interval ``T_i`` alone and
+    ``distance="bounds"`` uses ``|L_i − L_j| + |U_i − U_j|``; ``circular`` takes the
+    smaller of that distance and the one with the query segment moved by ±2π; see
+    :class:`tagorder.localize.stpp.STPP` for why these variants exist.
     """
     if len(reference) == 0 or len(query) == 0:
         raise ValueError("reference and query must have at least one segment")
+    if weight not in WEIGHTS:
+        raise ValueError(f"weight must be one of {sorted(WEIGHTS)}, got {weight!r}")
+    if distance not in DISTANCES:
+        raise ValueError(f"distance must be one of {sorted(DISTANCES)}, got {distance!r}")
     D = _segment_distance(reference.lo, reference.hi, reference.dur_s,
-                          query.lo, query.hi, query.dur_s)
+                          query.lo, query.hi, query.dur_s, WEIGHTS[weight], DISTANCES[distance],
+                          bool(circular))
     return _align(D)
+
+
+# --------------------------------------------------------------------------- batches
+@nb.njit(cache=True)
+def _spans_on_path(pi: np.ndarray, pj: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """For each inclusive reference range ``ranges[r]``, the first and last query index the
+    path matches to it (-1 where the range is not on the path)."""
+    R = ranges.shape[0]
+    out = np.full((R, 2), -1, dtype=np.int64)
+    for k in range(pi.shape[0]):
+        i = pi[k]
+        j = pj[k]
+        for r in range(R):
+            if ranges[r, 0] <= i <= ranges[r, 1]:
+                if out[r, 0] < 0 or j < out[r, 0]:
+                    out[r, 0] = j
+                if j > out[r, 1]:
+                    out[r, 1] = j
+    return out
+
+
+@nb.njit(cache=True)
+def _many_segmented(rl, ru, rt, rstart, ranges, ql, qu, qt, weight_mode, dist_mode,
+                    circular):
+    K = rstart.shape[0] - 1
+    R = ranges.shape[1]
+    cost = np.empty(K)
+    spans = np.empty((K, R, 2), dtype=np.int64)
+    for k in range(K):
+        a = rstart[k]
+        b = rstart[k + 1]
+        D = _segment_distance(rl[a:b], ru[a:b], rt[a:b], ql, qu, qt, weight_mode, dist_mode,
+                              circular)
+        C = _accumulate(D)
+        last = C[b - a - 1]
+        end = 0
+        for j in range(1, last.shape[0]):
+            if last[j] < last[end]:
+                end = j
+        cost[k] = last[end]
+        pi, pj = _backtrack(C, end)
+        spans[k] = _spans_on_path(pi, pj, ranges[k])
+    return cost, spans
+
+
+@nb.njit(cache=True)
+def _many_plain(ref, ranges, q, circular):
+    K = ref.shape[0]
+    R = ranges.shape[1]
+    cost = np.empty(K)
+    spans = np.empty((K, R, 2), dtype=np.int64)
+    for k in range(K):
+        C = _accumulate(_point_distance(ref[k], q, circular))
+        last = C[ref.shape[1] - 1]
+        end = 0
+        for j in range(1, last.shape[0]):
+            if last[j] < last[end]:
+                end = j
+        cost[k] = last[end]
+        pi, pj = _backtrack(C, end)
+        spans[k] = _spans_on_path(pi, pj, ranges[k])
+    return cost, spans
+
+
+@dataclass(frozen=True)
+class PackedSegments:
+    """Several segmented references in flat arrays (reference ``k`` holds segments
+    ``start[k]:start[k+1]``), for :func:`match_many_segmented`."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    dur_s: np.ndarray
+    start: np.ndarray
+
+    @classmethod
+    def pack(cls, segs: list[Segments]) -> PackedSegments:
+        start = np.concatenate(([0], np.cumsum([len(s) for s in segs]))).astype(np.int64)
+        return cls(lo=np.concatenate([s.lo for s in segs]),
+                   hi=np.concatenate([s.hi for s in segs]),
+                   dur_s=np.concatenate([s.dur_s for s in segs]), start=start)
+
+
+def match_many_segmented(refs: PackedSegments, query: Segments, ranges: np.ndarray, *,
+                         weight: str = "min", distance: str = "gap",
+                         circular: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`segmented_dtw` of every packed reference inside ``query`` in one compiled
+    call.
+
+    Parameters
+    ----------
+    ranges : ndarray, shape (K, R, 2), int
+        Per reference, R inclusive ranges of its segments whose matched query segments are
+        wanted.
+
+    Returns
+    -------
+    cost : ndarray, shape (K,)
+        Accumulated cost of each alignment.
+    spans : ndarray, shape (K, R, 2)
+        First and last query segment matched to each range (-1 if not on the path).
+    """
+    if len(query) == 0:
+        raise ValueError("query must have at least one segment")
+    return _many_segmented(refs.lo, refs.hi, refs.dur_s, refs.start,
+                           np.ascontiguousarray(ranges, dtype=np.int64),
+                           query.lo, query.hi, query.dur_s, WEIGHTS[weight],
+                           DISTANCES[distance], bool(circular))
+
+
+def match_many_plain(refs: np.ndarray, query: np.ndarray, ranges: np.ndarray, *,
+                     circular: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`subsequence_dtw` of every row of ``refs`` (K, N) inside ``query`` in one
+    compiled call; ``ranges`` and the returns as in :func:`match_many_segmented`."""
+    q = np.ascontiguousarray(query, dtype=np.float64)
+    if q.size == 0:
+        raise ValueError("query must be non-empty")
+    return _many_plain(np.ascontiguousarray(refs, dtype=np.float64),
+                       np.ascontiguousarray(ranges, dtype=np.int64), q, bool(circular))
 
 
 # --------------------------------------------------------------------------- references

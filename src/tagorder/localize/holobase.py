@@ -33,8 +33,11 @@ class HologramLocalizer(Localizer):
     ----------
     bin_m : float
         Virtual antenna bin along the path, metres.
-    coarse_step_m, fine_step_m : float
-        Coarse grid step and final refinement step, metres.
+    coarse_step_m : float or (float, float, float)
+        Coarse grid step per axis, metres; 0 collapses an axis (height by default: the
+        phase along the path hardly depends on it) until the first refinement.
+    fine_step_m : float
+        Final refinement step, metres.
     pi_ambiguity : bool or None
         Work with 2θ to survive the θ/θ+π ambiguity; None detects it (default).
     location_m : float
@@ -43,12 +46,13 @@ class HologramLocalizer(Localizer):
 
     combine_name: ClassVar[str] = ""
 
-    def __init__(self, *, bin_m: float = 0.005, coarse_step_m: float = 0.02,
+    def __init__(self, *, bin_m: float = 0.005,
+                 coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
                  fine_step_m: float = 0.002, pi_ambiguity: bool | None = None,
                  location_m: float = 0.05, **options: Any) -> None:
         super().__init__(**options)
-        if bin_m <= 0 or coarse_step_m <= 0 or fine_step_m <= 0:
-            raise ValueError("bin_m, coarse_step_m and fine_step_m must be positive")
+        if bin_m <= 0 or fine_step_m <= 0 or np.any(np.asarray(coarse_step_m) < 0):
+            raise ValueError("bin_m and fine_step_m must be positive, coarse_step_m >= 0")
         self.bin_m = bin_m
         self.coarse_step_m = coarse_step_m
         self.fine_step_m = fine_step_m

@@ -43,8 +43,8 @@ class Grid:
         return cls(tuple(axes))  # type: ignore[arg-type]
 
     @classmethod
-    def around(cls, center_m: np.ndarray, half_width_m: np.ndarray, step_m: float,
-               region_m: np.ndarray | None = None) -> Grid:
+    def around(cls, center_m: np.ndarray, half_width_m: np.ndarray,
+               step_m: float | np.ndarray, region_m: np.ndarray | None = None) -> Grid:
         """A finer grid centred on ``center_m`` (coarse-to-fine refinement), clipped to
         ``region_m``. Axes with zero half-width stay single points."""
         c = np.asarray(center_m, dtype=np.float64)
@@ -55,7 +55,7 @@ class Grid:
             reg[:, 0] = np.maximum(reg[:, 0], r[:, 0])
             reg[:, 1] = np.minimum(reg[:, 1], r[:, 1])
             reg[:, 1] = np.maximum(reg[:, 1], reg[:, 0])
-        steps = np.where(hw > 0, step_m, 1.0)
+        steps = np.where(hw > 0, np.broadcast_to(np.asarray(step_m, dtype=float), (3,)), 1.0)
         return cls.regular(reg, tuple(steps))  # type: ignore[arg-type]
 
     @property

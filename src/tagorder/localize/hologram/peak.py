@@ -79,7 +79,7 @@ def search(
     problem: Problem,
     region_m: np.ndarray,
     *,
-    coarse_step_m: float = 0.02,
+    coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
     fine_step_m: float = 0.002,
     levels: int = 2,
     candidates: int = 3,
@@ -87,11 +87,20 @@ def search(
 ) -> Peak:
     """Coarse-to-fine peak search over ``region_m`` (shape (3, 2)).
 
-    The coarse grid is evaluated whole; the ``candidates`` best local maxima (at least
-    ``lobe_exclude_m`` apart along x) are refined on grids ``levels`` times finer, down to
-    ``fine_step_m``, and the best refined peak wins.
+    The coarse grid (``coarse_step_m`` per axis; a step of 0 collapses that axis to the
+    middle of its range, e.g. height, which the phase along the path hardly depends on)
+    is evaluated whole; the ``candidates`` best local maxima (at least ``lobe_exclude_m``
+    apart along x) are refined ``levels`` times on grids around them — a collapsed axis
+    is searched over its whole range at the first refinement — down to ``fine_step_m``,
+    and the best refined peak wins.
     """
-    coarse = Grid.regular(region_m, coarse_step_m)
+    region = np.asarray(region_m, dtype=np.float64)
+    span = region[:, 1] - region[:, 0]
+    step = np.broadcast_to(np.asarray(coarse_step_m, dtype=np.float64), (3,)).copy()
+    collapsed = (step <= 0) & (span > 0)
+    creg = region.copy()
+    creg[collapsed] = region[collapsed].mean(axis=1, keepdims=True)
+    coarse = Grid.regular(creg, tuple(np.where(step > 0, step, 1.0)))
     img = image(problem, coarse).reshape(coarse.shape)
     evals = coarse.size * problem.n_virtual
     order = np.argsort(img.ravel())[::-1]
@@ -105,18 +114,26 @@ def search(
             break
     best: Peak | None = None
     sharp = _lobe_sharpness(img, picks[0], lobe_exclude_m, coarse)
-    ratio = (fine_step_m / coarse_step_m) ** (1.0 / max(levels, 1))
+    gridded = step > 0
+    start = np.where(gridded, step, np.minimum(0.05, span))
+    ratio = (fine_step_m / max(float(start.max()), fine_step_m)) ** (1.0 / max(levels, 1))
+    top = float(img[picks[0]])
     for idx in picks:
+        if float(img[idx]) < 0.7 * top:
+            continue  # a lobe this much weaker does not win after refinement
         center = _subgrid(img, coarse, idx)
-        step = coarse_step_m
+        cur = start.copy()
         value = float(img[idx])
-        for _ in range(levels):
-            new_step = step * ratio
-            hw = np.where(np.array(coarse.shape) > 1, 2.0 * step, 0.0)
-            g = Grid.around(center, hw, new_step, region_m)
+        for level in range(levels):
+            hw = np.where(span > 0, 2.0 * cur, 0.0)
+            if level == 0:
+                hw = np.where(collapsed, span / 2.0, hw)
+            new = np.maximum(cur * ratio, fine_step_m)
+            g = Grid.around(center, hw, np.where(level == 0, np.where(collapsed, cur, new),
+                                                 new), region)
             pk, _ = find_peak(problem, g)
             evals += pk.evaluations
-            center, value, step = pk.xyz_m, pk.value, new_step
+            center, value, cur = pk.xyz_m, pk.value, new
         if best is None or value > best.value:
             best = Peak(center, value, sharp, 0)
     assert best is not None

@@ -32,13 +32,13 @@ import numpy as np
 from tagorder import C_M_S
 from tagorder.localize.base import Context, Localizer, NotLocatable
 from tagorder.localize.dtw import (
-    Alignment,
+    PackedSegments,
     Segments,
+    match_many_plain,
+    match_many_segmented,
     segment_profile,
-    segmented_dtw,
-    subsequence_dtw,
 )
-from tagorder.localize.stpp.profile import Profile, fit_nadir, phase_profiles
+from tagorder.localize.stpp.profile import Profile, fit_nadir, phase_profiles, pi_flip_fraction
 from tagorder.localize.stpp.yorder import y_order
 from tagorder.model import TagEstimate, TagReads
 
@@ -73,6 +73,18 @@ class Reference:
     speed_m_s: float
     wavelength_m: float
     window: int | None
+    phase_scale: float = 1.0
+    packed: PackedSegments | None = None
+    ranges: np.ndarray | None = None
+    """Per offset, the inclusive index ranges (samples, or segments when segmented) of the
+    core and of the bottom, shape (n_offsets, 2, 2)."""
+
+    @property
+    def curvature(self) -> float:
+        """Half the second time derivative of the phase at the bottom, ``k·v²/(2D)`` with
+        ``k = 4π·phase_scale/λ`` (rad/s²): what a fitted ``a`` should be near."""
+        k = 2.0 * TWO_PI * self.phase_scale / self.wavelength_m
+        return k * self.speed_m_s ** 2 / (2.0 * self.distance_m)
 
 
 def build_reference(
@@ -86,10 +98,13 @@ def build_reference(
     (2π each) on each side of the bottom, so ``periods`` is the total phase travel of the
     reference in turns (4 by default, §4.2: "a 4-period reference phase profile"). The
     unknown offset μ of eq. 1 is not known in advance, so ``n_offsets`` shifted copies are
-    matched and the cheapest is kept.
+    matched and the cheapest is kept. ``phase_scale`` 2 builds the profile of ``2θ``
+    (half-wave mode); ``periods`` and ``fit_rise_rad`` keep their meaning in θ.
     """
     k = 2.0 * TWO_PI * phase_scale / wavelength_m  # phase per metre of range
-    rise_side = np.pi * periods  # periods/2 turns on each side
+    # the same stretch of path whatever the phase scale: periods and rise are in turns of θ
+    rise_side = np.pi * periods * phase_scale  # periods/2 turns on each side
+    fit_rise_rad = fit_rise_rad * phase_scale
     half_x = np.sqrt((distance_m + rise_side / k) ** 2 - distance_m ** 2)
     half_t = half_x / speed_m_s
     n_half = max(int(np.ceil(half_t / dt_s)), 2)
@@ -103,12 +118,20 @@ def build_reference(
     mus = TWO_PI * np.arange(n_offsets) / n_offsets
     phases = np.mod(phi[None, :] + mus[:, None], TWO_PI)
     segs = None
+    mid = n_half
     if window is not None:
         segs = [segment_profile(t, row, window) for row in phases]
+        ranges = np.array([[[_segment_of(sg, core[0]), _segment_of(sg, core[1])],
+                            [_segment_of(sg, mid), _segment_of(sg, mid)]] for sg in segs])
+        packed = PackedSegments.pack(segs)
+    else:
+        ranges = np.array([[[core[0], core[1]], [mid, mid]]] * n_offsets)
+        packed = None
     return Reference(time_s=t, phases=phases, segments=segs, core=core,
                      half_path_m=half_path, distance_m=float(distance_m),
                      speed_m_s=float(speed_m_s), wavelength_m=float(wavelength_m),
-                     window=window)
+                     window=window, phase_scale=float(phase_scale), packed=packed,
+                     ranges=ranges.astype(np.int64))
 
 
 @dataclass
@@ -122,43 +145,49 @@ class VZone:
     offset_index: int
 
 
-def detect_vzone(profile: Profile, ref: Reference) -> VZone:
+def vzone_candidates(profile: Profile, ref: Reference, *, weight: str = "reference",
+                     distance: str = "bounds", circular: bool = True) -> list[VZone]:
     """Match the reference inside the measured profile (subsequence DTW, open begin and
-    end) for every trial offset; keep the cheapest alignment and map the reference's core
-    and bottom onto measured samples through the warping path (§3.1.1)."""
-    best: tuple[float, int, Alignment, Segments | None] | None = None
-    qsegs = None
-    if ref.segments is not None:
+    end) for every trial offset and map the reference's core and bottom onto measured
+    samples through each warping path (§3.1.1). Cheapest first.
+
+    ``cost`` is normalised: per reference second (segmented DTW, whose local costs are
+    time-weighted) or per reference sample (plain DTW), so it reads as radians.
+    """
+    assert ref.ranges is not None
+    out: list[VZone] = []
+    if ref.packed is not None:
         qsegs = segment_profile(profile.time_s, profile.phase_rad, int(ref.window or 1))
-    for k in range(ref.phases.shape[0]):
-        if qsegs is not None:
-            al = segmented_dtw(ref.segments[k], qsegs)
-            # normalise by the matched time so that references of different lengths compare
-            cost = al.cost
-        else:
-            al = subsequence_dtw(ref.phases[k], profile.phase_rad)
-            cost = al.cost
-        if best is None or cost < best[0]:
-            best = (cost, k, al, ref.segments[k] if qsegs is not None else None)
-    assert best is not None
-    cost, k, al, rsegs = best
-    c_lo, c_hi = ref.core
-    mid = (len(ref.time_s) - 1) // 2
-    if rsegs is None:
-        lo, hi = al.query_span(c_lo, c_hi)
-        blo, bhi = al.query_span(mid, mid)
-        bottom = (blo + bhi) // 2
+        cost, spans = match_many_segmented(ref.packed, qsegs, ref.ranges, weight=weight,
+                                           distance=distance, circular=circular)
+        durs = np.add.reduceat(ref.packed.dur_s, ref.packed.start[:-1])
+        bounds = qsegs.bounds
+        for k in range(len(cost)):
+            (q_lo, q_hi), (b_lo, b_hi) = spans[k]
+            if q_lo < 0 or b_lo < 0:
+                continue
+            out.append(VZone(lo=int(bounds[q_lo]), hi=int(bounds[q_hi + 1] - 1),
+                             bottom=int((bounds[b_lo] + bounds[b_hi + 1] - 1) // 2),
+                             cost=float(cost[k] / max(durs[k], 1e-9)), offset_index=k))
     else:
-        s_lo = _segment_of(rsegs, c_lo)
-        s_hi = _segment_of(rsegs, c_hi)
-        q_lo, q_hi = al.query_span(s_lo, s_hi)
-        assert qsegs is not None
-        lo = int(qsegs.bounds[q_lo])
-        hi = int(qsegs.bounds[q_hi + 1] - 1)
-        sb = _segment_of(rsegs, mid)
-        b_lo, b_hi = al.query_span(sb, sb)
-        bottom = int((qsegs.bounds[b_lo] + qsegs.bounds[b_hi + 1] - 1) // 2)
-    return VZone(lo=lo, hi=hi, bottom=bottom, cost=float(cost), offset_index=k)
+        cost, spans = match_many_plain(ref.phases, profile.phase_rad, ref.ranges,
+                                       circular=circular)
+        n_ref = len(ref.time_s)
+        for k in range(len(cost)):
+            (lo, hi), (b_lo, b_hi) = spans[k]
+            if lo < 0 or b_lo < 0:
+                continue
+            out.append(VZone(lo=int(lo), hi=int(hi), bottom=int((b_lo + b_hi) // 2),
+                             cost=float(cost[k] / n_ref), offset_index=k))
+    out.sort(key=lambda v: v.cost)
+    return out
+
+
+def detect_vzone(profile: Profile, ref: Reference, *, weight: str = "reference",
+                 distance: str = "bounds", circular: bool = True) -> VZone:
+    """The cheapest V-zone match (see :func:`vzone_candidates`)."""
+    return vzone_candidates(profile, ref, weight=weight, distance=distance,
+                            circular=circular)[0]
 
 
 def _segment_of(segs: Segments, sample: int) -> int:
@@ -188,8 +217,11 @@ class STPP(Localizer):
         path (0.3 m/s, the paper's, when nothing moves).
     y_segments : int
         ``k``, segments of the coarse V-zone profile compared by O and G (§3.2.1).
-    half_wave : bool
-        Work with ``2θ`` (readers that report θ or θ+π at random).
+    half_wave : bool or 'auto'
+        Work with ``2θ mod 2π``, which a reader that reports θ or θ + π at random (Impinj's
+        π ambiguity) leaves intact; the reference then uses ``8π·l/λ``. ``'auto'`` turns it on
+        when more than a quarter of consecutive reads of a tag on one channel differ by more
+        than π/2 (:func:`~tagorder.localize.stpp.profile.pi_flip_fraction`).
 
     Notes
     -----
@@ -212,7 +244,13 @@ class STPP(Localizer):
         distance_m: float | None = None,
         speed_m_s: float | None = None,
         y_segments: int = 8,
-        half_wave: bool = False,
+        half_wave: bool | str = "auto",
+        seg_weight: str = "reference",
+        seg_distance: str = "bounds",
+        fit_degree: int = 2,
+        circular: bool = True,
+        candidates: int = 8,
+        curvature_weight: float = 2.0,
         **options: Any,
     ) -> None:
         super().__init__(**options)
@@ -233,7 +271,19 @@ class STPP(Localizer):
         self.distance_m = distance_m
         self.speed_m_s = speed_m_s
         self.y_segments = int(y_segments)
-        self.half_wave = bool(half_wave)
+        if half_wave not in (True, False, "auto"):
+            raise ValueError(f"half_wave must be True, False or 'auto', got {half_wave!r}")
+        self.half_wave = half_wave
+        if fit_degree not in (2, 3, 4):
+            raise ValueError(f"fit_degree must be 2, 3 or 4, got {fit_degree}")
+        self.fit_degree = int(fit_degree)
+        self.circular = bool(circular)
+        if candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {candidates}")
+        self.candidates = int(candidates)
+        self.curvature_weight = float(curvature_weight)
+        self.seg_weight = seg_weight
+        self.seg_distance = seg_distance
 
     # ------------------------------------------------------------------ geometry
     def _references(self, profiles: dict[str, list[Profile]], ctx: Context
@@ -247,8 +297,8 @@ class STPP(Localizer):
         yc = float(region[1].mean())
         zc = float(region[2].mean())
         for ant, plist in by_ant.items():
-            dts = [float(np.median(np.diff(p.time_s))) for p in plist if len(p) > 2]
-            dt = float(np.median(dts)) if dts else 0.05
+            diffs = [np.diff(p.time_s) for p in plist if len(p) > 2]
+            dt = float(np.median(np.concatenate(diffs))) if diffs else 0.05
             dt = max(dt, 1e-3)
             freq = float(np.median([p.freq_hz for p in plist]))
             ya = float(np.median(np.concatenate([p.yz_m[:, 0] for p in plist])))
@@ -273,8 +323,11 @@ class STPP(Localizer):
             return num / den
         motion = ctx.survey.extra.get("motion") if ctx.survey.extra else None
         if isinstance(motion, dict):
-            for key in ("speed_m_s", "belt_speed_m_s", "velocity_m_s"):
+            for key in ("speed_m_s", "belt_speed_m_s", "belt_velocity_m_s"):
                 v = motion.get(key)
+                if isinstance(v, list | tuple) and v and all(
+                        isinstance(c, int | float) for c in v):
+                    v = float(np.linalg.norm(np.asarray(v, dtype=float)))
                 if isinstance(v, int | float) and abs(v) > 1e-3:
                     return abs(float(v))
         return 0.3
@@ -284,23 +337,47 @@ class STPP(Localizer):
         return build_reference(
             distance_m=dist, speed_m_s=self._speed(plist, ctx), wavelength_m=C_M_S / freq,
             dt_s=dt, periods=self.periods, n_offsets=self.n_offsets, window=self.window,
-            fit_rise_rad=self.fit_rise_rad, phase_scale=2.0 if self.half_wave else 1.0,
+            fit_rise_rad=self.fit_rise_rad, phase_scale=2.0 if self._half else 1.0,
         )
 
     # ------------------------------------------------------------------ per profile
     def _nadir(self, profile: Profile, ref: Reference) -> dict[str, float]:
-        vz = detect_vzone(profile, ref)
-        fit = fit_nadir(profile, vz.lo, vz.hi, vz.bottom)
+        """DTW proposes V-zones (one per trial offset, cheapest first); the fit checks them.
+
+        The first candidate whose fitted minimum lies inside its window, with a residual
+        under 0.6 rad and a curvature within a factor 3 of the geometry's (``k·v²/(2D)``,
+        k = 4π/λ), is kept; if none passes, the best-scoring one. The paper keeps the
+        cheapest match only: checking ``candidates`` of them guards against a match that
+        lands on a slope of the profile (measured: see bench/results/stpp.md).
+        """
+        cands = vzone_candidates(profile, ref, weight=self.seg_weight,
+                                 distance=self.seg_distance, circular=self.circular)
+        scale = ref.phase_scale
+        tried: list[tuple[float, VZone, Any]] = []
+        last_err = "no candidate"
+        for vz in cands[: self.candidates]:
+            try:
+                fit = fit_nadir(profile, vz.lo, vz.hi, vz.bottom, degree=self.fit_degree)
+            except NotLocatable as exc:
+                last_err = str(exc)
+                continue
+            ratio = fit.curvature / ref.curvature if fit.curvature > 0 else 0.0
+            plaus = float(np.exp(-self.curvature_weight * abs(np.log(ratio)))) if ratio > 0 \
+                else 0.0
+            score = (1.0 if fit.ok else 0.2) * float(np.exp(-fit.rms_rad / (0.5 * scale)))
+            score *= plaus * float(np.exp(-vz.cost / (0.5 * scale)))
+            tried.append((score, vz, fit))
+        if not tried:
+            raise NotLocatable(last_err)
+        score, vz, fit = max(tried, key=lambda t: t[0])
+        good = fit.ok and fit.rms_rad < 0.6 * scale
         path = float(np.interp(fit.time_s, profile.time_s, profile.path_m))
-        # confidence: fit residual and DTW cost per matched second, both in radians
-        dur = max(float(ref.time_s[-1] - ref.time_s[0]), 1e-9)
-        cost_rate = vz.cost / dur
-        conf = float(np.exp(-fit.rms_rad / 0.6) * np.exp(-cost_rate / 3.0))
-        conf *= min(1.0, fit.n / 12.0)
-        if not fit.ok:
-            conf *= 0.3
+        conf = score * min(1.0, fit.n / 12.0)
+        if not good:
+            conf *= 0.5
         return {"time_s": fit.time_s, "path_m": path, "conf": float(np.clip(conf, 0, 1)),
-                "cost": vz.cost, "n": float(fit.n), "rms": fit.rms_rad}
+                "cost": vz.cost, "n": float(fit.n), "rms": fit.rms_rad,
+                "candidate": float(cands.index(vz))}
 
     # ------------------------------------------------------------------ all tags
     def _locate_all(
@@ -311,11 +388,15 @@ class STPP(Localizer):
     ) -> tuple[list[TagEstimate], dict[str, str]]:
         unplaced: dict[str, str] = {}
         profiles: dict[str, list[Profile]] = {}
+        half = self.half_wave
+        if half == "auto":
+            half = pi_flip_fraction(tags) > 0.25
+        self._half = bool(half)
         for t in tags:
             if len(t) < self.min_reads:
                 unplaced[t.epc] = f"only {len(t)} reads (need {self.min_reads})"
                 continue
-            plist = [p for p in phase_profiles(t, half_wave=self.half_wave)
+            plist = [p for p in phase_profiles(t, half_wave=self._half)
                      if len(p) >= self.min_reads]
             if not plist:
                 unplaced[t.epc] = (f"no antenna saw it {self.min_reads} times on a stitched "
@@ -342,6 +423,8 @@ class STPP(Localizer):
                 unplaced[t.epc] = f"no V-zone found ({last})"
             else:
                 raw[t.epc] = _combine(per_ant, moving)
+                if not moving:
+                    raw[t.epc]["key"] *= _time_sign(ctx)
             if progress is not None:
                 progress(1)
         if not raw:
@@ -363,6 +446,17 @@ class STPP(Localizer):
         return out, unplaced
 
 
+def _time_sign(ctx: Context) -> float:
+    """+1 when a later passing means a larger x, which holds for tags carried along −x past
+    a still antenna; −1 when survey.json's ``motion`` says they move along +x."""
+    motion = ctx.survey.extra.get("motion") if ctx.survey.extra else None
+    if isinstance(motion, dict):
+        v = motion.get("belt_velocity_m_s")
+        if isinstance(v, list | tuple) and v and isinstance(v[0], int | float) and v[0] > 0:
+            return -1.0
+    return 1.0
+
+
 def _poses_move(profiles: dict[str, list[Profile]]) -> bool:
     spans = [float(np.ptp(p.path_m)) for plist in profiles.values() for p in plist
              if len(p) > 1]
@@ -376,12 +470,13 @@ def _combine(per_ant: list[tuple[Profile, dict[str, float]]], moving: bool) -> d
     tol = 0.05 if moving else 0.2
     best = max(per_ant, key=lambda pa: pa[1]["conf"] * pa[1]["n"])[1]
     keep = [r for _, r in per_ant if abs(r[key_name] - best[key_name]) <= tol]
-    w = np.array([max(r["conf"], 1e-6) * r["n"] for r in keep])
-    key = float(np.average([r[key_name] for r in keep], weights=w))
-    t = float(np.average([r["time_s"] for r in keep], weights=w))
+    w = [max(r["conf"], 1e-6) * r["n"] for r in keep]
+    wsum = sum(w)
+    key = sum(wi * r[key_name] for wi, r in zip(w, keep, strict=True)) / wsum
+    t = sum(wi * r["time_s"] for wi, r in zip(w, keep, strict=True)) / wsum
     return {
         "key": key, "time_s": t,
-        "conf": float(np.clip(best["conf"], 0.0, 1.0)),
+        "conf": min(max(float(best["conf"]), 0.0), 1.0),
         "cost": float(best["cost"]), "n": int(sum(r["n"] for r in keep)),
         "antennas": sorted({int(p.antenna) for p, r in per_ant if r in keep}),
         "per_antenna": {int(p.antenna): r for p, r in per_ant},

@@ -33,9 +33,50 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba as nb
 import numpy as np
 
-from tagorder.localize.stpp.profile import Profile
+from tagorder.localize.stpp.profile import Profile, quadfit, unwrap_nb
+
+
+@nb.njit(cache=True)
+def _coarse_rise_nb(s: np.ndarray, th: np.ndarray, centre: float, half: float, k: int):
+    n = s.shape[0]
+    idx = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):  # time order
+        if abs(s[i] - centre) <= half:
+            idx[m] = i
+            m += 1
+    out = np.full(k, np.nan)
+    if m < 5:
+        return out, m
+    ss = np.empty(m)
+    ph = np.empty(m)
+    for j in range(m):
+        ss[j] = s[idx[j]] - centre
+        ph[j] = th[idx[j]]
+    u = unwrap_nb(ph)
+    a, b, c, _ = quadfit(ss, u)
+    if a > 0:
+        bottom = c - b * b / (4 * a)
+    else:
+        bottom = u.min()
+    tot = np.zeros(k)
+    cnt = np.zeros(k)
+    width = 2.0 * half / k
+    for j in range(m):
+        g = int((ss[j] + half) / width)
+        if g < 0:
+            g = 0
+        if g > k - 1:
+            g = k - 1
+        tot[g] += u[j] - bottom
+        cnt[g] += 1.0
+    for g in range(k):
+        if cnt[g] > 0:
+            out[g] = tot[g] / cnt[g]
+    return out, m
 
 
 def coarse_rise(profile: Profile, centre: float, half: float, k: int, *,
@@ -43,31 +84,15 @@ def coarse_rise(profile: Profile, centre: float, half: float, k: int, *,
     """Mean rise above the bottom in ``k`` equal segments of ``[centre − half,
     centre + half]`` along the path (``time_s · scale`` when ``scale`` is given).
 
-    Returns the ``k`` means (NaN where a segment has no read) and the number of reads.
+    The reads in the window are unwrapped in time order and a quadratic in path coordinate
+    gives the bottom value the rise is measured from. Returns the ``k`` means (NaN where a
+    segment has no read) and the number of reads in the window.
     """
     s = profile.path_m if scale is None else profile.time_s * scale
-    m = np.flatnonzero(np.abs(s - centre) <= half)
-    out = np.full(k, np.nan)
-    if len(m) < 5:
-        return out, len(m)
-    ss = s[m] - centre
-    order = np.argsort(ss, kind="stable")
-    m, ss = m[order], ss[order]
-    tt = np.argsort(profile.time_s[m], kind="stable")  # unwrap in time order
-    u = np.empty(len(m))
-    u[tt] = np.unwrap(profile.phase_rad[m][tt])
-    A = np.stack((ss * ss, ss, np.ones_like(ss)), axis=1)
-    coef, *_ = np.linalg.lstsq(A, u, rcond=None)
-    a, b, c = coef
-    bottom = c - b * b / (4 * a) if a > 0 else float(np.min(u))
-    rise = u - bottom
-    edges = np.linspace(-half, half, k + 1)
-    seg = np.clip(np.searchsorted(edges, ss, side="right") - 1, 0, k - 1)
-    cnt = np.bincount(seg, minlength=k)
-    tot = np.bincount(seg, weights=rise, minlength=k)
-    ok = cnt > 0
-    out[ok] = tot[ok] / cnt[ok]
-    return out, len(m)
+    out, m = _coarse_rise_nb(np.ascontiguousarray(s, dtype=np.float64),
+                             np.ascontiguousarray(profile.phase_rad, dtype=np.float64),
+                             float(centre), float(half), int(k))
+    return out, int(m)
 
 
 def compare(sp: np.ndarray, sq: np.ndarray) -> tuple[float, float, int]:

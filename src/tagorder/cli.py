@@ -23,7 +23,8 @@ err = Console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}")
+    err.print("[bold red]error:[/] ", end="")
+    err.print(str(exc), markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 

@@ -68,11 +68,12 @@ def plot_shelf(result: Result, bundle: Bundle, path: Path) -> Path:
         ax.bar(x, 1.0, width=0.008, color=colour)
         ax.text(x, 1.03, labels.get(t.epc, t.epc[-4:]), rotation=90, fontsize=6,
                 ha="center", va="bottom")
-    for m in moved.values():
+    for i, m in enumerate(moved.values()):
         left, right = (by.get(e) for e in m.belongs_between)
         xs = [t.x_m for t in (left, right) if t is not None and t.x_m is not None]
+        level = 0.25 + 0.5 * (i + 1) / (len(moved) + 1)
         if xs and m.found_x_m is not None:
-            ax.annotate("", xy=(float(np.mean(xs)), 0.5), xytext=(m.found_x_m, 0.5),
+            ax.annotate("", xy=(float(np.mean(xs)), level), xytext=(m.found_x_m, level),
                         arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 1.5})
     if bundle.truth is not None:
         ax.plot(bundle.truth.xyz_m[:, 0], np.full(len(bundle.truth.epc), -0.05), "k|",

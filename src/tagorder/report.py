@@ -21,7 +21,7 @@ def print_result(console: Console, result: Result, bundle: Bundle) -> None:
     table.add_column("conf", justify="right")
     if expected:
         table.add_column("catalogue")
-        table.add_column("")
+        table.add_column("status")
     for i, t in enumerate(result.tags):
         x = "-" if t.x_m is None else f"{t.x_m:.3f}"
         name = labels.get(t.epc, "") or t.epc

@@ -29,9 +29,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tagorder.localize.base import Context, NotLocatable
-from tagorder.localize.hologram.point import grouped_value
 from tagorder.localize.holobase import HologramLocalizer, tag_region
 from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
+from tagorder.localize.hologram.point import grouped_value
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
@@ -67,7 +67,7 @@ class DefaultLocalizer(HologramLocalizer):
 
     name = "default"
 
-    def __init__(self, *, irls_iterations: int = 2, robust_scale: float = 2.0,
+    def __init__(self, *, irls_iterations: int = 0, robust_scale: float = 2.0,
                  refine: bool = True, **options: Any) -> None:
         super().__init__(**options)
         self.irls_iterations = irls_iterations

@@ -47,6 +47,8 @@ class Setting:
     preset: str
     overrides: dict[str, Any] = field(default_factory=dict)
     methods: list[str] = field(default_factory=lambda: list(METHODS))
+    sweep: bool = False
+    """Sweeps (the figures) run half the seeds of the headline settings (the tables)."""
 
 
 def settings(quick: bool = False) -> list[Setting]:
@@ -59,7 +61,14 @@ def settings(quick: bool = False) -> list[Setting]:
                 {"spacing_min_m": 0.03, "spacing_max_m": 0.06}),
         Setting("low 1-3 cm", "low-1m", low, {"spacing_min_m": 0.01, "spacing_max_m": 0.03}),
         Setting("low 3-6 cm", "low-1m", low, {"spacing_min_m": 0.03, "spacing_max_m": 0.06}),
+        Setting("cluttered 1-3 cm", "cluttered", prev,
+                {"environment": "cluttered", "spacing_min_m": 0.01, "spacing_max_m": 0.03}),
+        Setting("cluttered 3-6 cm", "cluttered", prev,
+                {"environment": "cluttered", "spacing_min_m": 0.03, "spacing_max_m": 0.06}),
     ]
+    if _has_stpp():
+        for s in main:
+            s.methods.append("stpp")
     if quick:
         return main[:1] + main[2:3]
     out = main + [
@@ -68,6 +77,7 @@ def settings(quick: bool = False) -> list[Setting]:
                 {"spacing_min_m": 0.03, "spacing_max_m": 0.03},
                 ["mobitagbot-mf", "mobitagbot", "mobitagbot-weight", "default"]),
     ]
+    sweeps_from = len(out)
     for d in (0.4, 0.6, 0.8, 1.0, 1.2):
         out.append(Setting(f"distance {d:.1f} m", "distance", prev, {"shelf_distance_m": d}))
     for keep in (1.0, 0.5, 0.25, 0.1):
@@ -89,7 +99,15 @@ def settings(quick: bool = False) -> list[Setting]:
                 {"speed_drift": 0.05, "calibration": False}),
         Setting("pi ambiguity", "pi", prev, {"pi_ambiguity": True}),
     ]
+    for s in out[sweeps_from:]:
+        s.sweep = True
     return out
+
+
+def _has_stpp() -> bool:
+    from tagorder.localize import available_methods
+
+    return "stpp" in available_methods()
 
 
 def _method(name: str) -> tuple[str, dict[str, Any]]:
@@ -159,7 +177,8 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sets = settings(quick)
-    jobs = [(s, seed) for s in sets for seed in range(seeds)]
+    jobs = [(s, seed) for s in sets
+            for seed in range(max(2, seeds // 2) if s.sweep else seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
@@ -179,6 +198,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     report = {
         "command": f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else ""),
         "seeds_per_setting": seeds,
+        "seeds_per_sweep_setting": max(2, seeds // 2),
         "wall_s": round(time.perf_counter() - t0, 1),
         "python": platform.python_version(),
         "paper": PAPER,
@@ -199,9 +219,14 @@ def _pct(v: float | None) -> str:
     return "-" if v is None else f"{100 * v:.1f}"
 
 
+def _cm(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def markdown(report: dict[str, Any]) -> str:
     lines = [f"# Accuracy benchmark\n\n`{report['command']}` — {report['seeds_per_setting']} "
-             f"seeded scenes per setting, {report['wall_s']} s wall.\n",
+             f"seeded scenes per table setting, {report['seeds_per_sweep_setting']} per sweep "
+             f"(figure) setting, {report['wall_s']} s wall.\n",
              "exact / ±1: ordering accuracy (% of tags); |Δx|: along-shelf error (cm); "
              "P / R: misplaced-book precision / recall (%).\n"]
     group = None
@@ -216,7 +241,7 @@ def markdown(report: dict[str, Any]) -> str:
         for m, r in s["results"].items():
             lines.append(
                 f"| {s['name']} | {m} | {_pct(r['exact'])} | {_pct(r['within1'])} | "
-                f"{r['x_err_median_cm']:.2f} | {r['x_err_p90_cm']:.2f} | "
+                f"{_cm(r['x_err_median_cm'])} | {_cm(r['x_err_p90_cm'])} | "
                 f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} |")
     return "\n".join(lines) + "\n"
 

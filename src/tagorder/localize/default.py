@@ -32,6 +32,7 @@ from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.holobase import HologramLocalizer, tag_region
 from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
 from tagorder.localize.hologram.point import grouped_value
+from tagorder.localize.neighbours import Cells, cell_keys, corrected_estimate, joint_positions
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
@@ -63,16 +64,60 @@ class DefaultLocalizer(HologramLocalizer):
         Cauchy scale in units of the residuals' robust standard deviation.
     refine : bool
         Continuous (Nelder–Mead) refinement below the grid step.
+    joint : bool
+        Refine neighbouring tags jointly from their phase differences
+        (:mod:`tagorder.localize.neighbours`).
+    joint_radius_m : float
+        Tags closer than this along x (and within 0.1 m in y and z) are neighbours.
+    cell_m : float
+        Position cell for matching two tags' reads, metres.
     """
 
     name = "default"
 
     def __init__(self, *, irls_iterations: int = 0, robust_scale: float = 2.0,
-                 refine: bool = True, **options: Any) -> None:
+                 refine: bool = True, joint: bool = True, joint_radius_m: float = 0.08,
+                 cell_m: float = 0.01, **options: Any) -> None:
         super().__init__(**options)
         self.irls_iterations = irls_iterations
         self.robust_scale = robust_scale
         self.refine = refine
+        self.joint = joint
+        self.joint_radius_m = joint_radius_m
+        self.cell_m = cell_m
+
+    def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
+        ests, unplaced = super()._locate_all(tags, ctx, progress)
+        work = {e.epc: e.info.pop("_work") for e in ests}
+        if self.joint and len(ests) > 1:
+            self._joint(ests, work, ctx)
+        return ests, unplaced
+
+    def _joint(self, ests: list[TagEstimate], work: dict, ctx: Context) -> None:
+        xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
+        cells = {e.epc: Cells(cell_keys(work[e.epc][0], self.cell_m), work[e.epc][0])
+                 for e in ests}
+        pairs: list[tuple[int, int, float]] = []
+        for i, a in enumerate(ests):
+            near = np.flatnonzero((np.abs(xyz[:, 0] - xyz[i, 0]) < self.joint_radius_m)
+                                  & (np.abs(xyz[:, 1] - xyz[i, 1]) < 0.1)
+                                  & (np.abs(xyz[:, 2] - xyz[i, 2]) < 0.1))
+            for j in near:
+                if j == i:
+                    continue
+                b = ests[j]
+                va_b, w_b, region_b = work[b.epc]
+                p = corrected_estimate(cells[a.epc], xyz[i], cells[b.epc], xyz[j], region_b,
+                                       w_b)
+                if p is not None:
+                    pairs.append((i, int(j), float(p[0] - xyz[i, 0])))
+        if not pairs:
+            return
+        x = joint_positions(xyz[:, 0], pairs)
+        for e, xi in zip(ests, x, strict=True):
+            e.info["x_independent_m"] = e.x_m
+            e.x_m = float(xi)
+            e.order_key = float(xi)
 
     def base_weights(self, va: VirtualArray) -> np.ndarray:
         return np.abs(va.phasor) * np.sqrt(va.count)
@@ -141,4 +186,5 @@ class DefaultLocalizer(HologramLocalizer):
         x, y, z = (float(v) for v in xyz)
         return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,
                            info={"peak": value, "sharpness": sharp, "residual_rad": spread,
-                                 "virtual_antennas": len(va), "phase_mult": va.mult})
+                                 "virtual_antennas": len(va), "phase_mult": va.mult,
+                                 "_work": (va, prob.weight, region)})

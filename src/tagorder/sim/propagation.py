@@ -178,8 +178,33 @@ def build_environment(scene: Scene, kin, tag_xyz_m: np.ndarray,
             t0 = float(rng.uniform(0.0, max(kin.duration_s - walk_s, 0.0)))
         person = np.array([x_lo - 1.0, scene.person_y_m, scene.person_z_m])
         p_t = (float(t0), float(t0) + walk_s)
+    if scene.shelf_clutter_per_m > 0 and kin.is_robot:
+        cx, crho = _shelf_clutter(scene, tag_xyz_m, rng)
+        xyz = np.vstack([xyz, cx])
+        rho = np.concatenate([rho, crho])
     return Environment(planes, xyz, rho, person, vel, p_t,
                        complex(scene.person_strength_m), exp_, floor_amp)
+
+
+def _shelf_clutter(scene: Scene, tag_xyz_m: np.ndarray, rng: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Small scatterers inside the shelf among the tags (``shelf_clutter_per_m``), at
+    least 2 cm from every tag; drawn after everything else so the other draws of a seed
+    stay as they were."""
+    x0 = float(tag_xyz_m[:, 0].min()) - 0.1
+    x1 = float(tag_xyz_m[:, 0].max()) + 0.1
+    n = int(round(scene.shelf_clutter_per_m * (x1 - x0)))
+    z0 = float(tag_xyz_m[:, 2].min()) - 0.06
+    z1 = float(tag_xyz_m[:, 2].max()) + 0.06
+    pts = np.column_stack([rng.uniform(x0, x1, n),
+                           scene.shelf_distance_m + rng.uniform(0.01, 0.10, n),
+                           rng.uniform(z0, z1, n)])
+    d = np.linalg.norm(pts[:, None, :] - tag_xyz_m[None, :, :], axis=2).min(axis=1)
+    near = d < 0.02
+    pts[near, 1] += 0.02  # push behind the spines
+    lo, hi = scene.shelf_clutter_rho_m
+    rho = rng.uniform(lo, hi, n) * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
+    return pts, rho
 
 
 def _scatterer_positions(scene: Scene, kin, n: int, x_span: tuple[float, float],

@@ -29,26 +29,37 @@ CHANNEL_PLANS: dict[str, tuple[float, ...]] = {
 ENVIRONMENT_FIELDS = (
     "floor_reflection", "back_reflection", "side_reflection", "rear_reflection",
     "n_scatterers_range", "scatterer_strength_m", "dynamic_multipath",
+    "shelf_clutter_per_m",
 )
 
 ENVIRONMENTS: dict[str, dict[str, Any]] = {
     # No reflections at all: the direct path only.
     "free": dict(floor_reflection=0.0, back_reflection=0.0, side_reflection=0.0,
                  rear_reflection=0.0, n_scatterers_range=(0, 0),
-                 scatterer_strength_m=(0.0, 0.0), dynamic_multipath=False),
+                 scatterer_strength_m=(0.0, 0.0), dynamic_multipath=False,
+                 shelf_clutter_per_m=0.0),
     # MobiTagbot §6.3 "relatively open space where only walls and tables generate a low
     # amount of multipath": a wooden floor, a wooden shelf back, weak walls, 0-2 weak
     # objects. Strongest reflection <= ~0.15 of the direct path.
     "low": dict(floor_reflection=0.22, back_reflection=0.10, side_reflection=0.25,
                 rear_reflection=0.3, n_scatterers_range=(0, 2),
-                scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False),
+                scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False,
+                shelf_clutter_per_m=2.0),
     # MobiTagbot §6.2 "multiple objects are placed around RFID tagged objects": a metal
     # shelf back (its coefficient includes the two passes through the books), a tiled
     # floor, a metal cabinet at the shelf's end, 8-15 strong objects near the shelf and
     # the reader, and a person walking by. Strongest reflection ~0.2-0.5 of the direct path.
     "prevalent": dict(floor_reflection=0.35, back_reflection=0.55, side_reflection=0.6,
                       rear_reflection=0.4, n_scatterers_range=(8, 15),
-                      scatterer_strength_m=(0.02, 0.06), dynamic_multipath=True),
+                      scatterer_strength_m=(0.02, 0.06), dynamic_multipath=True,
+                      shelf_clutter_per_m=8.0),
+    # Heavier than MobiTagbot's room, for robustness checks: a strongly reflecting metal
+    # back, a reflective floor and 20-30 strong objects (metal bookends, carts, cabinets).
+    # Strongest reflection ~0.5-0.9 of the direct path.
+    "cluttered": dict(floor_reflection=0.5, back_reflection=0.85, side_reflection=0.7,
+                      rear_reflection=0.5, n_scatterers_range=(20, 30),
+                      scatterer_strength_m=(0.05, 0.12), dynamic_multipath=True,
+                      shelf_clutter_per_m=15.0),
 }
 """Multipath environments, name -> values of the environment-specific Scene fields."""
 
@@ -185,6 +196,12 @@ class Scene:
         Range of the scatterers' effective scattering length rho = sqrt(RCS / 4pi), metres.
     dynamic_multipath : bool, resolved
         A person walks past during the survey (a moving point scatterer).
+    shelf_clutter_per_m : float, resolved
+        Small scatterers *inside the shelf among the tags* (spiral bindings, foil, metal
+        bookends), per metre of shelf: each tag sees the few nearest strongly, so its
+        multipath differs from its neighbours' (tag-specific errors, unlike the room's).
+    shelf_clutter_rho_m : (float, float)
+        Their scattering lengths, metres; kept at least 2 cm from every tag.
     person_strength_m, person_y_m, person_z_m, person_speed_m_s : float
         The person's scattering length, lane (y), torso height and walking speed along +x.
     person_start_s : float or None
@@ -295,6 +312,8 @@ class Scene:
     n_scatterers_range: tuple[int, int] | None = None
     scatterer_strength_m: tuple[float, float] | None = None
     dynamic_multipath: bool | None = None
+    shelf_clutter_per_m: float | None = None
+    shelf_clutter_rho_m: tuple[float, float] = (0.002, 0.006)
     person_strength_m: float = 0.3
     person_y_m: float = -0.4
     person_z_m: float = 1.0
@@ -343,7 +362,8 @@ class Scene:
                                int(round(per_2m * max(1.0, self.path_length_m / 2.0))))
         # tuples, not lists, so the scene stays hashable and comparable
         for name in ("shelf_levels_z_m", "antenna_ports", "speed_drift_range",
-                     "track_centre_m", "n_scatterers_range", "scatterer_strength_m"):
+                     "track_centre_m", "n_scatterers_range", "scatterer_strength_m",
+                     "shelf_clutter_rho_m"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         object.__setattr__(self, "antenna_offsets_m",
                            tuple(tuple(float(v) for v in o) for o in self.antenna_offsets_m))

@@ -87,6 +87,8 @@ def import_(
     except (TagorderError, ValueError) as exc:
         _fail(exc)
     path = write_bundle(bundle, out)
+    for note in bundle.notes:
+        console.print(f"[yellow]note:[/] {note}")
     console.print(f"wrote {path}: {len(bundle.reads)} reads of {bundle.reads.n_tags} tags")
 
 

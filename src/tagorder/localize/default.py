@@ -17,8 +17,15 @@ Built on the shared hologram engine and designed from the physics, not tuned to 
    down-weighted with a Cauchy weight, and the peak is searched again.
 5. **Continuous refinement** of the peak (Nelder–Mead on the same objective) below the grid
    step, in 2D or 3D as the search region allows.
-6. **Confidence** from the normalised peak value, the margin over the best competing
-   lobe, and the residual spread.
+6. **Joint refinement of neighbours** (:mod:`tagorder.localize.neighbours`): tags a few
+   centimetres apart share multipath and geometry errors; their phase differences measure
+   relative positions better than either tag's own phases measure its absolute one.
+7. **Confidence as a probability of the right place.** Each tag's along-shelf standard
+   deviation σ_x comes from the Fisher information of its phases (∂φ/∂x = k·(x − x_a)/d),
+   with the noise variance taken from the fitted residuals and the number of independent
+   looks counted as reader locations (multipath is correlated within one), and the
+   confidence is the probability that the tag is on the right side of both its measured
+   neighbours, Φ(gap / √(σ_i² + σ_j²)) for each.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.stats import norm
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.holobase import HologramLocalizer, tag_region
@@ -46,6 +54,38 @@ def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
     rows = np.repeat(np.arange(prob.n_rows), np.diff(prob.row_start))
     ref = sums[rows]
     return np.angle(z * np.conj(ref / np.maximum(np.abs(ref), 1e-300)))
+
+
+def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
+                      residual_rad: np.ndarray) -> float:
+    """Standard deviation of x from the Fisher information of the phases, metres.
+
+    I = Σ_i w_i (∂φ_i/∂x)² / σ²  with ∂φ_i/∂x = k_i (x − x_i)/d_i, σ² the weighted
+    residual variance, and the weights normalised to the number of reader locations (the
+    independent looks: multipath is correlated within a location)."""
+    v = xyz_m[None, :] - prob.ant_xyz_m
+    d = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
+    g = prob.k_rad_m * v[:, 0] / d
+    w = prob.weight / max(prob.weight.sum(), 1e-300) * (int(va.location.max()) + 1)
+    var = max(float(np.average(residual_rad ** 2, weights=prob.weight)), 1e-6)
+    info = float((w * g ** 2).sum()) / var
+    return float(1.0 / np.sqrt(info)) if info > 0 else float("inf")
+
+
+def order_confidence(ests: list[TagEstimate]) -> None:
+    """Set each estimate's confidence to the probability that it lies on the right side of
+    both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``)."""
+    ranked = sorted(ests, key=lambda e: e.order_key)
+    for i, e in enumerate(ranked):
+        p = 1.0
+        si = e.info.get("sigma_x_m", np.inf)
+        for j in (i - 1, i + 1):
+            if 0 <= j < len(ranked):
+                o = ranked[j]
+                s = np.hypot(si, o.info.get("sigma_x_m", np.inf))
+                gap = abs(e.order_key - o.order_key)
+                p *= float(norm.cdf(gap / s)) if np.isfinite(s) and s > 0 else 0.5
+        e.confidence = float(np.clip(p, 0.0, 1.0))
 
 
 def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
@@ -91,6 +131,7 @@ class DefaultLocalizer(HologramLocalizer):
         work = {e.epc: e.info.pop("_work") for e in ests}
         if self.joint and len(ests) > 1:
             self._joint(ests, work, ctx)
+        order_confidence(ests)
         return ests, unplaced
 
     def _joint(self, ests: list[TagEstimate], work: dict, ctx: Context) -> None:
@@ -182,9 +223,11 @@ class DefaultLocalizer(HologramLocalizer):
         value = grouped_value(prob, xyz)
         r = row_residuals(prob, xyz)
         spread = float(np.sqrt(np.average(r ** 2, weights=prob.weight))) / va.mult
-        conf = float(np.clip(value, 0, 1) * (0.5 + 0.5 * sharp) * np.exp(-spread))
+        sigma_x = along_shelf_sigma(va, prob, xyz, r)
+        conf = float(np.clip(value, 0, 1) * (0.5 + 0.5 * sharp))
         x, y, z = (float(v) for v in xyz)
         return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,
                            info={"peak": value, "sharpness": sharp, "residual_rad": spread,
                                  "virtual_antennas": len(va), "phase_mult": va.mult,
+                                 "sigma_x_m": sigma_x,
                                  "_work": (va, prob.weight, region)})

@@ -95,8 +95,10 @@ class Reads:
         epc_arr = np.asarray(epc)
         if epc_arr.dtype.kind not in ("U", "S", "O"):
             raise TypeError("EPCs must be strings, not numbers (a leading zero would be lost)")
-        epc_arr = np.char.upper(epc_arr.astype(str))
-        epcs, epc_index = np.unique(epc_arr, return_inverse=True)
+        # dictionary-encode first, upper-case only the distinct EPCs (fast for 1 M reads)
+        raw, raw_index = np.unique(epc_arr.astype(str), return_inverse=True)
+        epcs, remap = np.unique(np.char.upper(raw), return_inverse=True)
+        epc_index = remap[raw_index]
         reads = cls(
             time_s=np.asarray(time_s, dtype=np.float64),
             epc_index=epc_index.astype(np.int32),

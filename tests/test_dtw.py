@@ -160,3 +160,29 @@ def test_bad_arguments_are_refused() -> None:
     s = segment_profile(np.arange(5.0), np.zeros(5), 2)
     with pytest.raises(ValueError, match="weight"):
         segmented_dtw(s, s, weight="max")
+
+
+def test_batched_matching_agrees_with_single_alignments() -> None:
+    from tagorder.localize.dtw import PackedSegments, match_many_plain, match_many_segmented
+
+    rng = np.random.default_rng(11)
+    t = np.cumsum(rng.uniform(0.01, 0.03, 90))
+    q = np.mod(np.cumsum(rng.normal(0, 0.4, 90)), TWO_PI)
+    refs = np.mod(np.cumsum(rng.normal(0, 0.4, (3, 25)), axis=1), TWO_PI)
+    ranges = np.array([[[3, 10], [12, 12]]] * 3)
+    cost, spans = match_many_plain(refs, q, ranges, circular=True)
+    for k in range(3):
+        al = subsequence_dtw(refs[k], q, circular=True)
+        assert cost[k] == pytest.approx(al.cost)
+        assert tuple(spans[k, 0]) == al.query_span(3, 10)
+        assert tuple(spans[k, 1]) == al.query_span(12, 12)
+    tr = np.arange(25) * 0.02
+    segs = [segment_profile(tr, r, 3) for r in refs]
+    qs = segment_profile(t, q, 3)
+    ranges = np.array([[[1, 3], [4, 4]]] * 3)
+    cost, spans = match_many_segmented(PackedSegments.pack(segs), qs, ranges,
+                                       weight="reference", distance="bounds", circular=True)
+    for k in range(3):
+        al = segmented_dtw(segs[k], qs, weight="reference", distance="bounds", circular=True)
+        assert cost[k] == pytest.approx(al.cost)
+        assert tuple(spans[k, 0]) == al.query_span(1, 3)

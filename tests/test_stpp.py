@@ -15,7 +15,8 @@ from tagorder.localize.stpp import (
     phase_profiles,
     stitch_channels,
 )
-from tagorder.localize.stpp.profile import Profile, pi_flip_fraction
+from tagorder.localize.stpp.channels import pi_flip_fraction
+from tagorder.localize.stpp.profile import Profile
 from tagorder.localize.stpp.yorder import compare
 from tagorder.model import Antenna, Poses, Reads, Survey
 from tagorder.model.geometry import resolve_antenna_positions
@@ -251,3 +252,61 @@ def test_registry_and_options() -> None:
         STPP(window=0)
     with pytest.raises(ValueError, match="half_wave"):
         STPP(half_wave="maybe")
+
+
+# --------------------------------------------------------------------------- simulator
+def test_stpp_orders_simulated_conveyor_scenes() -> None:
+    """The tag-moving case (belt at 0.3 m/s past a fixed antenna, written in the belt's
+    frame), 10 tags 10 cm apart, 6 seeds: measured 100 % exact; threshold with margin."""
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    hits = total = 0
+    for seed in range(6):
+        b = simulate("stpp-conveyor", seed=seed, n_tags=10)
+        res = locate_bundle(b, "stpp")
+        assert not res.unplaced
+        xs = {str(e): p[0] for e, p in zip(b.truth.epc, b.truth.xyz_m, strict=True)}
+        truth = sorted(xs, key=xs.get)
+        order = [t.epc for t in sorted(res.tags, key=lambda t: t.rank)]
+        hits += sum(a == c for a, c in zip(order, truth, strict=True))
+        total += len(truth)
+        assert all(isinstance(t.info["y_rank"], int) for t in res.tags)
+    assert hits / total >= 0.9
+
+
+def test_stpp_library_scene_with_misplaced_books() -> None:
+    from tagorder.order import find_misplaced
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    b = simulate("stpp-library", seed=2, n_misplaced=2)
+    res = locate_bundle(b, "stpp")
+    order = [t.epc for t in sorted(res.tags, key=lambda t: t.rank)]
+    found = find_misplaced(order, b.catalog.expected_order())
+    assert set(found) == set(b.truth.misplaced)
+
+
+def test_long_profiles_are_decimated_for_the_match(monkeypatch) -> None:
+    from tagorder.localize.stpp import core
+
+    monkeypatch.setattr(core, "MAX_CELLS", 3000)
+    rng = np.random.default_rng(8)
+    xs = np.cumsum(rng.uniform(0.05, 0.1, 8))
+    reads, ctx = synthetic_pass(1, xs=xs)
+    for window in (5, None):
+        est, unplaced = STPP(window=window).locate(reads.by_tag(), ctx)
+        assert not unplaced
+        assert exact_accuracy(est, xs) >= 0.85
+
+
+def test_a_slow_pass_keeps_the_reference_short() -> None:
+    ref = build_reference(distance_m=1.0, speed_m_s=0.001, wavelength_m=C_M_S / F0,
+                          dt_s=0.01, periods=4, n_offsets=2, window=5, fit_rise_rad=np.pi)
+    assert len(ref.time_s) <= 2 * core_max() + 1
+
+
+def core_max() -> int:
+    from tagorder.localize.stpp import core
+
+    return core.MAX_REF_HALF

@@ -8,7 +8,13 @@ profile, the whole reference must be matched):
 * segmented DTW (§3.1.2): each profile is cut into segments of ``w`` samples (and cut again
   wherever the phase jumps across 0/2π); a segment keeps its range ``[L, U]`` and its time
   interval ``T``; the local distance is the gap between the two ranges (0 when they overlap)
-  and the recurrence weighs it by ``min(T_P, T_Q)``.
+  and the recurrence weighs it by ``min(T_P, T_Q)`` (the paper's; ``weight="reference"``
+  and ``distance="bounds"`` give the variant STPP uses by default, see
+  :mod:`tagorder.localize.stpp.core`); ``circular`` also compares values moved by ±2π.
+
+:func:`match_many_segmented` and :func:`match_many_plain` run one alignment per trial
+reference (STPP's trial offsets) in a single compiled call and return, per reference, the
+measured span matched to chosen reference ranges.
 
 The cost matrix is accumulated in full and the warping path is found by backtracking from
 the cheapest end cell in the reference's last row (the pitfall design.md warns of: a greedy

@@ -45,17 +45,20 @@ def _order_key(tag: TagReads, rows: np.ndarray, t_star: float) -> tuple[float, s
     return float(t_star), "time_s"
 
 
-def _gauss_smooth(t: np.ndarray, y: np.ndarray, grid: np.ndarray, sigma: float) -> np.ndarray:
-    """Nadaraya-Watson (Gaussian kernel) smoothing of irregular samples onto ``grid``."""
-    out = np.empty(len(grid))
-    # chunked to bound memory on long surveys
-    step = max(1, 2_000_000 // max(len(t), 1))
-    for a in range(0, len(grid), step):
-        g = grid[a:a + step]
-        w = np.exp(-0.5 * ((g[:, None] - t[None, :]) / sigma) ** 2)
-        s = w.sum(axis=1)
-        out[a:a + step] = np.where(s > 1e-12, (w @ y) / np.where(s > 1e-12, s, 1.0), np.nan)
-    return out
+def _gauss_smooth(t: np.ndarray, y: np.ndarray, t0: float, step: float, n: int,
+                  sigma: float) -> np.ndarray:
+    """Gaussian-kernel (Nadaraya-Watson) smoothing of irregular samples onto the grid
+    ``t0 + step·k``, k < n: samples are binned to the grid, then values and counts are
+    convolved with the kernel (truncated at 4σ) and divided. NaN where no sample is near."""
+    k = np.clip(np.round((t - t0) / step).astype(np.int64), 0, n - 1)
+    num = np.bincount(k, weights=y, minlength=n)
+    den = np.bincount(k, minlength=n).astype(float)
+    half = max(1, int(np.ceil(4 * sigma / step)))
+    ker = np.exp(-0.5 * (np.arange(-half, half + 1) * step / sigma) ** 2)
+    num = np.convolve(num, ker, mode="same")
+    den = np.convolve(den, ker, mode="same")
+    ok = den > 1e-9
+    return np.where(ok, num / np.where(ok, den, 1.0), np.nan)
 
 
 class GRSSI(Localizer):
@@ -88,10 +91,10 @@ class GRSSI(Localizer):
         if ok.sum() < self.min_reads:
             raise NotLocatable(f"{int(ok.sum())} reads with RSSI (need {self.min_reads})")
         t, rssi, rows = t[ok], rssi[ok], rows[ok]
-        grid = np.arange(t[0], t[-1] + self.step_s, self.step_s)
-        sm = _gauss_smooth(t, rssi, grid, self.smooth_s)
+        n = int(np.floor((t[-1] - t[0]) / self.step_s)) + 1
+        sm = _gauss_smooth(t, rssi, float(t[0]), self.step_s, n, self.smooth_s)
         i = int(np.nanargmax(sm))
-        t_star = float(grid[i])
+        t_star = float(t[0] + i * self.step_s)
         key, axis = _order_key(tag, rows, t_star)
         spread = float(np.nanmax(sm) - np.nanmedian(sm))
         conf = float(np.clip(spread / 6.0, 0.0, 1.0))

@@ -8,17 +8,41 @@ As the antenna passes a tag (or the tag passes the antenna) the round-trip phase
 perpendicular to the tag, and rises again: the phase profile has a *V-zone* whose bottom
 marks the moment of passing. STPP
 
-1. finds the V-zone by matching a reference profile computed from the geometry against the
-   measured profile with (segmented) DTW (§3.1.1, §3.1.2; kernels in
-   :mod:`tagorder.localize.dtw`),
+1. finds the V-zone by matching a reference profile computed from the geometry (reader
+   speed, perpendicular distance, §2.2; 4 periods, §4.2) inside the measured profile with
+   subsequence DTW, plain (§3.1.1: ``D_ij = |p_i − q_j|``,
+   ``C_ij = D_ij + min(C_i,j−1, C_i−1,j, C_i−1,j−1)``) or segmented (§3.1.2); the cost
+   matrix is accumulated and the path backtracked (:mod:`tagorder.localize.dtw`);
 2. fits a quadratic around the V-zone bottom and takes the time of its minimum (§3.1.2,
    last paragraphs); tags are ordered along X by that time, mapped through the antenna's
-   position along the path when the poses move (``TagEstimate.order_key``),
+   x along the path when the poses move (``TagEstimate.order_key``);
 3. orders tags along Y (their distance from the antenna's path) by comparing coarse V-zone
-   profiles with the metrics ``O(P, Q)`` and ``G(P, Q)`` against one pivot tag (§3.2).
+   profiles with ``O(P, Q)`` and ``G(P, Q)`` against one pivot tag, M − 1 comparisons
+   (§3.2; :mod:`tagorder.localize.stpp.yorder`).
 
-Phase profiles and the fit live in :mod:`tagorder.localize.stpp.profile`, the Y ordering in
-:mod:`tagorder.localize.stpp.yorder`.
+Readings and departures, each measured on the simulator (``bench/results/stpp.md``):
+
+* **The unknown offset μ.** The reference of §2.2 has no offset, but the measured V-zone
+  bottom sits at ``(4πD/λ + μ) mod 2π`` with μ unknown per tag, and with it every 0/2π jump.
+  The reference is built for ``n_offsets`` trial values of μ and each is matched.
+* **Segment distance and weight (§3.1.2).** With an open begin and end, the paper's
+  ``min(T_P, T_Q)·gap(range_P, range_Q)`` lets the whole reference collapse onto one short
+  or wide measured segment at almost no cost (the gap is 0 whenever the ranges overlap):
+  that variant orders 19–35 % of tags right. The default weighs by the reference segment's
+  interval ``T_P`` and measures ``|L_P − L_Q| + |U_P − U_Q|`` (``seg_weight``,
+  ``seg_distance`` select the paper's literal form). The garbled case conditions of the
+  paper's distance are read as the two non-overlap cases of segment i of P and j of Q.
+* **Circular distance.** Phase lives on a circle: a bottom near 0 reads 0.1 and 6.2 in turn.
+  ``circular`` (default) also tries the measured value or segment moved by ±2π.
+* **Candidates.** The cheapest match is not always the V-zone (multipath, sparse reads).
+  The matches of the ``candidates`` cheapest trial offsets are each fitted and scored by
+  DTW cost, fit residual and how close the fitted curvature is to the geometry's
+  ``k·v²/(2D)``; the best is kept (``candidates=1`` is the paper's choice).
+* **Fit window.** The quadratic is fitted over the stretch the reference's core (rise ≤
+  ``fit_rise_rad`` above the bottom) maps to, then re-centred on the fitted minimum.
+* **Hopping and the π ambiguity** (STPP reads one channel): channel offsets are removed
+  first (:mod:`tagorder.localize.stpp.channels`), and ``2θ`` is used when the reader flips
+  θ by π at random.
 """
 
 from __future__ import annotations
@@ -30,7 +54,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from tagorder import C_M_S
-from tagorder.localize.base import Context, Localizer, NotLocatable
+from tagorder.localize.base import Context, Localizer
 from tagorder.localize.dtw import (
     PackedSegments,
     Segments,
@@ -38,11 +62,17 @@ from tagorder.localize.dtw import (
     match_many_segmented,
     segment_profile,
 )
-from tagorder.localize.stpp.profile import Profile, fit_nadir, phase_profiles, pi_flip_fraction
+from tagorder.localize.stpp.channels import channel_offsets, pi_flip_fraction
+from tagorder.localize.stpp.profile import Fit, Profile, fit_many, phase_profiles
 from tagorder.localize.stpp.yorder import y_order
 from tagorder.model import TagEstimate, TagReads
 
 TWO_PI = 2.0 * np.pi
+MAX_REF_HALF = 1500
+"""Reference samples on each side of the bottom, at most."""
+MAX_CELLS = 8_000_000
+"""DTW cells per trial offset, at most: longer measured profiles are decimated for the
+match (every k-th read; the fit still uses all of them)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +110,16 @@ class Reference:
     core and of the bottom, shape (n_offsets, 2, 2)."""
 
     @property
+    def durations(self) -> np.ndarray:
+        """Total time interval of each offset's segments (segmented references only)."""
+        assert self.packed is not None
+        d = self.__dict__.get("_durations")
+        if d is None:
+            d = np.add.reduceat(self.packed.dur_s, self.packed.start[:-1])
+            object.__setattr__(self, "_durations", d)
+        return d
+
+    @property
     def curvature(self) -> float:
         """Half the second time derivative of the phase at the bottom, ``k·v²/(2D)`` with
         ``k = 4π·phase_scale/λ`` (rad/s²): what a fitted ``a`` should be near."""
@@ -98,8 +138,9 @@ def build_reference(
     (2π each) on each side of the bottom, so ``periods`` is the total phase travel of the
     reference in turns (4 by default, §4.2: "a 4-period reference phase profile"). The
     unknown offset μ of eq. 1 is not known in advance, so ``n_offsets`` shifted copies are
-    matched and the cheapest is kept. ``phase_scale`` 2 builds the profile of ``2θ``
-    (half-wave mode); ``periods`` and ``fit_rise_rad`` keep their meaning in θ.
+    built, each matched in turn. ``phase_scale`` 2 builds the profile of ``2θ`` (half-wave
+    mode); ``periods`` and ``fit_rise_rad`` keep their meaning in θ. At most
+    ``2·MAX_REF_HALF + 1`` samples: a slow pass is sampled more coarsely than ``dt_s``.
     """
     k = 2.0 * TWO_PI * phase_scale / wavelength_m  # phase per metre of range
     # the same stretch of path whatever the phase scale: periods and rise are in turns of θ
@@ -107,6 +148,7 @@ def build_reference(
     fit_rise_rad = fit_rise_rad * phase_scale
     half_x = np.sqrt((distance_m + rise_side / k) ** 2 - distance_m ** 2)
     half_t = half_x / speed_m_s
+    dt_s = max(dt_s, half_t / MAX_REF_HALF)
     n_half = max(int(np.ceil(half_t / dt_s)), 2)
     t = np.arange(-n_half, n_half + 1) * dt_s
     rng = np.sqrt(distance_m ** 2 + (speed_m_s * t) ** 2)
@@ -155,12 +197,26 @@ def vzone_candidates(profile: Profile, ref: Reference, *, weight: str = "referen
     time-weighted) or per reference sample (plain DTW), so it reads as radians.
     """
     assert ref.ranges is not None
+    n_ref = len(ref.time_s) if ref.packed is None else int(ref.packed.start[1])
+    per_q = 1 if ref.packed is None else max(int(ref.window or 1), 1)
+    step = int(np.ceil(n_ref * len(profile) / per_q / MAX_CELLS))
+    if step > 1:
+        out = vzone_candidates(
+            Profile(antenna=profile.antenna, time_s=profile.time_s[::step],
+                    phase_rad=profile.phase_rad[::step], path_m=profile.path_m[::step],
+                    yz_m=profile.yz_m[::step], freq_hz=profile.freq_hz,
+                    n_channels=profile.n_channels),
+            ref, weight=weight, distance=distance, circular=circular)
+        last = len(profile) - 1
+        return [VZone(lo=v.lo * step, hi=min(v.hi * step + step - 1, last),
+                      bottom=min(v.bottom * step, last), cost=v.cost,
+                      offset_index=v.offset_index) for v in out]
     out: list[VZone] = []
     if ref.packed is not None:
         qsegs = segment_profile(profile.time_s, profile.phase_rad, int(ref.window or 1))
         cost, spans = match_many_segmented(ref.packed, qsegs, ref.ranges, weight=weight,
                                            distance=distance, circular=circular)
-        durs = np.add.reduceat(ref.packed.dur_s, ref.packed.start[:-1])
+        durs = ref.durations
         bounds = qsegs.bounds
         for k in range(len(cost)):
             (q_lo, q_hi), (b_lo, b_hi) = spans[k]
@@ -201,14 +257,15 @@ class STPP(Localizer):
     ----------
     window : int or None
         Segment width ``w`` of segmented DTW (§3.1.2, default 5 as in §4.3). ``None``
-        runs plain DTW on the samples (§3.1.1).
+        runs plain DTW on the samples (§3.1.1). In half-wave mode ``2θ`` moves twice as
+        fast as θ, so segments hold ``ceil(w / 2)`` samples to span the same phase.
     periods : float
         Total phase travel of the reference profile in turns (§4.2 default 4).
     n_offsets : int
         Trial values of the unknown phase offset μ (eq. 1) for the reference.
     fit_rise_rad : float
         The quadratic is fitted where the reference has risen at most this much above its
-        bottom, mapped onto the measured profile by the DTW path.
+        bottom, mapped onto the measured profile by the DTW path (the core of the V-zone).
     distance_m : float, optional
         Perpendicular distance from the antenna's path to the tags; by default from the
         search region (its centre) and the antenna positions.
@@ -221,7 +278,25 @@ class STPP(Localizer):
         Work with ``2θ mod 2π``, which a reader that reports θ or θ + π at random (Impinj's
         π ambiguity) leaves intact; the reference then uses ``8π·l/λ``. ``'auto'`` turns it on
         when more than a quarter of consecutive reads of a tag on one channel differ by more
-        than π/2 (:func:`~tagorder.localize.stpp.profile.pi_flip_fraction`).
+        than π/2 (:func:`~tagorder.localize.stpp.channels.pi_flip_fraction`).
+    seg_weight : {'reference', 'min'}
+        Weight of a segment pair's distance: the reference segment's interval, or the
+        paper's ``min(T_P, T_Q)`` (see the module docstring).
+    seg_distance : {'bounds', 'gap'}
+        ``|L_P − L_Q| + |U_P − U_Q|``, or the paper's gap between the two ranges.
+    fit_degree : {2, 3}
+        2: the paper's quadratic. 3 adds a cubic term that absorbs a speed change across
+        the fit window (the profile in time is then skewed, not symmetric).
+    circular : bool
+        Circular phase distance in DTW (see the module docstring).
+    candidates : int
+        How many of the cheapest DTW matches (one per trial offset) are fitted and scored;
+        1 keeps the cheapest, as the paper does.
+    curvature_weight : float
+        Exponent of the curvature plausibility ``(a / a_geom)^±w`` in a candidate's score.
+    refine_below : float
+        Segmented matches scoring below this fraction of their antenna's median score are
+        matched again with plain DTW (coarse to fine); 0 turns it off.
 
     Notes
     -----
@@ -251,6 +326,7 @@ class STPP(Localizer):
         circular: bool = True,
         candidates: int = 8,
         curvature_weight: float = 2.0,
+        refine_below: float = 0.5,
         **options: Any,
     ) -> None:
         super().__init__(**options)
@@ -274,20 +350,27 @@ class STPP(Localizer):
         if half_wave not in (True, False, "auto"):
             raise ValueError(f"half_wave must be True, False or 'auto', got {half_wave!r}")
         self.half_wave = half_wave
-        if fit_degree not in (2, 3, 4):
-            raise ValueError(f"fit_degree must be 2, 3 or 4, got {fit_degree}")
+        if fit_degree not in (2, 3):
+            raise ValueError(f"fit_degree must be 2 or 3, got {fit_degree}")
         self.fit_degree = int(fit_degree)
         self.circular = bool(circular)
         if candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.candidates = int(candidates)
         self.curvature_weight = float(curvature_weight)
+        self.refine_below = float(refine_below)
+        if seg_weight not in ("reference", "min"):
+            raise ValueError(f"seg_weight must be 'reference' or 'min', got {seg_weight!r}")
+        if seg_distance not in ("bounds", "gap"):
+            raise ValueError(f"seg_distance must be 'bounds' or 'gap', got {seg_distance!r}")
+        if curvature_weight < 0:
+            raise ValueError(f"curvature_weight must be >= 0, got {curvature_weight}")
         self.seg_weight = seg_weight
         self.seg_distance = seg_distance
 
     # ------------------------------------------------------------------ geometry
-    def _references(self, profiles: dict[str, list[Profile]], ctx: Context
-                    ) -> dict[int, Reference]:
+    def _references(self, profiles: dict[str, list[Profile]], ctx: Context, *,
+                    window: int | None | str = "default") -> dict[int, Reference]:
         by_ant: dict[int, list[Profile]] = {}
         for plist in profiles.values():
             for p in plist:
@@ -307,8 +390,13 @@ class STPP(Localizer):
             if dist is None:
                 dist = float(np.hypot(yc - ya, zc - za))
                 dist = max(dist, 0.05)
-            refs[ant] = self._reference_for(plist, dist, freq, dt, ctx)
+            refs[ant] = self._reference_for(plist, dist, freq, dt, ctx, window)
         return refs
+
+    def _window(self) -> int | None:
+        if self.window is None:
+            return None
+        return -(-self.window // 2) if self._half else self.window
 
     def _speed(self, plist: list[Profile], ctx: Context) -> float:
         if self.speed_m_s is not None:
@@ -333,51 +421,102 @@ class STPP(Localizer):
         return 0.3
 
     def _reference_for(self, plist: list[Profile], dist: float, freq: float, dt: float,
-                       ctx: Context) -> Reference:
+                       ctx: Context, window: int | None | str = "default") -> Reference:
         return build_reference(
             distance_m=dist, speed_m_s=self._speed(plist, ctx), wavelength_m=C_M_S / freq,
-            dt_s=dt, periods=self.periods, n_offsets=self.n_offsets, window=self.window,
+            dt_s=dt, periods=self.periods, n_offsets=self.n_offsets,
+            window=self._window() if window == "default" else window,
             fit_rise_rad=self.fit_rise_rad, phase_scale=2.0 if self._half else 1.0,
         )
 
     # ------------------------------------------------------------------ per profile
-    def _nadir(self, profile: Profile, ref: Reference) -> dict[str, float]:
-        """DTW proposes V-zones (one per trial offset, cheapest first); the fit checks them.
-
-        The first candidate whose fitted minimum lies inside its window, with a residual
-        under 0.6 rad and a curvature within a factor 3 of the geometry's (``k·v²/(2D)``,
-        k = 4π/λ), is kept; if none passes, the best-scoring one. The paper keeps the
-        cheapest match only: checking ``candidates`` of them guards against a match that
-        lands on a slope of the profile (measured: see bench/results/stpp.md).
-        """
+    def _candidates(self, profile: Profile, ref: Reference
+                    ) -> tuple[float, VZone, Fit, int] | None:
+        """DTW proposes V-zones (one per trial offset, cheapest first); the fit checks the
+        ``candidates`` cheapest. Each is scored by its DTW cost, its fit residual and how
+        near its fitted curvature is to the geometry's ``k·v²/(2D)`` (k = 4π/λ); the
+        best-scoring one is returned as (score, vzone, fit, rank by cost)."""
         cands = vzone_candidates(profile, ref, weight=self.seg_weight,
                                  distance=self.seg_distance, circular=self.circular)
+        cands = cands[: self.candidates]
+        if not cands:
+            return None
         scale = ref.phase_scale
-        tried: list[tuple[float, VZone, Any]] = []
-        last_err = "no candidate"
-        for vz in cands[: self.candidates]:
-            try:
-                fit = fit_nadir(profile, vz.lo, vz.hi, vz.bottom, degree=self.fit_degree)
-            except NotLocatable as exc:
-                last_err = str(exc)
-                continue
-            ratio = fit.curvature / ref.curvature if fit.curvature > 0 else 0.0
-            plaus = float(np.exp(-self.curvature_weight * abs(np.log(ratio)))) if ratio > 0 \
-                else 0.0
-            score = (1.0 if fit.ok else 0.2) * float(np.exp(-fit.rms_rad / (0.5 * scale)))
-            score *= plaus * float(np.exp(-vz.cost / (0.5 * scale)))
-            tried.append((score, vz, fit))
-        if not tried:
-            raise NotLocatable(last_err)
-        score, vz, fit = max(tried, key=lambda t: t[0])
+        fits = fit_many(profile, np.array([v.lo for v in cands]),
+                        np.array([v.hi for v in cands]), np.array([v.bottom for v in cands]),
+                        degree=self.fit_degree)
+        cost = np.array([v.cost for v in cands])
+        t_min, rms, n_fit, ok, curv = fits.T
+        ratio = np.where(curv > 0, curv / ref.curvature, 0.0)
+        with np.errstate(divide="ignore"):
+            plaus = np.where(ratio > 0, np.exp(-self.curvature_weight
+                                               * np.abs(np.log(np.where(ratio > 0, ratio,
+                                                                        1.0)))), 0.0)
+        score = np.where(ok > 0, 1.0, 0.2) * np.exp(-rms / (0.5 * scale)) * plaus
+        score *= np.exp(-cost / (0.5 * scale))
+        score = np.where(n_fit > 0, score, -1.0)
+        i = int(np.argmax(score))
+        if score[i] < 0:
+            return None
+        fit = Fit(time_s=float(t_min[i]), rms_rad=float(rms[i]), n=int(n_fit[i]),
+                  ok=bool(ok[i] > 0), t_ref=float(t_min[i]), curvature=float(curv[i]))
+        return float(score[i]), cands[i], fit, i
+
+    def _finish(self, profile: Profile, ref: Reference,
+                best: tuple[float, VZone, Fit, int], used: str,
+                typical: float) -> dict[str, Any]:
+        """The estimate of one profile. Confidence: the match's score against the typical
+        (median) score of the antenna's profiles, ``s / (s + typical / 2)`` (2/3 for a
+        typical tag, → 0 for a doubtful match), less with few reads or a failed fit."""
+        score, vz, fit, rank = best
+        scale = ref.phase_scale
         good = fit.ok and fit.rms_rad < 0.6 * scale
         path = float(np.interp(fit.time_s, profile.time_s, profile.path_m))
-        conf = score * min(1.0, fit.n / 12.0)
+        conf = score / (score + 0.5 * typical) if score + typical > 0 else 0.0
+        conf *= min(1.0, fit.n / 12.0)
         if not good:
             conf *= 0.5
         return {"time_s": fit.time_s, "path_m": path, "conf": float(np.clip(conf, 0, 1)),
                 "cost": vz.cost, "n": float(fit.n), "rms": fit.rms_rad,
-                "candidate": float(cands.index(vz))}
+                "candidate": float(rank), "dtw": used, "score": score}
+
+    def _nadirs(self, profiles: dict[str, list[Profile]], refs: dict[int, Reference],
+                ctx: Context) -> dict[str, list[tuple[Profile, dict[str, Any]]]]:
+        """The perpendicular point of every profile (see :meth:`_candidates`).
+
+        Coarse to fine: with ``refine_below`` > 0, a profile whose best segmented match
+        scores below ``refine_below`` times the median score of its antenna's profiles is
+        matched again with plain DTW (``fine``) and the better-scoring match is kept. The
+        segments are a speed-up of DTW (§3.1.2); they cost accuracy where reads are sparse
+        or multipath strong, which is where the score drops.
+        """
+        first: dict[str, list[tuple[Profile, Any]]] = {}
+        scores: dict[int, list[float]] = {}
+        for epc, plist in profiles.items():
+            for p in plist:
+                best = self._candidates(p, refs[p.antenna])
+                first.setdefault(epc, []).append((p, best))
+                if best is not None:
+                    scores.setdefault(p.antenna, []).append(best[0])
+        median = {a: float(np.median(v)) for a, v in scores.items()}
+        out: dict[str, list[tuple[Profile, dict[str, Any]]]] = {}
+        fine: dict[int, Reference] | None = None
+        refine = self.window is not None and self.refine_below > 0
+        for epc, pairs in first.items():
+            for p, best in pairs:
+                ref = refs[p.antenna]
+                used = "segmented" if ref.packed is not None else "plain"
+                if refine and (best is None or best[0] < self.refine_below
+                               * median.get(p.antenna, 0.0)):
+                    if fine is None:  # built on first need
+                        fine = self._references(profiles, ctx, window=None)
+                    alt = self._candidates(p, fine[p.antenna])
+                    if alt is not None and (best is None or alt[0] > best[0]):
+                        best, used = alt, "plain"
+                if best is not None:
+                    out.setdefault(epc, []).append(
+                        (p, self._finish(p, ref, best, used, median.get(p.antenna, 0.0))))
+        return out
 
     # ------------------------------------------------------------------ all tags
     def _locate_all(
@@ -392,35 +531,41 @@ class STPP(Localizer):
         if half == "auto":
             half = pi_flip_fraction(tags) > 0.25
         self._half = bool(half)
+        hopping = any(len(t) > 1 and t.reads.frequency_hz.min() != t.reads.frequency_hz.max()
+                      for t in tags)
+        offsets = channel_offsets(tags, half_wave=self._half) if hopping else None
         for t in tags:
             if len(t) < self.min_reads:
                 unplaced[t.epc] = f"only {len(t)} reads (need {self.min_reads})"
                 continue
-            plist = [p for p in phase_profiles(t, half_wave=self._half)
+            plist = [p for p in phase_profiles(t, half_wave=self._half, offsets=offsets)
                      if len(p) >= self.min_reads]
             if not plist:
                 unplaced[t.epc] = (f"no antenna saw it {self.min_reads} times on a stitched "
                                    "channel")
                 continue
             profiles[t.epc] = plist
-        refs = self._references(profiles, ctx) if profiles else {}
         moving = _poses_move(profiles)
+        if profiles and not moving and _nothing_moves(ctx) and self.speed_m_s is None:
+            why = "nothing moved (survey.json motion: still): STPP orders by relative motion"
+            for epc in profiles:
+                unplaced[epc] = why
+            if progress is not None:
+                progress(len(tags))
+            return [], unplaced
+        refs = self._references(profiles, ctx) if profiles else {}
         raw: dict[str, dict[str, Any]] = {}
+        nadirs = self._nadirs(profiles, refs, ctx)
+        need = max(5, self.fit_degree + 3)
         for t in tags:
             plist = profiles.get(t.epc)
             if plist is None:
                 if progress is not None:
                     progress(1)
                 continue
-            per_ant = []
-            for p in plist:
-                try:
-                    per_ant.append((p, self._nadir(p, refs[p.antenna])))
-                except (NotLocatable, ValueError) as exc:
-                    last = str(exc)
-                    continue
+            per_ant = nadirs.get(t.epc, [])
             if not per_ant:
-                unplaced[t.epc] = f"no V-zone found ({last})"
+                unplaced[t.epc] = f"no V-zone found (no DTW match holds {need} reads)"
             else:
                 raw[t.epc] = _combine(per_ant, moving)
                 if not moving:
@@ -455,6 +600,13 @@ def _time_sign(ctx: Context) -> float:
         if isinstance(v, list | tuple) and v and isinstance(v[0], int | float) and v[0] > 0:
             return -1.0
     return 1.0
+
+
+def _nothing_moves(ctx: Context) -> bool:
+    """survey.json says the antenna stood still and the tags did not move."""
+    motion = ctx.survey.extra.get("motion") if ctx.survey.extra else None
+    return isinstance(motion, dict) and (motion.get("profile") == "still"
+                                         or motion.get("kind") == "still")
 
 
 def _poses_move(profiles: dict[str, list[Profile]]) -> bool:

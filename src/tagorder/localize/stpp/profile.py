@@ -271,6 +271,54 @@ def _fit_nb(t: np.ndarray, th: np.ndarray, lo: int, hi: int, bottom: int, degree
     return b_time, b_rms, b_n, b_ok, b_curv, b_ref
 
 
+@nb.njit(cache=True)
+def _fit_many_nb(t, th, los, his, bottoms, degree, iterations, need):
+    k = los.shape[0]
+    out = np.empty((k, 5))  # time, rms, n, ok, curvature
+    n = t.shape[0]
+    for i in range(k):
+        lo = min(max(los[i], 0), n - 1)
+        hi = min(max(his[i], 0), n - 1)
+        b = min(max(bottoms[i], lo), hi)
+        if hi - lo + 1 < need:
+            half = need // 2 + 1
+            lo = max(0, b - half)
+            hi = min(n - 1, b + half)
+        if hi - lo + 1 < need:
+            out[i, 0] = t[b]
+            out[i, 1] = np.inf
+            out[i, 2] = -1.0  # not fitted
+            out[i, 3] = 0.0
+            out[i, 4] = 0.0
+            continue
+        tm, rms, m, ok, curv, _ = _fit_nb(t, th, lo, hi, b, degree, iterations, need)
+        out[i, 0] = tm
+        out[i, 1] = rms
+        out[i, 2] = m
+        out[i, 3] = 1.0 if ok else 0.0
+        out[i, 4] = curv
+    return out
+
+
+def fit_many(profile: Profile, lo: np.ndarray, hi: np.ndarray, bottom: np.ndarray, *,
+             degree: int = 2, iterations: int = 2, min_samples: int = 5) -> np.ndarray:
+    """:func:`fit_nadir` of several windows of one profile in one compiled call.
+
+    Returns
+    -------
+    ndarray, shape (k, 5)
+        Per window: minimum time, residual RMS, reads fitted (-1: too few), ok (0/1) and
+        curvature, as the fields of :class:`Fit`.
+    """
+    if degree not in (2, 3):
+        raise ValueError(f"degree must be 2 or 3, got {degree}")
+    return _fit_many_nb(np.ascontiguousarray(profile.time_s, dtype=np.float64),
+                        np.ascontiguousarray(profile.phase_rad, dtype=np.float64),
+                        np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64),
+                        np.asarray(bottom, dtype=np.int64), int(degree), int(iterations),
+                        int(max(min_samples, degree + 3)))
+
+
 def fit_nadir(profile: Profile, lo: int, hi: int, bottom: int, *, degree: int = 2,
               iterations: int = 2, min_samples: int = 5) -> Fit:
     """Polynomial fit of the unwrapped phase around the V-zone bottom (§3.1.2).

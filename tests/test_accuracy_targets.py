@@ -1,0 +1,73 @@
+"""Issue targets on seeded simulator scenes. The fast subset runs in ``make test``; the
+full sweeps (20 scenes per setting, the issue's targets) are ``@pytest.mark.slow``
+(``make test-slow``)."""
+
+import numpy as np
+import pytest
+
+from tagorder.bench.accuracy import Setting, aggregate, run_scene
+
+PREV, LOW = "mobitagbot-prevalent", "mobitagbot-low"
+
+
+def _agg(preset, overrides, methods, seeds):
+    st = Setting("t", "t", preset, overrides, methods)
+    return aggregate([run_scene(st, s) for s in range(seeds)], methods)
+
+
+def test_fast_prevalent_close_spacing():
+    r = _agg(PREV, {"spacing_min_m": 0.01, "spacing_max_m": 0.03},
+             ["default", "mobitagbot", "tagoram-dah"], 3)
+    assert r["default"]["exact"] >= 0.9
+    assert r["default"]["within1"] >= 0.98
+    assert r["default"]["x_err_median_cm"] <= 1.5
+    # MobiTagbot beats Tagoram's DAH in prevalent multipath (MobiTagbot §6.2)
+    assert r["mobitagbot"]["x_err_median_cm"] < r["tagoram-dah"]["x_err_median_cm"]
+
+
+def test_fast_misplaced_books_found():
+    r = _agg(PREV, {"n_misplaced": -1}, ["default"], 4)
+    assert r["default"]["misplaced_recall"] >= 0.85
+    assert r["default"]["misplaced_precision"] >= 0.85
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset,lo,hi,exact,within1", [
+    (PREV, 0.01, 0.03, 0.95, None),
+    (PREV, 0.03, 0.06, 0.99, 1.0),
+    (LOW, 0.01, 0.03, None, 1.0),
+    (LOW, 0.03, 0.06, None, 1.0),
+])
+def test_issue_targets_ordering(preset, lo, hi, exact, within1):
+    methods = ["default", "mobitagbot", "mobitagbot-mf", "tagoram-dah"]
+    r = _agg(preset, {"spacing_min_m": lo, "spacing_max_m": hi}, methods, 20)
+    d = r["default"]
+    if exact is not None:
+        assert d["exact"] >= exact
+    if within1 is not None:
+        assert d["within1"] >= within1
+    if preset == PREV:
+        assert d["x_err_median_cm"] <= 1.5
+    # default at least as good as every paper method at ordering
+    assert d["exact"] >= max(r[m]["exact"] for m in methods[1:]) - 1e-9
+
+
+@pytest.mark.slow
+def test_issue_targets_misplaced():
+    r = _agg(PREV, {"n_misplaced": -1}, ["default"], 20)
+    assert r["default"]["misplaced_recall"] >= 0.99
+    assert r["default"]["misplaced_precision"] >= 0.99
+
+
+def test_aggregate_pools_tags_and_counts():
+    scenes = [{"m": {"n": 10, "exact": 9, "within1": 10, "x_err": [0.01] * 10, "tp": 1,
+                     "fp": 0, "fn": 1, "time_s": 1.0}},
+              {"m": {"n": 10, "exact": 7, "within1": 9, "x_err": [0.03] * 10, "tp": 2,
+                     "fp": 1, "fn": 0, "time_s": 2.0}}]
+    a = aggregate(scenes, ["m"])["m"]
+    assert a["exact"] == pytest.approx(0.8)
+    assert a["within1"] == pytest.approx(0.95)
+    assert a["x_err_median_cm"] == pytest.approx(2.0)
+    assert a["misplaced_precision"] == pytest.approx(0.75)
+    assert a["misplaced_recall"] == pytest.approx(0.75)
+    assert np.isfinite(a["time_per_scene_s"])

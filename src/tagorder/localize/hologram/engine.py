@@ -7,7 +7,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from tagorder.localize.hologram import kernels, reference
+from tagorder.localize.hologram import fast, kernels, reference
 from tagorder.localize.hologram.grid import Grid
 
 
@@ -77,16 +77,28 @@ def _as_points(grid: Grid | np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(pts, dtype=np.float64)
 
 
-def image(problem: Problem, grid: Grid | np.ndarray) -> np.ndarray:
+PRECISIONS = ("float64", "float32")
+
+
+def image(problem: Problem, grid: Grid | np.ndarray, *, precision: str = "float64"
+          ) -> np.ndarray:
     """The hologram at every grid point (compiled kernel), shape (N,), normalised so a
-    perfect fit is 1."""
+    perfect fit is 1.
+
+    Grouped and coherent problems are evaluated by :mod:`.fast` (distances shared by the
+    channels at one position, phasors by recurrence, vectorised polynomial sin/cos):
+    ``precision='float64'`` equals the reference to ~1e-13 relative, ``'float32'`` to
+    ~3e-6 relative (peak positions within 0.1 mm; see tests/test_fast_kernels.py).
+    The other combinations use :mod:`.kernels` in float64 whatever ``precision`` says.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     pts = _as_points(grid)
     p = problem
     args = (pts, p.ant_xyz_m, p.k_rad_m, p.theta_rad, p.weight)
-    if p.combine is Combine.GROUPED:
-        out = kernels.grouped_kernel(*args, p.row_start)
-    elif p.combine is Combine.COHERENT:
-        out = kernels.coherent_kernel(*args)
+    if p.combine is Combine.GROUPED or p.combine is Combine.COHERENT:
+        out = fast.fast_image(p, pts, dtype=np.float32 if precision == "float32"
+                              else np.float64)
     elif p.combine is Combine.AUGMENTED:
         out = kernels.augmented_kernel(*args, p.sigma_rad)
     else:

@@ -71,3 +71,16 @@ def test_aggregate_pools_tags_and_counts():
     assert a["misplaced_precision"] == pytest.approx(0.75)
     assert a["misplaced_recall"] == pytest.approx(0.75)
     assert np.isfinite(a["time_per_scene_s"])
+
+
+def test_bench_accuracy_quick_writes_results(tmp_path):
+    import json
+
+    from tagorder.bench.accuracy import run
+
+    rep = run(tmp_path, seeds=1, quick=True, workers=1, progress=False)
+    js = json.loads((tmp_path / "accuracy.json").read_text())
+    assert js["settings"][0]["results"]["default"]["scenes"] == 1
+    assert {s["name"] for s in rep["settings"]} == {"prevalent 1-3 cm", "low 1-3 cm"}
+    assert "| prevalent 1-3 cm | default |" in (tmp_path / "accuracy.md").read_text()
+    assert (tmp_path / "accuracy_cdf.png").stat().st_size > 0

@@ -13,12 +13,13 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tagorder.bench._pool import run_scenes
 
 METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "default"]
 EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
@@ -140,15 +141,6 @@ def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
     return out
 
 
-def _init_worker() -> None:
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover
-        pass
-
-
 def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
     agg: dict[str, Any] = {}
     for m in methods:
@@ -182,19 +174,10 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
-    if workers > 1:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker) as ex:
-            futs = [(s.name, ex.submit(run_scene, s, seed)) for s, seed in jobs]
-            for i, (name, f) in enumerate(futs):
-                results[name].append(f.result())
-                if progress and (i + 1) % 20 == 0:
-                    print(f"  {i + 1}/{len(futs)} scenes", file=sys.stderr, flush=True)
-    else:
-        for s, seed in jobs:
-            results[s.name].append(run_scene(s, seed))
+    for (s, _), res in zip(jobs, run_scenes(run_scene, jobs, workers=workers,
+                                             progress_every=20 if progress else 0),
+                           strict=True):
+        results[s.name].append(res)
     report = {
         "command": f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else ""),
         "seeds_per_setting": seeds,

@@ -31,12 +31,13 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tagorder.bench._pool import run_scenes
 
 LIB, CONV = "stpp-library", "stpp-conveyor"
 CASES = {"tag-moving": CONV, "antenna-moving": LIB}
@@ -278,15 +279,6 @@ def aggregate(scenes: list[dict[str, Any]], variants: list[str]) -> dict[str, An
     return agg
 
 
-def _init_worker() -> None:
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover
-        pass
-
-
 # --------------------------------------------------------------------------- latency
 def latency(n_tags: int = 100, seeds: int = 5, repeats: int = 5) -> dict[str, Any]:
     """Ordering latency for ``n_tags`` tags on the belt (10–30 cm apart), in this process:
@@ -389,19 +381,10 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
-    if workers > 1:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker) as ex:
-            futs = [(s.name, ex.submit(run_scene, s, seed)) for s, seed in jobs]
-            for i, (name, f) in enumerate(futs):
-                results[name].append(f.result())
-                if progress and (i + 1) % 100 == 0:
-                    print(f"  {i + 1}/{len(futs)} scenes", file=sys.stderr, flush=True)
-    else:
-        for s, seed in jobs:
-            results[s.name].append(run_scene(s, seed))
+    for (s, _), res in zip(jobs, run_scenes(run_scene, jobs, workers=workers,
+                                             progress_every=100 if progress else 0),
+                           strict=True):
+        results[s.name].append(res)
     lat = latency(n_tags=100, seeds=1 if quick else 5, repeats=2 if quick else 5)
     kern = dtw_kernel_timing((None, 5) if quick else (None, *WINDOWS), seeds=1 if quick else 3)
     report = {

@@ -245,7 +245,8 @@ def plot(report: dict[str, Any], out_dir: Path) -> None:
         if s is None:
             continue
         for m, r in s["results"].items():
-            ax.plot(r["x_err_cdf_cm"], np.arange(0, 101, 5) / 100, label=m)
+            if r["x_err_cdf_cm"]:  # order-only methods (STPP) have no positions
+                ax.plot(r["x_err_cdf_cm"], np.arange(0, 101, 5) / 100, label=m)
         ax.set_xlabel("along-shelf error (cm)")
         ax.set_ylabel("CDF")
         ax.set_title(name)

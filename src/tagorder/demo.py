@@ -17,7 +17,7 @@ def run_demo(out: Path, *, seed: int = 7, console: Console | None = None) -> dic
     from tagorder import sim
     from tagorder.io import load_bundle, write_bundle
     from tagorder.io.resultio import write_result
-    from tagorder.localize import get_method
+    from tagorder.localize import Context, get_method
     from tagorder.localize.holobase import tag_region
     from tagorder.localize.hologram import Grid, image
     from tagorder.pipeline import locate_bundle, prepare, search_region
@@ -45,11 +45,13 @@ def run_demo(out: Path, *, seed: int = 7, console: Console | None = None) -> dic
     target = result.misplaced[0] if result.misplaced else result.tags[0].epc
     tag = work.reads.for_epc(target)
     loc = get_method("default")
-    region = tag_region(tag, _ctx := _context(work, search_region))
+    ctx = Context(work.survey, work.poses,
+                  search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
+    region = tag_region(tag, ctx)
     zmid = float(np.mean(region[2]))
     grid = Grid.regular(np.array([region[0], region[1], [zmid, zmid]]), (0.004, 0.004, 1.0))
     va = loc.virtual_antennas(tag)
-    img = image(loc.problem(va, tag, _ctx), grid).reshape(grid.shape)[:, :, 0]
+    img = image(loc.problem(va, tag, ctx), grid).reshape(grid.shape)[:, :, 0]
     est = result.by_epc()[target]
     truth_xy = None
     if bundle.truth is not None:
@@ -61,9 +63,3 @@ def run_demo(out: Path, *, seed: int = 7, console: Console | None = None) -> dic
     console.print(f"wrote {out / 'result.json'}, {out / 'hologram.png'}, {out / 'shelf.png'}")
     return {} if s is None else s.to_json()
 
-
-def _context(bundle, region_fn):
-    from tagorder.localize import Context
-
-    return Context(bundle.survey, bundle.poses,
-                   region_fn(bundle.survey, bundle.poses, bundle.reads.antenna_xyz_m))

@@ -134,11 +134,16 @@ def test_dah_robust_reference_survives_a_bad_first_read():
     assert first_s.x_err_median_m > 2 * robust_s.x_err_median_m
 
 
-def test_pi_ambiguity_detected_and_survived():
-    b = sim.simulate("mobitagbot-low", seed=5, n_tags=6, spacing_min_m=0.04,
-                     spacing_max_m=0.06, pi_ambiguity=True, motion="stop-and-go")
+@pytest.mark.parametrize("motion", ["stop-and-go", "continuous"])
+def test_pi_ambiguity_detected_and_survived(motion):
+    """Detected on every tag (continuous motion leaves few reads per bin: the detector
+    compares consecutive reads of a row instead), and the order survives."""
+    b = sim.simulate("mobitagbot-prevalent", seed=5, pi_ambiguity=True, motion=motion)
     res = locate_bundle(b, "default")
     assert all(t.info["phase_mult"] == 2 for t in res.tags)
     s = score_result(res.to_json(), b.truth)
-    assert s.within1 == 1.0
+    assert s.exact >= 0.9
     assert s.x_err_median_m < 0.02
+    clean = locate_bundle(sim.simulate("mobitagbot-prevalent", seed=5, motion=motion),
+                          "default")
+    assert all(t.info["phase_mult"] == 1 for t in clean.tags)

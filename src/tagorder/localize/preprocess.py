@@ -89,24 +89,23 @@ def path_coordinate(xyz_m: np.ndarray, antenna: np.ndarray) -> np.ndarray:
     return s
 
 
-def detect_pi_ambiguity(phase_rad: np.ndarray, key: np.ndarray, *, min_reads: int = 3) -> bool:
-    """True when repeated reads in a bin disagree by π far more than thermal noise explains.
+def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarray, *,
+                        max_step_m: float = 0.01, min_pairs: int = 8) -> bool:
+    """True when consecutive reads of one row (antenna, channel), taken less than
+    ``max_step_m`` apart along the path, disagree by π far more often than noise explains.
 
-    For each bin with ≥ ``min_reads`` reads, compare the resultant length of e^{jθ} with
-    that of e^{j2θ}: π flips shrink the first and leave the second. Declared when the
-    median bin has R1 < 0.7·R2.
+    For those pairs' phase differences Δ, π flips drive the resultant of e^{jΔ} towards 0
+    and leave that of e^{j2Δ} near 1: declared when R(e^{jΔ}) < 0.7·R(e^{j2Δ}).
     """
-    uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    z1 = np.bincount(inv, np.cos(phase_rad), len(uniq)) + 1j * np.bincount(
-        inv, np.sin(phase_rad), len(uniq))
-    z2 = np.bincount(inv, np.cos(2 * phase_rad), len(uniq)) + 1j * np.bincount(
-        inv, np.sin(2 * phase_rad), len(uniq))
-    ok = cnt >= min_reads
-    if not np.any(ok):
+    order = np.lexsort((path_m, row))
+    r, ph, s = row[order], phase_rad[order], path_m[order]
+    ok = (r[1:] == r[:-1]) & (np.abs(s[1:] - s[:-1]) < max_step_m)
+    if ok.sum() < min_pairs:
         return False
-    r1 = np.abs(z1[ok]) / cnt[ok]
-    r2 = np.abs(z2[ok]) / cnt[ok]
-    return bool(np.median(r1) < 0.7 * np.median(r2))
+    d = (ph[1:] - ph[:-1])[ok]
+    r1 = abs(np.exp(1j * d).mean())
+    r2 = abs(np.exp(2j * d).mean())
+    return bool(r1 < 0.7 * r2)
 
 
 def virtual_array(
@@ -141,7 +140,7 @@ def virtual_array(
     nb_bins = int(sbin.max()) + 1 if len(sbin) else 1
     key = row.astype(np.int64) * nb_bins + sbin
     if pi_ambiguity is None:
-        pi_ambiguity = detect_pi_ambiguity(r.phase_rad, key)
+        pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
     mult = 2 if pi_ambiguity else 1
     uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     m = len(uniq)

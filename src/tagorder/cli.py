@@ -211,11 +211,16 @@ def bench_accuracy(
     out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
     seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 20,
     quick: Annotated[bool, typer.Option(help="A small run (few seeds and settings).")] = False,
+    only: Annotated[list[str] | None, typer.Option(
+        help="Rerun just this group (repeatable) and merge it into accuracy.json.")] = None,
 ) -> None:
     """MobiTagbot's evaluation reproduced on the simulator, for every hologram method."""
     from tagorder.bench.accuracy import run
 
-    run(out, seeds=seeds, quick=quick)
+    try:
+        run(out, seeds=seeds, quick=quick, only=only)
+    except ValueError as exc:
+        _fail(exc)
 
 
 @bench_app.command("stpp")

@@ -164,11 +164,21 @@ def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any
 
 
 def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | None = None,
-        progress: bool = True) -> dict[str, Any]:
-    """Run the benchmark; write ``accuracy.json``, ``accuracy.md`` and plots to ``out_dir``."""
+        progress: bool = True, only: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark; write ``accuracy.json``, ``accuracy.md`` and plots to ``out_dir``.
+
+    ``only``: run just these groups and replace them in an existing ``accuracy.json``
+    (the other groups' rows are kept, and the report lists which groups each command ran).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sets = settings(quick)
+    if only:
+        unknown = set(only) - {s.group for s in sets}
+        if unknown:
+            raise ValueError(f"unknown groups {sorted(unknown)}; groups: "
+                             f"{sorted({s.group for s in sets})}")
+        sets = [s for s in sets if s.group in only]
     jobs = [(s, seed) for s in sets
             for seed in range(max(2, seeds // 2) if s.sweep else seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
@@ -178,8 +188,10 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
                                              progress_every=20 if progress else 0),
                            strict=True):
         results[s.name].append(res)
+    command = (f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else "")
+               + "".join(f" --only {g}" for g in only or []))
     report = {
-        "command": f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else ""),
+        "command": command,
         "seeds_per_setting": seeds,
         "seeds_per_sweep_setting": max(2, seeds // 2),
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -189,6 +201,15 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
                       "overrides": s.overrides, "results": aggregate(results[s.name], s.methods)}
                      for s in sets],
     }
+    old = out_dir / "accuracy.json"
+    if only and old.exists():
+        prev = json.loads(old.read_text())
+        fresh = {s["name"]: s for s in report["settings"]}
+        report["settings"] = [fresh.pop(s["name"], s) for s in prev["settings"]] + list(
+            fresh.values())
+        report["commands"] = prev.get("commands", [prev["command"]]) + [command]
+        report["command"] = prev["command"]
+        report["wall_s"] = prev["wall_s"]
     (out_dir / "accuracy.json").write_text(json.dumps(report, indent=1))
     (out_dir / "accuracy.md").write_text(markdown(report))
     try:
@@ -211,7 +232,11 @@ def markdown(report: dict[str, Any]) -> str:
              f"seeded scenes per table setting, {report['seeds_per_sweep_setting']} per sweep "
              f"(figure) setting, {report['wall_s']} s wall.\n",
              "exact / ±1: ordering accuracy (% of tags); |Δx|: along-shelf error (cm); "
-             "P / R: misplaced-book precision / recall (%).\n"]
+             "P / R: misplaced-book precision / recall (%), pooled over scenes (P is 0 "
+             "where a method flagged books in scenes with none misplaced).\n"]
+    if "commands" in report:
+        lines.append("Groups rerun since: " + "; ".join(
+            f"`{c}`" for c in report["commands"][1:]) + "\n")
     group = None
     for s in report["settings"]:
         if s["group"] != group:

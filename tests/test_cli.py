@@ -92,3 +92,21 @@ def test_demo(tmp_path):
     assert "MISPLACED" in r.output
     for f in ("hologram.png", "shelf.png", "result.json"):
         assert (tmp_path / "demo" / f).stat().st_size > 0
+
+
+def test_locate_stream_and_local_dask_match_in_memory(bundle_dir, tmp_path):
+    """The streaming and Dask paths give the same order as the in-memory one."""
+    pq_dir = tmp_path / "pq"
+    r = runner.invoke(app, ["simulate", "library-demo", "--seed", "2", "--parquet", "--out",
+                            str(pq_dir)])
+    assert r.exit_code == 0, r.output
+    orders = {}
+    for name, extra in (("memory", []), ("stream", ["--stream"]),
+                        ("dask", ["--workers", "1"])):
+        out = tmp_path / f"{name}.json"
+        r = runner.invoke(app, ["locate", str(pq_dir), "--out", str(out), *extra])
+        assert r.exit_code == 0, r.output
+        res = json.loads(out.read_text())
+        orders[name] = [t["epc"] for t in sorted(res["tags"], key=lambda t: t["rank"])]
+    assert orders["stream"] == orders["memory"]
+    assert orders["dask"] == orders["memory"]

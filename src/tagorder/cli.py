@@ -141,6 +141,12 @@ def locate(
     out: Annotated[Path | None, typer.Option(help="Result JSON to write.")] = None,
     option: Annotated[list[str] | None, typer.Option(
         "--option", "-o", help="Method option KEY=VALUE (JSON value).")] = None,
+    stream: Annotated[bool, typer.Option(
+        help="Stream reads.parquet per tag in bounded memory (large surveys).")] = False,
+    scheduler: Annotated[str | None, typer.Option(
+        help="Run the per-tag work on a Dask cluster, e.g. tcp://HOST:8786.")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="Start a local Dask cluster with this many workers.")] = None,
 ) -> None:
     """Locate and order the tags of a bundle; list misplaced items if it has a catalogue."""
     from tagorder.io import load_bundle
@@ -148,15 +154,33 @@ def locate(
     from tagorder.pipeline import locate_bundle
     from tagorder.report import print_result
 
+    opts = _parse_options(option)
     try:
-        bundle = load_bundle(bundle_dir)
-        with _progress() as prog:
-            task = prog.add_task(f"{method}", total=bundle.reads.n_tags)
-            result = locate_bundle(bundle, method, options=_parse_options(option),
-                                   progress=lambda n: prog.advance(task, n))
+        if stream or scheduler or workers:  # never the whole survey in memory here
+            from tagorder.stream import load_meta
+
+            catalog = load_meta(bundle_dir).catalog
+        else:
+            bundle = load_bundle(bundle_dir)
+            catalog = bundle.catalog
+        if scheduler or workers:
+            from tagorder.distributed import locate_distributed
+
+            result = locate_distributed(bundle_dir, method, scheduler=scheduler,
+                                        workers=workers, options=opts)
+        else:
+            with _progress() as prog:
+                task = prog.add_task(f"{method}", total=None)
+                tick = lambda n: prog.advance(task, n)  # noqa: E731
+                if stream:
+                    from tagorder.stream import locate_stream
+
+                    result = locate_stream(bundle_dir, method, options=opts, progress=tick)
+                else:
+                    result = locate_bundle(bundle, method, options=opts, progress=tick)
     except (TagorderError, KeyError, TypeError, ValueError) as exc:
         _fail(exc)
-    print_result(console, result, bundle)
+    print_result(console, result, catalog)
     if out is not None:
         write_result(result, out)
         console.print(f"wrote {out}")
@@ -233,6 +257,19 @@ def bench_stpp(
     from tagorder.bench.stpp import run
 
     run(out, seeds=seeds, quick=quick)
+
+
+@bench_app.command("speed")
+def bench_speed(
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    quick: Annotated[bool, typer.Option(help="A small run (seconds, for a smoke test).")]
+    = False,
+) -> None:
+    """Kernel vs numpy reference, end-to-end locate time, cost growth, streaming aisle,
+    real-time updates and Dask workers; writes speed.json and prints it."""
+    from tagorder.bench.speed import run
+
+    console.print_json(json.dumps(run(out, quick=quick)))
 
 
 @bench_app.command("load")

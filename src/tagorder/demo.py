@@ -33,7 +33,7 @@ def run_demo(out: Path, *, seed: int = 7, console: Console | None = None) -> dic
                   f"of {bundle.reads.n_tags} books -> {bundle_dir}")
     result = locate_bundle(bundle, "default")
     write_result(result, out / "result.json")
-    print_result(console, result, bundle)
+    print_result(console, result, bundle.catalog)
     s = score_result(result.to_json(), bundle.truth) if bundle.truth is not None else None
     if s is not None:
         console.print(

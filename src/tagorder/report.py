@@ -5,14 +5,14 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from tagorder.model import Bundle, Result
+from tagorder.model import Catalog, Result
 
 
-def print_result(console: Console, result: Result, bundle: Bundle) -> None:
+def print_result(console: Console, result: Result, catalog: Catalog | None) -> None:
     """The measured order beside the catalogue's, misplaced books marked, and where each
     misplaced book is and belongs."""
-    labels = bundle.catalog.label_of() if bundle.catalog is not None else {}
-    expected = bundle.catalog.expected_order() if bundle.catalog is not None else []
+    labels = catalog.label_of() if catalog is not None else {}
+    expected = catalog.expected_order() if catalog is not None else []
     moved = {m.epc: m for m in result.misplacements}
     table = Table(title=f"order along the shelf ({result.method})")
     table.add_column("rank", justify="right")

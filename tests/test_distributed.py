@@ -1,0 +1,58 @@
+"""The per-tag work on a Dask LocalCluster gives locate_bundle's result."""
+
+import pyarrow.parquet as pq
+import pytest
+
+from tagorder.bench.aisle import write_aisle_bundle
+from tagorder.distributed import locate_distributed, partition
+from tagorder.io import load_bundle, write_bundle
+from tagorder.pipeline import locate_bundle
+from tagorder.sim import simulate
+from tagorder.stream import load_meta, scan
+
+pytest.importorskip("dask.distributed")
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    b = simulate("mobitagbot-low", seed=5, n_tags=10, n_stray_tags=1)
+    root = write_bundle(b, tmp_path_factory.mktemp("d") / "b", reads_format="parquet")
+    pq.write_table(pq.read_table(root / "reads.parquet"), root / "reads.parquet",
+                   row_group_size=2000)
+    return root
+
+
+def test_local_cluster_equals_locate_bundle(bundle):
+    ref = locate_bundle(load_bundle(bundle))
+    got = locate_distributed(bundle, workers=2, processes=False, batch_tags=3)
+    assert got.to_json() == ref.to_json()
+    assert got.ignored == ref.ignored and len(got.ignored) == 1
+    assert got.notes == ref.notes
+
+
+def test_partition_covers_each_known_tag_once(tmp_path):
+    root = write_aisle_bundle(tmp_path / "a", 400, reads_per_tag=20, row_group_rows=300)
+    meta = load_meta(root)
+    sc = scan(root / "reads.parquet", meta.survey, meta.poses, meta.catalog)
+    parts = partition(sc, 7)
+    codes = sorted(int(c) for p in parts for c in p)
+    assert codes == list(range(400)) and max(len(p) for p in parts) == 7
+    # tasks follow the file: each spans few row groups
+    spans = [int(sc.last_group[p].max() - sc.first_group[p].min()) + 1 for p in parts]
+    assert max(spans) < pq.ParquetFile(root / "reads.parquet").num_row_groups / 2
+
+
+def test_arguments_are_checked(bundle, tmp_path):
+    with pytest.raises(ValueError, match="not both"):
+        locate_distributed(bundle, scheduler="tcp://127.0.0.1:1", workers=2)
+    with pytest.raises(ValueError, match="compares tags"):
+        locate_distributed(bundle, "stpp", workers=1)
+    csv = write_bundle(load_bundle(bundle), tmp_path / "csv")
+    with pytest.raises(ValueError, match="reads.parquet"):
+        locate_distributed(csv, workers=1)
+
+
+@pytest.mark.slow
+def test_process_workers_equal_locate_bundle(bundle):
+    got = locate_distributed(bundle, workers=2, processes=True, batch_tags=4)
+    assert got.to_json() == locate_bundle(load_bundle(bundle)).to_json()

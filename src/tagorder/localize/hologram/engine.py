@@ -66,10 +66,9 @@ class Problem:
         return replace(self, weight=np.ascontiguousarray(weight, dtype=np.float64))
 
     def norm(self) -> float:
-        """The image value of a perfect fit (all residuals zero), for normalising to [0, 1]."""
-        if self.combine is Combine.GROUPED or self.combine is Combine.COHERENT:
-            return float(self.weight.sum())
-        return float(self.weight.sum())  # erfc(0) = 1, so the same bound
+        """The image value of a perfect fit (all residuals zero), for normalising to [0, 1]:
+        Σ w for every combination (the Gaussian amplitudes of AH/DAH are erfc(0) = 1)."""
+        return float(self.weight.sum())
 
 
 def _as_points(grid: Grid | np.ndarray) -> np.ndarray:

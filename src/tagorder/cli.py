@@ -142,11 +142,12 @@ def locate(
     option: Annotated[list[str] | None, typer.Option(
         "--option", "-o", help="Method option KEY=VALUE (JSON value).")] = None,
     stream: Annotated[bool, typer.Option(
-        help="Stream reads.parquet per tag in bounded memory (large surveys).")] = False,
+        help="Stream reads.parquet per tag in bounded memory (large surveys); with "
+             "--workers N, N local processes.")] = False,
     scheduler: Annotated[str | None, typer.Option(
         help="Run the per-tag work on a Dask cluster, e.g. tcp://HOST:8786.")] = None,
     workers: Annotated[int | None, typer.Option(
-        help="Start a local Dask cluster with this many workers.")] = None,
+        min=1, help="Without --stream: start a local Dask cluster with N workers.")] = None,
 ) -> None:
     """Locate and order the tags of a bundle; list misplaced items if it has a catalogue."""
     from tagorder.io import load_bundle
@@ -156,14 +157,15 @@ def locate(
 
     opts = _parse_options(option)
     try:
-        if stream or scheduler or workers:  # never the whole survey in memory here
+        dask = scheduler is not None or (workers is not None and not stream)
+        if stream or dask:  # never the whole survey in memory here
             from tagorder.stream import load_meta
 
             catalog = load_meta(bundle_dir).catalog
         else:
             bundle = load_bundle(bundle_dir)
             catalog = bundle.catalog
-        if scheduler or workers:
+        if dask:
             from tagorder.distributed import locate_distributed
 
             result = locate_distributed(bundle_dir, method, scheduler=scheduler,
@@ -175,7 +177,8 @@ def locate(
                 if stream:
                     from tagorder.stream import locate_stream
 
-                    result = locate_stream(bundle_dir, method, options=opts, progress=tick)
+                    result = locate_stream(bundle_dir, method, options=opts, progress=tick,
+                                           workers=workers or 1)
                 else:
                     result = locate_bundle(bundle, method, options=opts, progress=tick)
     except (TagorderError, KeyError, TypeError, ValueError) as exc:

@@ -8,7 +8,7 @@ Each task reads its tags' rows from the Parquet file itself, builds each tag's r
 :func:`tagorder.io.load_bundle` would, and runs the method's per-tag phase. The client
 gathers the estimates, runs the method's whole-survey phase (``default``'s joint
 refinement of neighbours, :func:`tagorder.stream.finish`) and ranks and diffs them
-against the catalogue (:func:`tagorder.stream.assemble_result`), so the result equals
+against the catalogue (:func:`tagorder.pipeline.assemble_result`), so the result equals
 :func:`tagorder.pipeline.locate_bundle`'s (tested on a LocalCluster).
 
 The workers must see the bundle at the same path (a shared filesystem, or the same
@@ -26,10 +26,9 @@ import numpy as np
 
 from tagorder.localize import Context, get_method
 from tagorder.model import Result, TagEstimate
-from tagorder.pipeline import DEFAULT_METHOD
+from tagorder.pipeline import DEFAULT_METHOD, assemble_result
 from tagorder.stream import (
     Scan,
-    assemble_result,
     finish,
     load_meta,
     locate_tags,

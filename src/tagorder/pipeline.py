@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from tagorder.localize import Context, get_method
-from tagorder.model import Bundle, Poses, Result, Survey
+from tagorder.model import Bundle, Catalog, Poses, Result, Survey, TagEstimate
 from tagorder.model.geometry import resolve_antenna_positions
 from tagorder.order import assign_ranks, misplaced_report
 
@@ -79,11 +79,18 @@ def locate_bundle(
     ctx = Context(work.survey, work.poses,
                   search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
     estimates, unplaced = loc.locate(work.reads.by_tag(), ctx, progress=progress)
+    return assemble_result(loc.name, estimates, unplaced, ignored, work.catalog)
+
+
+def assemble_result(name: str, estimates: list[TagEstimate], unplaced: dict[str, str],
+                    ignored: list[str], catalog: Catalog | None) -> Result:
+    """A Result from per-tag estimates: ranks, the catalogue diff and the notes (shared by
+    :func:`locate_bundle`, :mod:`tagorder.stream` and :mod:`tagorder.distributed`)."""
     ranked = assign_ranks(estimates)
-    result = Result(method=loc.name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
+    result = Result(method=name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
     result.notes.update({e: "not in the catalogue (ignored)" for e in ignored})
-    if work.catalog is not None:
-        rep = misplaced_report(ranked, work.catalog)
+    if catalog is not None:
+        rep = misplaced_report(ranked, catalog)
         result.misplaced = [m.epc for m in rep.misplaced]
         result.misplacements = rep.misplaced
         result.uncertain = rep.uncertain

@@ -46,8 +46,7 @@ from tagorder.io.bundle import _duplicates
 from tagorder.localize import Context, Localizer, get_method
 from tagorder.model import Catalog, Poses, Reads, Result, Survey, TagEstimate, TagReads
 from tagorder.model.geometry import antenna_positions
-from tagorder.order import assign_ranks, misplaced_report
-from tagorder.pipeline import DEFAULT_METHOD, search_region
+from tagorder.pipeline import DEFAULT_METHOD, assemble_result, search_region
 
 _HEX = re.compile(r"[0-9A-F]+")
 NUMERIC = ("time_s", "antenna", "frequency_hz", "phase_rad")
@@ -390,23 +389,6 @@ def read_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan,
 
 
 # ------------------------------------------------------------------------ locating
-def assemble_result(name: str, estimates: list[TagEstimate], unplaced: dict[str, str],
-                    ignored: list[str], catalog: Catalog | None) -> Result:
-    """Ranks, the catalogue diff and the notes, exactly as
-    :func:`tagorder.pipeline.locate_bundle` builds its Result from per-tag estimates."""
-    ranked = assign_ranks(estimates)
-    result = Result(method=name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
-    result.notes.update({e: "not in the catalogue (ignored)" for e in ignored})
-    if catalog is not None:
-        rep = misplaced_report(ranked, catalog)
-        result.misplaced = [m.epc for m in rep.misplaced]
-        result.misplacements = rep.misplaced
-        result.uncertain = rep.uncertain
-        result.missing = rep.missing
-    result.ignored = ignored
-    return result
-
-
 def per_tag(loc: Localizer) -> bool:
     """Whether a method places each tag on its own (so tags can be streamed / spread)."""
     return type(loc)._locate_all is Localizer._locate_all

@@ -206,8 +206,8 @@ class DefaultLocalizer(HologramLocalizer):
         if len(va) < 3:
             raise NotLocatable(f"only {len(va)} virtual antennas")
         region = tag_region(tag, ctx)
-        w0 = self.base_weights(va)
-        prob = va.problem(Combine.GROUPED, w0)
+        prob = self.problem(va, tag, ctx)
+        w0 = prob.weight
         pk = search(prob, region, coarse_step_m=self.coarse_step_m,
                     fine_step_m=self.fine_step_m)
         xyz = pk.xyz_m

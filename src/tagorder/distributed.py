@@ -12,7 +12,8 @@ against the catalogue (:func:`tagorder.pipeline.assemble_result`), so the result
 :func:`tagorder.pipeline.locate_bundle`'s (tested on a LocalCluster).
 
 The workers must see the bundle at the same path (a shared filesystem, or the same
-machine); results are small (one estimate per tag).
+machine); results are one estimate per tag (for `default`, with the tag's virtual antennas,
+which the joint refinement of neighbours needs).
 """
 
 from __future__ import annotations

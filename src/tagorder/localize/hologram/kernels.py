@@ -13,6 +13,9 @@ and combines the phasors ``e^{j r_i}``:
   reference (the row's first virtual antenna, or the robust circular mean of the row).
 
 The plain numpy versions of the same sums are in :mod:`.reference`; tests prove agreement.
+:func:`tagorder.localize.hologram.engine.image` evaluates grouped and coherent problems with
+the faster kernels of :mod:`.fast`; ``grouped_kernel`` and ``coherent_kernel`` here are the
+straightforward compiled baseline that the fast ones are tested and benchmarked against.
 """
 
 from __future__ import annotations

@@ -30,7 +30,8 @@ from tagorder import C_M_S
 from tagorder.localize.hologram import Combine, Grid, Problem, fast, image, image_reference
 from tagorder.localize.hologram import kernels as legacy
 
-COMMAND = "tagorder bench speed"
+COMMAND = "python -m tagorder.bench.speed bench/results"
+"""What made the committed results (the same run as ``tagorder bench speed``)."""
 CHINA_HZ = 920.625e6 + 0.25e6 * np.arange(16)
 
 

@@ -18,16 +18,18 @@ Here the same sums are evaluated with three changes, each proved equal by the te
    ``e^{−j k_n d} = e^{−j k_0 d} · (e^{−j Δk d})^n``: two ``sin``/``cos`` pairs per
    (grid point, position) and one complex multiply per channel.
 3. **Vectorised arithmetic.** ``sin``/``cos`` are polynomials after reduction in turns
-   (no libm call, so LLVM vectorises the loop over a tile of grid points), in float64
-   (|error| < 2e-15) or float32 (|error| < 3e-7 rad of phase; see
-   ``tests/test_fast_kernels.py`` for the peak-position bound).
+   (no libm call, so LLVM vectorises the loop over a tile of grid points). Distances and
+   the reduction of k·d to [−½, ½) turns are always float64 (a float32 phase of ~15 turns
+   would carry 3e-6 rad of rounding); the polynomials, the recurrence and the row sums
+   run in float64 (|error| < 3e-15) or float32 (image within ~1e-7 of float64, peaks
+   within 0.1 mm: ``tests/test_fast_kernels.py``); per-row magnitudes add in float64.
 
 Problems whose virtual antennas share no positions (continuous motion: every bin has its
-own mean position) are evaluated by :func:`direct_image`, the same per-virtual-antenna sum
-as :mod:`.kernels` but tiled and vectorised. :func:`fast_image` picks the cheaper.
-
-Coordinates are shifted to the grid's centre (in float64) before any float32 conversion,
-so float32 distances keep ~1e-7 m resolution however far the survey runs along x.
+own mean position) are evaluated by :func:`direct_kernel`, the same per-virtual-antenna
+sum as :mod:`.kernels` but tiled and vectorised. :func:`fast_image` picks the cheaper by a
+cost model (:func:`choose`); small grids run on one thread (:data:`SERIAL_EVALUATIONS`).
+Coordinates are shifted to the grid's centre first, so a survey far along x loses
+nothing.
 """
 
 from __future__ import annotations
@@ -582,9 +584,12 @@ def choose(problem) -> str:
     return "direct" if problem_layout(problem, worthwhile=True) is None else "dense"
 
 
-SERIAL_EVALUATIONS = 200_000
-"""Below this many evaluations (grid points × virtual antennas) a kernel runs on one
-thread: waking the thread pool costs more than it saves."""
+SERIAL_EVALUATIONS = 4_000_000
+"""Below this many evaluations (grid points × virtual antennas, ~6 ms of one core) a kernel
+runs on one thread. A parallel region waits for its slowest thread: on cores shared with
+other processes that is a scheduler tick (4–8 ms measured on the 2-core benchmark machine),
+so only calls that long gain from the pool (the default method on the 20-tag preset:
+0.31 s with this threshold, 0.6–1.0 s at 2·10⁵; bench/results/speed.json)."""
 
 
 def fast_image(problem, points: np.ndarray, *, dtype: type = np.float32,

@@ -76,3 +76,78 @@ def test_point_objective_matches_kernel():
     pts = rng.uniform([0, 0.8, 0.3], [1, 1.2, 0.5], (20, 3))
     np.testing.assert_allclose([grouped_value(prob, p) for p in pts], image(prob, pts),
                                rtol=1e-9)
+
+
+def _two_height_problem(rng, tag, *, noise_rad=0.1, reads=400):
+    """A tag read from two antenna heights along a straight path in continuous motion
+    (every read at its own position), per-row offsets and thermal noise."""
+    freqs = 920.625e6 + 250e3 * np.arange(16)
+    t = np.sort(rng.uniform(0, 1, reads))
+    x = tag[0] - 0.6 + 1.2 * t
+    port = rng.integers(0, 2, reads)
+    ch = (t * 60).astype(int) % 16
+    ant = np.column_stack([x, np.zeros(reads), np.where(port == 0, 0.45, 1.10)])
+    k = 4 * np.pi * freqs[ch] / 299792458.0
+    row = port * 16 + ch
+    off = rng.uniform(0, 2 * np.pi, 32)
+    d = np.linalg.norm(ant - tag, axis=1)
+    th = np.angle(np.exp(1j * (k * d + off[row] + rng.normal(0, noise_rad, reads))))
+    o = np.argsort(row, kind="stable")
+    row_start = np.concatenate(([0], np.cumsum(np.bincount(row, minlength=32))))
+    return Problem(ant[o], k[o], th[o], np.ones(reads), row_start.astype(np.int64),
+                   Combine.GROUPED)
+
+
+def test_search_finds_the_full_grid_peak_on_the_height_ridge():
+    """Seen from a straight path, a tag's image has a flat ridge along a circle in (y, z);
+    the coarse-to-fine search must end on the full 5 mm grid's peak (within 1 cm, or at
+    least as high) with a tenth of its work or less."""
+    from tagorder.localize.hologram.peak import _subgrid
+
+    rng = np.random.default_rng(11)
+    region = np.array([[0.2, 0.8], [0.85, 1.15], [0.1, 0.8]])
+    for _ in range(8):
+        tag = np.array([rng.uniform(0.4, 0.6), rng.uniform(0.95, 1.05), rng.uniform(0.2, 0.7)])
+        prob = _two_height_problem(rng, tag)
+        full = Grid.regular(region, 0.005)
+        img = image(prob, full, precision="float32").reshape(full.shape)
+        idx = full.unravel(int(np.argmax(img)))
+        ref = _subgrid(img, full, idx)
+        pk = search(prob, region)
+        assert np.linalg.norm(pk.xyz_m - ref) <= 0.01 or pk.value >= float(img[idx]) - 1e-4
+        assert abs(pk.xyz_m[0] - tag[0]) < 0.01
+        assert pk.evaluations * 10 <= full.size * prob.n_virtual
+
+
+@pytest.mark.parametrize("region", [
+    np.array([[0.2, 0.8], [0.85, 1.15], [0.1, 0.8]]),   # 3D
+    np.array([[0.2, 0.8], [0.85, 1.15], [0.45, 0.45]]),  # height known
+])
+def test_compiled_nelder_mead_equals_scipy(region):
+    from scipy.optimize import minimize
+
+    from tagorder.localize.hologram.point import grouped_value, refine_grouped
+
+    rng = np.random.default_rng(4)
+    free = region[:, 1] > region[:, 0]
+    for _ in range(6):
+        tag = np.array([rng.uniform(0.4, 0.6), rng.uniform(0.95, 1.05), 0.45])
+        prob = _two_height_problem(rng, tag, reads=200)
+        x0 = tag + rng.normal(0, 0.004, 3)
+        x0[~free] = region[~free, 0]
+
+        def f(v, x0=x0, prob=prob):
+            p = x0.copy()
+            p[free] = v
+            return -grouped_value(prob, np.clip(p, region[:, 0], region[:, 1]))
+
+        v0 = x0[free]
+        simplex = np.vstack([v0] + [v0 + 0.003 * e for e in np.eye(len(v0))])
+        ref = minimize(f, v0, method="Nelder-Mead",
+                       options={"xatol": 5e-5, "fatol": 1e-9, "maxiter": 600,
+                                "initial_simplex": simplex})
+        xyz, value, it = refine_grouped(prob, x0, region)
+        np.testing.assert_allclose(xyz[free], np.clip(ref.x, region[free, 0],
+                                                      region[free, 1]), atol=1e-9)
+        assert value == pytest.approx(-ref.fun, abs=1e-12)
+        assert abs(it - ref.nit) <= 1  # scipy counts its last, converged, pass

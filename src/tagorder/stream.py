@@ -431,7 +431,8 @@ class _Placed:
         raise _NotSplittable(name)
 
 
-def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context) -> list[TagEstimate]:
+def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context, *,
+           mapper: Callable[[Callable, list], Any] | None = None) -> list[TagEstimate]:
     """The whole-survey phase of ``loc`` after its per-tag phase.
 
     Nothing for per-tag methods. Otherwise the method's own ``_locate_all`` runs on
@@ -440,6 +441,9 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context) -> list[T
     its per-tag loop (``default``: the joint refinement of neighbours and the order
     confidence) runs unchanged. A method whose ``_locate_all`` reads the tags' reads
     raises ``ValueError``.
+
+    ``mapper`` (a ``map`` over a worker pool) spreads the parts of that phase a method
+    allows to be spread (``default``'s relocations of neighbours: ``joint_map``).
     """
     estimates = sorted(estimates, key=lambda e: e.epc)
     if per_tag(loc):
@@ -447,6 +451,8 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context) -> list[T
     pre = {e.epc: e for e in estimates}
     stand_ins = [_Placed(e.epc, max(loc.min_reads, 1)) for e in estimates]
     loc.__dict__["_locate_tag"] = lambda tag, ctx: pre[tag.epc]
+    if mapper is not None and hasattr(loc, "joint_map"):
+        loc.__dict__["joint_map"] = mapper
     try:
         ests, unplaced = type(loc)._locate_all(loc, stand_ins, ctx, None)
     except _NotSplittable as exc:
@@ -454,6 +460,7 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context) -> list[T
                          f"phase ({exc}); use tagorder.pipeline.locate_bundle") from None
     finally:
         del loc.__dict__["_locate_tag"]
+        loc.__dict__.pop("joint_map", None)
     assert not unplaced
     return ests
 
@@ -584,6 +591,7 @@ def locate_stream(
     if workers == 1:
         for t in tags:
             take(locate_tags(loc, [t], ctx), 1)
+        estimates = finish(loc, estimates, ctx)
     else:
         pending: deque[tuple[Future, int]] = deque()
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
@@ -603,7 +611,8 @@ def locate_stream(
             while pending:
                 fut, n = pending.popleft()
                 take(fut.result(), n)
-    estimates = finish(loc, estimates, ctx)
+            estimates = finish(loc, estimates, ctx,
+                               mapper=lambda fn, items: pool.map(fn, items, chunksize=16))
     return assemble_result(loc.name, estimates, unplaced, ignored, catalog)
 
 

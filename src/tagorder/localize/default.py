@@ -30,17 +30,23 @@ Built on the shared hologram engine and designed from the physics, not tuned to 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 from scipy.stats import norm
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.holobase import HologramLocalizer, tag_region
 from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
-from tagorder.localize.hologram.point import grouped_value
-from tagorder.localize.neighbours import Cells, cell_keys, corrected_estimate, joint_positions
+from tagorder.localize.hologram.point import grouped_value, refine_grouped
+from tagorder.localize.neighbours import (
+    JointTag,
+    RelocateTask,
+    joint_positions,
+    joint_tag,
+    relocate,
+)
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
@@ -126,32 +132,39 @@ class DefaultLocalizer(HologramLocalizer):
         self.joint_radius_m = joint_radius_m
         self.cell_m = cell_m
 
+    joint_map: Callable[[Callable, list], Iterable] | None = None
+    """How the joint refinement's relocations are mapped (None: the builtin ``map``, in
+    this process); the streaming path sets its worker pool's ``map``."""
+
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
         work = {e.epc: e.info.pop("_work") for e in ests}
         if self.joint and len(ests) > 1:
-            self._joint(ests, work, ctx)
+            self._joint(ests, work)
         order_confidence(ests)
         return ests, unplaced
 
-    def _joint(self, ests: list[TagEstimate], work: dict, ctx: Context) -> None:
+    def _joint(self, ests: list[TagEstimate], work: dict[str, JointTag]) -> None:
+        """Neighbours (within ``joint_radius_m`` along x, 0.1 m across) relocate each
+        other (:func:`~tagorder.localize.neighbours.relocate`, one task per tag), and the
+        relative positions are combined by least squares."""
         xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
-        cells = {e.epc: Cells(cell_keys(work[e.epc][0], self.cell_m), work[e.epc][0])
-                 for e in ests}
-        pairs: list[tuple[int, int, float]] = []
-        for i, a in enumerate(ests):
-            near = np.flatnonzero((np.abs(xyz[:, 0] - xyz[i, 0]) < self.joint_radius_m)
-                                  & (np.abs(xyz[:, 1] - xyz[i, 1]) < 0.1)
-                                  & (np.abs(xyz[:, 2] - xyz[i, 2]) < 0.1))
-            for j in near:
-                if j == i:
-                    continue
-                b = ests[j]
-                va_b, w_b, region_b = work[b.epc]
-                p = corrected_estimate(cells[a.epc], xyz[i], cells[b.epc], xyz[j], region_b,
-                                       w_b)
-                if p is not None:
-                    pairs.append((i, int(j), float(p[0] - xyz[i, 0])))
+        order = np.argsort(xyz[:, 0], kind="stable")
+        xs = xyz[order, 0]
+        tasks: list[RelocateTask] = []
+        for j, b in enumerate(ests):
+            lo, hi = np.searchsorted(xs, [xyz[j, 0] - self.joint_radius_m,
+                                          xyz[j, 0] + self.joint_radius_m])
+            near = np.sort(order[lo:hi])
+            near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < self.joint_radius_m)
+                        & (np.abs(xyz[near, 1] - xyz[j, 1]) < 0.1)
+                        & (np.abs(xyz[near, 2] - xyz[j, 2]) < 0.1) & (near != j)]
+            if len(near):
+                tasks.append((j, work[b.epc], xyz[j],
+                              [(int(i), work[ests[i].epc].table, float(xyz[i, 0]))
+                               for i in near]))
+        mapper = self.joint_map or map
+        pairs = [p for out in mapper(relocate, tasks) for p in out]
         if not pairs:
             return
         x = joint_positions(xyz[:, 0], pairs)
@@ -184,22 +197,9 @@ class DefaultLocalizer(HologramLocalizer):
         return w
 
     def _refine(self, prob: Problem, x0: np.ndarray, region: np.ndarray) -> np.ndarray:
-        free = region[:, 1] > region[:, 0]
-
-        def f(v: np.ndarray) -> float:
-            p = x0.copy()
-            p[free] = v
-            p = np.clip(p, region[:, 0], region[:, 1])
-            return -grouped_value(prob, p)
-
-        v0 = x0[free]
-        simplex = np.vstack([v0] + [v0 + 0.003 * e for e in np.eye(len(v0))])
-        res = minimize(f, v0, method="Nelder-Mead",
-                       options={"xatol": 5e-5, "fatol": 1e-9, "maxiter": 600,
-                                "initial_simplex": simplex})
-        out = x0.copy()
-        out[free] = res.x
-        return np.clip(out, region[:, 0], region[:, 1])
+        """Nelder–Mead on the grouped image from the grid peak (compiled; the same
+        algorithm and result as scipy's, tests/test_point.py)."""
+        return refine_grouped(prob, x0, region)[0]
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va = self.virtual_antennas(tag)
@@ -230,4 +230,5 @@ class DefaultLocalizer(HologramLocalizer):
                            info={"peak": value, "sharpness": sharp, "residual_rad": spread,
                                  "virtual_antennas": len(va), "phase_mult": va.mult,
                                  "sigma_x_m": sigma_x,
-                                 "_work": (va, prob.weight, region)})
+                                 "_work": joint_tag(va, prob.weight, region, xyz,
+                                                    self.cell_m)})

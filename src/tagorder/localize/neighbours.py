@@ -12,23 +12,15 @@ shift) and the tags are ranked by the result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import lil_matrix
 from scipy.sparse.linalg import lsqr
 
 from tagorder import C_M_S
-from tagorder.localize.hologram import Combine, Grid, find_peak
+from tagorder.localize.hologram import Combine, Grid, Problem, find_peak
 from tagorder.localize.preprocess import VirtualArray
-
-
-@dataclass(frozen=True, eq=False)
-class Cells:
-    """A tag's virtual antennas keyed by (row antenna, row frequency, position cell)."""
-
-    key: np.ndarray  # (K,) int64 cell key of each virtual antenna
-    va: VirtualArray
 
 
 def cell_keys(va: VirtualArray, cell_m: float) -> np.ndarray:
@@ -48,29 +40,83 @@ def residual_phasor(va: VirtualArray, xyz_m: np.ndarray) -> np.ndarray:
     return z / np.maximum(np.abs(z), 1e-12)
 
 
-def corrected_estimate(a: Cells, xyz_a: np.ndarray, b: Cells, xyz_b: np.ndarray,
-                       region_m: np.ndarray, weight_b: np.ndarray, *,
+@dataclass(frozen=True, eq=False)
+class ResidualTable:
+    """A placed tag's residual phasors summed per cell, at its own estimate (what a
+    neighbour's phases are corrected by).
+
+    Attributes
+    ----------
+    key : ndarray, shape (C,), int64
+        Distinct cell keys (:func:`cell_keys`), sorted.
+    total : ndarray, shape (C,), complex
+        Sum of the residual phasors in each cell.
+    mult : int
+        The tag's phase multiplier (1, or 2 with the π ambiguity).
+    """
+
+    key: np.ndarray
+    total: np.ndarray
+    mult: int
+
+
+@dataclass(frozen=True, eq=False)
+class JointTag:
+    """What the joint refinement needs of one placed tag (built where it was placed).
+
+    Attributes
+    ----------
+    problem : Problem
+        Its grouped problem with the weights its own estimate used (positions, k and rows
+        are reused by every relocation).
+    phasor : ndarray, shape (K,), complex
+        Its virtual antennas' phasors (:class:`~tagorder.localize.preprocess.VirtualArray`).
+    mult : int
+        Phase multiplier.
+    region_m : ndarray, shape (3, 2)
+    key : ndarray, shape (K,), int64
+        Cell key of each virtual antenna.
+    table : ResidualTable
+        Its residuals at its own estimate.
+    """
+
+    problem: Problem
+    phasor: np.ndarray
+    mult: int
+    region_m: np.ndarray
+    key: np.ndarray
+    table: ResidualTable
+
+
+def joint_tag(va: VirtualArray, weight: np.ndarray, region_m: np.ndarray,
+              xyz_m: np.ndarray, cell_m: float) -> JointTag:
+    """A placed tag's :class:`JointTag` (its estimate at ``xyz_m``)."""
+    key = cell_keys(va, cell_m)
+    r = residual_phasor(va, xyz_m)
+    uk, inv = np.unique(key, return_inverse=True)
+    total = np.bincount(inv, r.real, len(uk)) + 1j * np.bincount(inv, r.imag, len(uk))
+    return JointTag(va.problem(Combine.GROUPED, weight), va.phasor, va.mult, region_m, key,
+                    ResidualTable(uk, total, va.mult))
+
+
+def corrected_estimate(a: ResidualTable, b: JointTag, xyz_b: np.ndarray, *,
                        half_width_m: float = 0.02, step_m: float = 0.002,
                        min_cells: int = 12) -> np.ndarray | None:
     """Tag b located again with its phases corrected by tag a's residuals, or None when
     the two share fewer than ``min_cells`` cells."""
-    if a.va.mult != b.va.mult:
+    if a.mult != b.mult or len(a.key) == 0:
         return None
-    ra = residual_phasor(a.va, xyz_a)
-    uk, inv = np.unique(a.key, return_inverse=True)
-    mean_a = np.bincount(inv, ra.real, len(uk)) + 1j * np.bincount(inv, ra.imag, len(uk))
-    pos = np.searchsorted(uk, b.key)
-    pos = np.clip(pos, 0, len(uk) - 1)
-    hit = uk[pos] == b.key
+    pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)
+    hit = a.key[pos] == b.key
     if hit.sum() < min_cells:
         return None
-    corr = np.where(hit, mean_a[pos], 0)
+    corr = np.where(hit, a.total[pos], 0)
     corr = corr / np.maximum(np.abs(corr), 1e-12)
-    va = b.va
-    phasor = va.phasor * np.conj(corr)
-    w = np.where(hit, weight_b, 0.0)
-    vb = replace(va, phasor=phasor)
-    prob = vb.problem(Combine.GROUPED, w)
+    p = b.problem
+    prob = Problem(p.ant_xyz_m, p.k_rad_m,
+                   np.ascontiguousarray(np.angle(b.phasor * np.conj(corr))),
+                   np.where(hit, p.weight, 0.0), p.row_start, Combine.GROUPED)
+    region_m = b.region_m
     hw = np.where(region_m[:, 1] > region_m[:, 0], half_width_m, 0.0)
     hw[2] = 0.0
     g = Grid.around(xyz_b, hw, np.array([step_m, 2.5 * step_m, step_m]), region_m)
@@ -78,10 +124,28 @@ def corrected_estimate(a: Cells, xyz_a: np.ndarray, b: Cells, xyz_b: np.ndarray,
     return pk.xyz_m
 
 
+RelocateTask = tuple[int, JointTag, np.ndarray, list[tuple[int, ResidualTable, float]]]
+"""(j, tag j, its position, [(i, tag i's residual table, x_i), ...])."""
+
+
+def relocate(task: RelocateTask) -> list[tuple[int, int, float]]:
+    """Tag j located again against each neighbour i: the relative positions
+    (i, j, x_j − x_i) of :func:`joint_positions` (a picklable unit of work)."""
+    j, b, xyz_b, neighbours = task
+    out = []
+    for i, table, x_i in neighbours:
+        p = corrected_estimate(table, b, xyz_b)
+        if p is not None:
+            out.append((i, j, float(p[0] - x_i)))
+    return out
+
+
 def joint_positions(x_abs: np.ndarray, pairs: list[tuple[int, int, float]], *,
                     prior_weight: float = 0.1) -> np.ndarray:
     """Least-squares positions from absolute estimates (weight ``prior_weight``) and
-    relative ones (i, j, x_j − x_i) (weight 1)."""
+    relative ones (i, j, x_j − x_i) (weight 1); the pairs are used in sorted order, so
+    the result does not depend on the order they were computed in."""
+    pairs = sorted(pairs)
     n = len(x_abs)
     m = n + len(pairs)
     a = lil_matrix((m, n))

@@ -531,6 +531,15 @@ def _dense_cost(n_pos: int, n_cols: int) -> float:
     return n_pos * (_COST_POSITION + _COST_CELL * n_cols)
 
 
+_UNBUILT = ("unbuilt",)
+
+
+def _cache_structure(key: tuple, p, st, worth: bool) -> None:
+    _structures[key] = (p.ant_xyz_m, p.k_rad_m, p.row_start, st, worth)
+    while len(_structures) > _STRUCTURE_CACHE:
+        _structures.popitem(last=False)
+
+
 def problem_layout(problem, *, worthwhile: bool = False) -> Layout | None:
     """:func:`layout` of an engine Problem (cached), or None where it does not apply.
 
@@ -555,15 +564,17 @@ def problem_layout(problem, *, worthwhile: bool = False) -> Layout | None:
     else:
         n_pos = _distinct_rows(p.ant_xyz_m)
         n_ch = len(np.unique(p.k_rad_m))
-        worth = _dense_cost(n_pos, n_ch) < _COST_DIRECT * p.n_virtual
+        st, worth = _UNBUILT, _dense_cost(n_pos, n_ch) < _COST_DIRECT * p.n_virtual
+    if st is _UNBUILT:
         if worthwhile and not worth:
-            return None  # not cached: a later call without ``worthwhile`` may build it
+            # remember the decision (the problems of one tag share their arrays), not a
+            # layout: a later call without ``worthwhile`` may still build it
+            _cache_structure(key, p, _UNBUILT, worth)
+            return None
         st = _structure(p.ant_xyz_m, p.k_rad_m, p.row_start, coherent)
         if st is not None:
             worth = _dense_cost(*st.shape) < _COST_DIRECT * p.n_virtual
-        _structures[key] = (p.ant_xyz_m, p.k_rad_m, p.row_start, st, worth)
-        while len(_structures) > _STRUCTURE_CACHE:
-            _structures.popitem(last=False)
+        _cache_structure(key, p, st, worth)
     if st is None:
         _layouts[p] = _NONE
         return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -58,7 +59,7 @@ class Grid:
         steps = np.where(hw > 0, np.broadcast_to(np.asarray(step_m, dtype=float), (3,)), 1.0)
         return cls.regular(reg, tuple(steps))  # type: ignore[arg-type]
 
-    @property
+    @cached_property
     def shape(self) -> tuple[int, int, int]:
         return tuple(len(a) for a in self.axes)  # type: ignore[return-value]
 
@@ -76,4 +77,8 @@ class Grid:
         return np.stack([m.ravel() for m in mesh], axis=1)
 
     def unravel(self, flat_index: int) -> tuple[int, int, int]:
-        return tuple(int(i) for i in np.unravel_index(flat_index, self.shape))  # type: ignore
+        """(ix, iy, iz) of a C-order flat index."""
+        _, ny, nz = self.shape
+        ixy, iz = divmod(int(flat_index), nz)
+        ix, iy = divmod(ixy, ny)
+        return ix, iy, iz

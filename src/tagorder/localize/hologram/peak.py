@@ -52,13 +52,33 @@ def _subgrid(img: np.ndarray, grid: Grid, idx: tuple[int, int, int]) -> np.ndarr
     return pos
 
 
-def find_peak(problem: Problem, grid: Grid) -> tuple[Peak, np.ndarray]:
-    """Evaluate ``grid`` and return the interpolated peak and the image, shape grid.shape."""
-    img = image(problem, grid).reshape(grid.shape)
+def find_peak(problem: Problem, grid: Grid, *, precision: str = "float64"
+              ) -> tuple[Peak, np.ndarray]:
+    """Evaluate ``grid`` and return the interpolated peak and the image, shape grid.shape.
+
+    ``precision`` is the kernel's arithmetic (:func:`.engine.image`)."""
+    img = image(problem, grid, precision=precision).reshape(grid.shape)
     flat = int(np.argmax(img))
     idx = grid.unravel(flat)
     pos = _subgrid(img, grid, idx)
     return Peak(pos, float(img[idx]), 0.0, grid.size * problem.n_virtual), img
+
+
+def _lobes(img: np.ndarray, grid: Grid, n: int, exclude_m: float) -> list[tuple[int, int, int]]:
+    """The ``n`` highest grid points at least ``exclude_m`` apart along x, best first."""
+    picks: list[tuple[int, int, int]] = []
+    flat = img.ravel()
+    top = np.argsort(flat)[::-1][: max(50, n * 20)]
+    ix = np.unravel_index(top, grid.shape)
+    xs = grid.axes[0][ix[0]]
+    taken: list[float] = []
+    for r in range(len(top)):
+        if all(abs(xs[r] - x) > exclude_m for x in taken):
+            picks.append((int(ix[0][r]), int(ix[1][r]), int(ix[2][r])))
+            taken.append(float(xs[r]))
+            if len(picks) >= n:
+                break
+    return picks
 
 
 def _lobe_sharpness(img: np.ndarray, idx: tuple[int, int, int], exclude_m: float,
@@ -81,57 +101,67 @@ def search(
     *,
     coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
     fine_step_m: float = 0.002,
-    levels: int = 2,
     candidates: int = 3,
     lobe_exclude_m: float = 0.05,
+    sweep_step_m: float = 0.05,
+    refine_ratio: float = 3.0,
+    precision: str = "float32",
 ) -> Peak:
-    """Coarse-to-fine peak search over ``region_m`` (shape (3, 2)).
+    """Coarse-to-fine peak search over ``region_m`` (shape (3, 2); x is the path axis).
 
-    The coarse grid (``coarse_step_m`` per axis; a step of 0 collapses that axis to the
-    middle of its range, e.g. height, which the phase along the path hardly depends on)
-    is evaluated whole; the ``candidates`` best local maxima (at least ``lobe_exclude_m``
-    apart along x) are refined ``levels`` times on grids around them — a collapsed axis
-    is searched over its whole range at the first refinement — down to ``fine_step_m``,
-    and the best refined peak wins.
+    1. **Coarse grid** at ``coarse_step_m`` per axis; a step of 0 *collapses* that axis to
+       the middle of its range (height, by default: the phase along the path hardly depends
+       on it). The ``candidates`` highest points at least ``lobe_exclude_m`` apart along x
+       are the candidate lobes; a lobe below 0.7 of the best is dropped.
+    2. **Sweep** (only when an axis is collapsed): for each lobe, every free axis but x over
+       its whole range — at the coarse step, ``sweep_step_m`` for a collapsed one — with x
+       within one coarse step of the lobe. A tag seen from a straight path is constrained
+       mostly in its distance from the path, so the image has a flat ridge along a circle
+       in (y, z); sweeping y and z together follows the ridge, where refining a box around
+       the coarse point (the previous schedule) stopped on its side.
+    3. **Refinement** around the best point: grids of ±1 current step at step / ``refine_ratio``
+       (7 points per free axis) until ``fine_step_m``, then parabolic sub-grid
+       interpolation. The best refined lobe wins.
+
+    ``precision`` is the kernels' arithmetic on the grids ('float32' moves peaks by at most
+    0.005 mm on the benchmark's tags: ``bench/results/speed.json``, ``float32``); callers
+    polish the peak in float64. On the benchmark's tags this finds the full 5 mm grid's
+    peak on every tag with about 1/1000 of its evaluations (``coarse_to_fine``).
     """
     region = np.asarray(region_m, dtype=np.float64)
     span = region[:, 1] - region[:, 0]
+    free = span > 0
     step = np.broadcast_to(np.asarray(coarse_step_m, dtype=np.float64), (3,)).copy()
-    collapsed = (step <= 0) & (span > 0)
+    collapsed = (step <= 0) & free
     creg = region.copy()
     creg[collapsed] = region[collapsed].mean(axis=1, keepdims=True)
     coarse = Grid.regular(creg, tuple(np.where(step > 0, step, 1.0)))
-    img = image(problem, coarse).reshape(coarse.shape)
+    img = image(problem, coarse, precision=precision).reshape(coarse.shape)
     evals = coarse.size * problem.n_virtual
-    order = np.argsort(img.ravel())[::-1]
-    picks: list[tuple[int, int, int]] = []
-    for flat in order[: max(50, candidates * 20)]:
-        idx = coarse.unravel(int(flat))
-        x = coarse.axes[0][idx[0]]
-        if all(abs(x - coarse.axes[0][p[0]]) > lobe_exclude_m for p in picks):
-            picks.append(idx)
-        if len(picks) >= candidates:
-            break
-    best: Peak | None = None
+    picks = _lobes(img, coarse, candidates, lobe_exclude_m)
     sharp = _lobe_sharpness(img, picks[0], lobe_exclude_m, coarse)
-    gridded = step > 0
-    start = np.where(gridded, step, np.minimum(0.05, span))
-    ratio = (fine_step_m / max(float(start.max()), fine_step_m)) ** (1.0 / max(levels, 1))
     top = float(img[picks[0]])
+    start = np.where(step > 0, step, np.minimum(sweep_step_m, np.maximum(span, 1e-9)))
+    best: Peak | None = None
     for idx in picks:
         if float(img[idx]) < 0.7 * top:
             continue  # a lobe this much weaker does not win after refinement
         center = _subgrid(img, coarse, idx)
-        cur = start.copy()
         value = float(img[idx])
-        for level in range(levels):
-            hw = np.where(span > 0, 2.0 * cur, 0.0)
-            if level == 0:
-                hw = np.where(collapsed, span / 2.0, hw)
-            new = np.maximum(cur * ratio, fine_step_m)
-            g = Grid.around(center, hw, np.where(level == 0, np.where(collapsed, cur, new),
-                                                 new), region)
-            pk, _ = find_peak(problem, g)
+        if collapsed.any():
+            hw = span / 2.0
+            mid = region.mean(axis=1)
+            if not collapsed[0]:
+                hw[0] = min(step[0], hw[0])
+                mid[0] = center[0]
+            pk, _ = find_peak(problem, Grid.around(mid, hw, start, region), precision=precision)
+            evals += pk.evaluations
+            center, value = pk.xyz_m, pk.value
+        cur = start.copy()
+        while np.any(cur[free] > fine_step_m + 1e-12):
+            new = np.maximum(cur / refine_ratio, fine_step_m)
+            g = Grid.around(center, np.where(free, cur, 0.0), new, region)
+            pk, _ = find_peak(problem, g, precision=precision)
             evals += pk.evaluations
             center, value, cur = pk.xyz_m, pk.value, new
         if best is None or value > best.value:

@@ -56,3 +56,4 @@ def test_arguments_are_checked(bundle, tmp_path):
 def test_process_workers_equal_locate_bundle(bundle):
     got = locate_distributed(bundle, workers=2, processes=True, batch_tags=4)
     assert got.to_json() == locate_bundle(load_bundle(bundle)).to_json()
+    assert any("x_independent_m" in t.info for t in got.tags)  # joint refinement ran

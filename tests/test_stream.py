@@ -52,6 +52,8 @@ def test_stream_in_two_worker_processes(aisle_bundle):
     got = locate_stream(aisle_bundle, workers=2, batch_tags=5, batch_rows=500)
     _same(got, ref)
     assert len(got.tags) == 24
+    # the joint refinement ran (its relocations mapped over the workers)
+    assert sum("x_independent_m" in t.info for t in got.tags) == 24
 
 
 def test_epc_ordered_file_buffers_one_tag_at_a_time(tmp_path):

@@ -7,7 +7,8 @@ hold its tags; for an EPC-sorted file, one or two), and maps the tasks over the 
 Each task reads its tags' rows from the Parquet file itself, builds each tag's reads as
 :func:`tagorder.io.load_bundle` would, and runs the method's per-tag phase. The client
 gathers the estimates, runs the method's whole-survey phase (``default``'s joint
-refinement of neighbours, :func:`tagorder.stream.finish`) and ranks and diffs them
+refinement of neighbours, :func:`tagorder.stream.finish`, its relocations of neighbours
+mapped over the cluster again) and ranks and diffs them
 against the catalogue (:func:`tagorder.pipeline.assemble_result`), so the result equals
 :func:`tagorder.pipeline.locate_bundle`'s (tested on a LocalCluster).
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,12 +50,40 @@ def partition(sc: Scan, batch_tags: int) -> list[np.ndarray]:
     return [order[i:i + batch_tags] for i in range(0, len(order), batch_tags)]
 
 
-def _task(path: str, method: str, options: dict[str, Any], ctx: Context, sc: Scan,
-          codes: np.ndarray, client_pid: int) -> tuple[list[TagEstimate], dict[str, str]]:
-    if os.getpid() != client_pid:  # a worker process: one kernel thread per worker
+def _one_thread(client_pid: int) -> None:
+    """In a worker process, the kernels run on this task's thread only (a worker runs as
+    many tasks at once as it has threads; numba's thread count is per calling thread)."""
+    if os.getpid() != client_pid:
+        import numba
+
         from tagorder.localize.hologram import fast
 
+        numba.set_num_threads(1)
         fast.SERIAL_EVALUATIONS = 1 << 62
+
+
+def _apply(fn: Callable[[Any], Any], items: list[Any], client_pid: int) -> list[Any]:
+    _one_thread(client_pid)
+    return [fn(x) for x in items]
+
+
+def cluster_map(client: Any, chunk: int = 64) -> Callable[[Callable, list], list]:
+    """A ``map`` over the cluster in tasks of ``chunk`` items (the whole-survey phase's
+    spreadable part, :func:`tagorder.stream.finish`), results in order."""
+
+    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
+        items = list(items)
+        parts = [items[i:i + chunk] for i in range(0, len(items), chunk)]
+        futures = client.map(_apply, [fn] * len(parts), parts,
+                             [os.getpid()] * len(parts), pure=False)
+        return [r for part in client.gather(futures) for r in part]
+
+    return mapper
+
+
+def _task(path: str, method: str, options: dict[str, Any], ctx: Context, sc: Scan,
+          codes: np.ndarray, client_pid: int) -> tuple[list[TagEstimate], dict[str, str]]:
+    _one_thread(client_pid)
     loc = get_method(method, **options)
     tags = read_tags(path, ctx.survey, ctx.poses, sc, codes)
     return locate_tags(loc, tags, ctx)
@@ -137,9 +167,9 @@ def locate_distributed(
         for ests, unpl in client.gather(futures):
             estimates.extend(ests)
             unplaced.update(unpl)
+        estimates = finish(loc, estimates, ctx, mapper=cluster_map(client))
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    estimates = finish(loc, estimates, ctx)
     return assemble_result(loc.name, estimates, unplaced, ignored, meta.catalog)

@@ -431,66 +431,22 @@ def bench_realtime(quick: bool) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------ coarse to fine
-def search_zsweep(problem: Problem, region_m: np.ndarray, *,
-                  coarse_step_m: tuple[float, float, float] = (0.02, 0.03, 0.0),
-                  fine_step_m: float = 0.002, candidates: int = 3, lobe_exclude_m: float = 0.05,
-                  zstep_m: float = 0.05) -> Any:
-    """A proposed schedule for :func:`tagorder.localize.hologram.search` (measured here,
-    not used by any method): the same coarse grid and candidates, then the collapsed axis
-    swept over its range at the *coarse* x/y step (3 × 3 × n_z points instead of the
-    search's fine 21 × 21 × n_z), then two 3 × 3 × 3-cell refinements (÷3, then to the
-    fine step). The default method's Nelder–Mead polishes the result either way."""
-    from tagorder.localize.hologram import find_peak
-    from tagorder.localize.hologram.peak import Peak, _subgrid
-
-    region = np.asarray(region_m, dtype=np.float64)
-    span = region[:, 1] - region[:, 0]
-    step = np.asarray(coarse_step_m, dtype=np.float64)
-    collapsed = (step <= 0) & (span > 0)
-    creg = region.copy()
-    creg[collapsed] = region[collapsed].mean(axis=1, keepdims=True)
-    coarse = Grid.regular(creg, tuple(np.where(step > 0, step, 1.0)))
-    img = image(problem, coarse).reshape(coarse.shape)
-    ev = coarse.size * problem.n_virtual
-    picks: list[tuple[int, int, int]] = []
-    for flat in np.argsort(img.ravel())[::-1][: max(50, candidates * 20)]:
-        idx = coarse.unravel(int(flat))
-        x = coarse.axes[0][idx[0]]
-        if all(abs(x - coarse.axes[0][p[0]]) > lobe_exclude_m for p in picks):
-            picks.append(idx)
-        if len(picks) >= candidates:
-            break
-    top = float(img[picks[0]])
-    best = None
-    for idx in picks:
-        if float(img[idx]) < 0.7 * top:
-            continue
-        cur = np.where(step > 0, step, zstep_m)
-        hw = np.where(collapsed, span / 2, np.where(span > 0, step, 0.0))
-        pk, _ = find_peak(problem, Grid.around(_subgrid(img, coarse, idx), hw, cur, region))
-        ev += pk.evaluations
-        for lv in range(2):
-            new = np.maximum(cur / 3.0, fine_step_m) if lv == 0 else np.full(3, fine_step_m)
-            g = Grid.around(pk.xyz_m, np.where(span > 0, cur, 0.0), new, region)
-            pk, _ = find_peak(problem, g)
-            ev += pk.evaluations
-            cur = new
-        if best is None or pk.value > best.value:
-            best = Peak(pk.xyz_m, pk.value, 0.0, 0)
-    assert best is not None
-    best.evaluations = ev
-    return best
-
-
 def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
-    """The default method's coarse-to-fine search (and :func:`search_zsweep`) against the
-    full grid at 5 mm over the same region, on every simulated tag's first problem."""
+    """The hologram methods' coarse-to-fine ``search`` against the full grid at 5 mm over
+    the same region, on every simulated tag's first problem (the default method's).
+
+    ``search``: the search's own peak; ``search_polished``: after the default method's
+    continuous refinement from it, against the same refinement from the full grid's peak.
+    Same peak: within 1 cm in 3D, or a value at least the full grid's maximum (− 1e-4;
+    on the flat ridge in height two points of equal value can be centimetres apart).
+    """
     from tagorder.bench.aisle import write_aisle_bundle
     from tagorder.io import load_bundle
     from tagorder.localize import Context, get_method
     from tagorder.localize.holobase import tag_region
     from tagorder.localize.hologram import search
     from tagorder.localize.hologram.peak import _subgrid
+    from tagorder.localize.hologram.point import refine_grouped
     from tagorder.pipeline import prepare, search_region
     from tagorder.sim import simulate
 
@@ -499,9 +455,9 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
     surveys += [simulate("mobitagbot-low", seed=s) for s in range(0 if quick else 4)]
     surveys.append(load_bundle(write_aisle_bundle(tmp / "c2f-aisle", 40 if quick else 100,
                                                   reads_per_tag=500, seed=7)))
-    rows: dict[str, list[list[float]]] = {"search": [], "zsweep": []}
+    rows: dict[str, list[list[float]]] = {"search": [], "search_polished": []}
     source: list[str] = []
-    full_work, fine_work, times = [], [], {"search": [], "zsweep": []}
+    full_work, fine_work, times = [], [], []
     for b in surveys:
         kind = "aisle" if b.truth is not None and len(b.truth.epc) >= 40 else "mobitagbot"
         work, _ = prepare(b)
@@ -515,15 +471,18 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
             img = image(prob, full, precision="float32").reshape(full.shape)
             idx = full.unravel(int(np.argmax(img)))
             ref, ref_value = _subgrid(img, full, idx), float(img[idx])
-            for name, fn in (("search", lambda p=prob, r=region: search(
-                    p, r, coarse_step_m=loc.coarse_step_m, fine_step_m=loc.fine_step_m)),
-                    ("zsweep", lambda p=prob, r=region: search_zsweep(p, r))):
-                t0 = time.perf_counter()
-                pk = fn()
-                times[name].append(time.perf_counter() - t0)
-                rows[name].append([float(np.linalg.norm(pk.xyz_m - ref)),
-                                   abs(float(pk.xyz_m[0] - ref[0])),
-                                   float(pk.value) - ref_value, pk.evaluations])
+            t0 = time.perf_counter()
+            pk = search(prob, region, coarse_step_m=loc.coarse_step_m,
+                        fine_step_m=loc.fine_step_m)
+            times.append(time.perf_counter() - t0)
+            pol, pol_value, _ = refine_grouped(prob, pk.xyz_m, region)
+            ref_pol, ref_pol_value, _ = refine_grouped(prob, ref, region)
+            for name, got, v, want, want_v in (
+                    ("search", pk.xyz_m, pk.value, ref, ref_value),
+                    ("search_polished", pol, pol_value, ref_pol, ref_pol_value)):
+                rows[name].append([float(np.linalg.norm(got - want)),
+                                   abs(float(got[0] - want[0])), float(v) - want_v,
+                                   pk.evaluations])
             source.append(kind)
             full_work.append(full.size * prob.n_virtual)
             span = region[:, 1] - region[:, 0]
@@ -532,7 +491,8 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
     out: dict[str, Any] = {"tags": len(full_work), "full_grid_step_m": 0.005,
                            "search_fine_step_m": loc.fine_step_m,
                            "same_peak": "within 1 cm in 3D, or a value at least the full "
-                                        "grid's maximum (a flat ridge in height)"}
+                                        "grid's maximum - 1e-4 (a flat ridge in height)",
+                           "seconds_per_tag": stats(times, 5)}
     src = np.array(source)
     for name, r in rows.items():
         a = np.array(r)
@@ -545,10 +505,11 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
             "within_1cm_3d_fraction": round(float((a[:, 0] <= 0.01).mean()), 4),
             "within_5mm_along_x_fraction": round(float((a[:, 1] <= 0.005).mean()), 4),
             "distance_median_mm": round(float(np.median(a[:, 0])) * 1e3, 3),
-            "evaluations_per_tag_median": float(np.median(a[:, 3])),
-            "seconds_per_tag": stats(times[name], 5),
-            "work_ratio_vs_5mm_grid": round(float(np.sum(full_work) / a[:, 3].sum()), 1),
-            "work_ratio_vs_2mm_grid": round(float(np.sum(fine_work) / a[:, 3].sum()), 1)}
+        }
+    ev = np.array(rows["search"])[:, 3]
+    out["evaluations_per_tag_median"] = float(np.median(ev))
+    out["work_ratio_vs_5mm_grid"] = round(float(np.sum(full_work) / ev.sum()), 1)
+    out["work_ratio_vs_2mm_grid"] = round(float(np.sum(fine_work) / ev.sum()), 1)
     return out
 
 
@@ -566,9 +527,9 @@ def targets(r: dict[str, Any]) -> dict[str, Any]:
                                        == r["float32"]["over_0p1_mm_on_flat_ridges"]},
         "coarse_to_fine_same_peak_ge_99pct_and_10x_less_work": {
             "value": [r["coarse_to_fine"]["search"]["same_peak_fraction"],
-                      r["coarse_to_fine"]["search"]["work_ratio_vs_5mm_grid"]],
+                      r["coarse_to_fine"]["work_ratio_vs_5mm_grid"]],
             "ok": r["coarse_to_fine"]["search"]["same_peak_fraction"] >= 0.99
-            and r["coarse_to_fine"]["search"]["work_ratio_vs_5mm_grid"] >= 10},
+            and r["coarse_to_fine"]["work_ratio_vs_5mm_grid"] >= 10},
         "realtime_per_read_le_2_ms": {
             "value": {m: min(v["serial"]["median"], v["parallel"]["median"])
                       for m, v in r["realtime"]["plain"].items()},

@@ -82,16 +82,20 @@ def order_confidence(ests: list[TagEstimate]) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
     both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``)."""
     ranked = sorted(ests, key=lambda e: e.order_key)
-    for i, e in enumerate(ranked):
-        p = 1.0
-        si = e.info.get("sigma_x_m", np.inf)
-        for j in (i - 1, i + 1):
-            if 0 <= j < len(ranked):
-                o = ranked[j]
-                s = np.hypot(si, o.info.get("sigma_x_m", np.inf))
-                gap = abs(e.order_key - o.order_key)
-                p *= float(norm.cdf(gap / s)) if np.isfinite(s) and s > 0 else 0.5
-        e.confidence = float(np.clip(p, 0.0, 1.0))
+    if not ranked:
+        return
+    x = np.array([e.order_key for e in ranked], dtype=np.float64)
+    s = np.array([e.info.get("sigma_x_m", np.inf) for e in ranked], dtype=np.float64)
+    # one factor per gap between ranked neighbours, shared by the two tags beside it
+    sd = np.hypot(s[:-1], s[1:])
+    ok = np.isfinite(sd) & (sd > 0)
+    gap = np.abs(np.diff(x))
+    p_gap = np.where(ok, norm.cdf(gap / np.where(ok, sd, 1.0)), 0.5)
+    p = np.ones(len(ranked))
+    p[1:] *= p_gap
+    p[:-1] *= p_gap
+    for e, v in zip(ranked, np.clip(p, 0.0, 1.0), strict=True):
+        e.confidence = float(v)
 
 
 def cauchy(r: np.ndarray, scale: float) -> np.ndarray:

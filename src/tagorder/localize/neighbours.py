@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix
 from scipy.sparse.linalg import lsqr
 
 from tagorder import C_M_S
@@ -99,11 +99,21 @@ def joint_tag(va: VirtualArray, weight: np.ndarray, region_m: np.ndarray,
                     ResidualTable(uk, total, va.mult))
 
 
+def relocation_grid(b: JointTag, xyz_b: np.ndarray, *, half_width_m: float = 0.02,
+                    step_m: float = 0.002) -> Grid:
+    """The grid tag b is located again on: ±``half_width_m`` along x and y around its own
+    estimate (``step_m`` along x, 2.5 × that along y), its height kept."""
+    region_m = b.region_m
+    hw = np.where(region_m[:, 1] > region_m[:, 0], half_width_m, 0.0)
+    hw[2] = 0.0
+    return Grid.around(xyz_b, hw, np.array([step_m, 2.5 * step_m, step_m]), region_m)
+
+
 def corrected_estimate(a: ResidualTable, b: JointTag, xyz_b: np.ndarray, *,
-                       half_width_m: float = 0.02, step_m: float = 0.002,
-                       min_cells: int = 12) -> np.ndarray | None:
-    """Tag b located again with its phases corrected by tag a's residuals, or None when
-    the two share fewer than ``min_cells`` cells."""
+                       grid: Grid | None = None, min_cells: int = 12) -> np.ndarray | None:
+    """Tag b located again on ``grid`` (default :func:`relocation_grid`) with its phases
+    corrected by tag a's residuals, or None when the two share fewer than ``min_cells``
+    cells."""
     if a.mult != b.mult or len(a.key) == 0:
         return None
     pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)
@@ -116,11 +126,7 @@ def corrected_estimate(a: ResidualTable, b: JointTag, xyz_b: np.ndarray, *,
     prob = Problem(p.ant_xyz_m, p.k_rad_m,
                    np.ascontiguousarray(np.angle(b.phasor * np.conj(corr))),
                    np.where(hit, p.weight, 0.0), p.row_start, Combine.GROUPED)
-    region_m = b.region_m
-    hw = np.where(region_m[:, 1] > region_m[:, 0], half_width_m, 0.0)
-    hw[2] = 0.0
-    g = Grid.around(xyz_b, hw, np.array([step_m, 2.5 * step_m, step_m]), region_m)
-    pk, _ = find_peak(prob, g)
+    pk, _ = find_peak(prob, grid if grid is not None else relocation_grid(b, xyz_b))
     return pk.xyz_m
 
 
@@ -132,9 +138,10 @@ def relocate(task: RelocateTask) -> list[tuple[int, int, float]]:
     """Tag j located again against each neighbour i: the relative positions
     (i, j, x_j − x_i) of :func:`joint_positions` (a picklable unit of work)."""
     j, b, xyz_b, neighbours = task
+    grid = relocation_grid(b, xyz_b)
     out = []
     for i, table, x_i in neighbours:
-        p = corrected_estimate(table, b, xyz_b)
+        p = corrected_estimate(table, b, xyz_b, grid=grid)
         if p is not None:
             out.append((i, j, float(p[0] - x_i)))
     return out
@@ -148,13 +155,13 @@ def joint_positions(x_abs: np.ndarray, pairs: list[tuple[int, int, float]], *,
     pairs = sorted(pairs)
     n = len(x_abs)
     m = n + len(pairs)
-    a = lil_matrix((m, n))
-    rhs = np.zeros(m)
-    for i in range(n):
-        a[i, i] = prior_weight
-        rhs[i] = prior_weight * x_abs[i]
-    for r, (i, j, dx) in enumerate(pairs, start=n):
-        a[r, i] = -1.0
-        a[r, j] = 1.0
-        rhs[r] = dx
-    return lsqr(a.tocsr(), rhs, atol=1e-12, btol=1e-12)[0]
+    ij = np.array([(i, j) for i, j, _ in pairs], dtype=np.int64).reshape(-1, 2)
+    r = np.arange(n, m)
+    rows = np.concatenate([np.arange(n), r, r])
+    cols = np.concatenate([np.arange(n), ij[:, 0], ij[:, 1]])
+    vals = np.concatenate([np.full(n, prior_weight), -np.ones(len(pairs)),
+                           np.ones(len(pairs))])
+    a = coo_matrix((vals, (rows, cols)), shape=(m, n)).tocsr()
+    rhs = np.concatenate([prior_weight * np.asarray(x_abs, dtype=np.float64),
+                          [dx for _, _, dx in pairs]])
+    return lsqr(a, rhs, atol=1e-12, btol=1e-12)[0]

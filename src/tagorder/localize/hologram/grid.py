@@ -72,9 +72,15 @@ class Grid:
         return np.array([a[1] - a[0] if len(a) > 1 else 0.0 for a in self.axes])
 
     def points(self) -> np.ndarray:
-        """All grid points, shape (N, 3), C order over (x, y, z)."""
+        """All grid points, shape (N, 3), C order over (x, y, z) (computed once, read-only)."""
+        return self._points
+
+    @cached_property
+    def _points(self) -> np.ndarray:
         mesh = np.meshgrid(*self.axes, indexing="ij")
-        return np.stack([m.ravel() for m in mesh], axis=1)
+        pts = np.ascontiguousarray(np.stack([m.ravel() for m in mesh], axis=1))
+        pts.flags.writeable = False
+        return pts
 
     def unravel(self, flat_index: int) -> tuple[int, int, int]:
         """(ix, iy, iz) of a C-order flat index."""

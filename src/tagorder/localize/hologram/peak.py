@@ -114,8 +114,9 @@ def search(
        on it). The ``candidates`` highest points at least ``lobe_exclude_m`` apart along x
        are the candidate lobes; a lobe below 0.7 of the best is dropped.
     2. **Sweep** (only when an axis is collapsed): for each lobe, every free axis but x over
-       its whole range — at the coarse step, ``sweep_step_m`` for a collapsed one — with x
-       within one coarse step of the lobe. A tag seen from a straight path is constrained
+       its whole range — at the coarse step, ``sweep_step_m`` for a collapsed one — at the
+       lobe's x (where a profile seen from a straight path is symmetric: its x hardly
+       depends on depth and height). A tag seen from a straight path is constrained
        mostly in its distance from the path, so the image has a flat ridge along a circle
        in (y, z); sweeping y and z together follows the ridge, where refining a box around
        the coarse point (the previous schedule) stopped on its side.
@@ -151,8 +152,8 @@ def search(
         if collapsed.any():
             hw = span / 2.0
             mid = region.mean(axis=1)
-            if not collapsed[0]:
-                hw[0] = min(step[0], hw[0])
+            if not collapsed[0]:  # the lobe's x hardly depends on depth and height
+                hw[0] = 0.0
                 mid[0] = center[0]
             pk, _ = find_peak(problem, Grid.around(mid, hw, start, region), precision=precision)
             evals += pk.evaluations

@@ -167,6 +167,7 @@ def scan(path: str | Path, survey: Survey, poses: Poses, catalog: Catalog | None
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     known_set = None if catalog is None else {str(e) for e in catalog.epc}
+    known_code: list[bool] = []  # per code so far: in the catalogue
     row0 = 0
     b = -1
     for b, (rg, batch) in enumerate(_batches(pf, cols, batch_rows)):
@@ -177,6 +178,7 @@ def scan(path: str | Path, survey: Survey, poses: Poses, catalog: Catalog | None
         g_first.extend([rg] * grow)
         g_last.extend([-1] * grow)
         count.extend([0] * grow)
+        known_code.extend(known_set is None or c in known_set for c in names[n_codes - grow:])
         cnt = np.bincount(codes, minlength=n_codes)
         for c in np.flatnonzero(cnt):
             last[c] = b
@@ -185,10 +187,7 @@ def scan(path: str | Path, survey: Survey, poses: Poses, catalog: Catalog | None
         if extent:
             t = batch.column(1).to_numpy(zero_copy_only=False).astype(np.float64)
             ant = batch.column(2).to_numpy(zero_copy_only=False)
-            keep = np.ones(len(t), dtype=bool)
-            if known_set is not None:
-                ok = np.array([names[c] in known_set for c in range(n_codes)])
-                keep = ok[codes]
+            keep = np.array(known_code, dtype=bool)[codes]
             ports = np.array(sorted(survey.antennas))
             keep &= np.isfinite(t) & np.isin(ant, ports)
             if keep.any():
@@ -299,46 +298,60 @@ class StreamStats:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def _checked_batches(path: Path, survey: Survey, poses: Poses, sc: Scan,
+                     groups: range | None = None
+                     ) -> Iterator[tuple[np.ndarray, dict[str, np.ndarray], int]]:
+    """Pass 2's reading: per batch (of ``groups``, default all), the EPC codes, the numeric
+    columns checked as the loader checks them, and the batch's row count."""
+    pf = _parquet(path)
+    present = set(pf.schema_arrow.names)
+    numeric = [*NUMERIC, *(c for c in OPTIONAL if c in present)]
+    row0 = 0 if groups is None else sum(pf.metadata.row_group(g).num_rows
+                                        for g in range(groups.start))
+    lookup = sc._lookup  # type: ignore[attr-defined]
+    for _, batch in _batches(pf, ["epc", *numeric], sc.batch_rows, groups):
+        codes = _epc_codes(batch.column(0), str(path), row0, lookup, None)
+        cols = _batch_columns(batch, numeric)
+        _validate(cols, survey, poses, str(path), row0)
+        yield codes, cols, batch.num_rows
+        row0 += batch.num_rows
+
+
+def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
+             ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """The rows of each distinct code (ascending), in their original order."""
+    order = np.argsort(codes, kind="stable")
+    sorted_codes = codes[order]
+    cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
+    for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(codes)])),
+                    strict=True):
+        if z > a:
+            sel = order[a:z]
+            yield int(sorted_codes[a]), {k: v[sel] for k, v in cols.items()}
+
+
 def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
               stats: StreamStats | None = None) -> Iterator[TagReads]:
     """Pass 2: every known EPC's reads (see :func:`tag_reads`), each as soon as the batch
     with its last read has been read. Unknown EPCs (not in the catalogue) are skipped."""
-    p = Path(path)
-    pf = _parquet(p)
-    present = set(pf.schema_arrow.names)
-    numeric = [*NUMERIC, *(c for c in OPTIONAL if c in present)]
     buffers: dict[int, list[dict[str, np.ndarray]]] = {}
     buffered = 0
     due: dict[int, list[int]] = {}
     for code in np.flatnonzero(sc.known):
         due.setdefault(int(sc.last_batch[code]), []).append(int(code))
-    row0 = 0
-    lookup = sc._lookup  # type: ignore[attr-defined]
-    for b, (_, batch) in enumerate(_batches(pf, ["epc", *numeric], sc.batch_rows)):
-        codes = _epc_codes(batch.column(0), str(p), row0, lookup, None)
-        cols = _batch_columns(batch, numeric)
-        _validate(cols, survey, poses, str(p), row0)
+    for b, (codes, cols, n_rows) in enumerate(_checked_batches(Path(path), survey, poses, sc)):
         keep = sc.known[codes]
         if not keep.all():
             codes = codes[keep]
             cols = {k: v[keep] for k, v in cols.items()}
-        order = np.argsort(codes, kind="stable")
-        sc_codes = codes[order]
-        cuts = np.flatnonzero(np.diff(sc_codes)) + 1
-        starts = np.concatenate(([0], cuts))
-        stops = np.concatenate((cuts, [len(sc_codes)]))
-        for a, z in zip(starts, stops, strict=True):
-            if z > a:
-                sel = order[a:z]
-                buffers.setdefault(int(sc_codes[a]), []).append(
-                    {k: v[sel] for k, v in cols.items()})
-                buffered += int(z - a)
+        for code, part in _by_code(codes, cols):
+            buffers.setdefault(code, []).append(part)
+            buffered += len(part["time_s"])
         if stats is not None:
             stats.n_batches += 1
-            stats.n_rows += batch.num_rows
+            stats.n_rows += n_rows
             stats.peak_buffered_reads = max(stats.peak_buffered_reads, buffered)
             stats.peak_buffered_tags = max(stats.peak_buffered_tags, len(buffers))
-        row0 += batch.num_rows
         for code in due.pop(b, []):
             chunks = buffers.pop(code, [])
             if not chunks:
@@ -355,37 +368,18 @@ def read_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan,
               codes: np.ndarray) -> list[TagReads]:
     """The reads of the EPCs ``codes`` (indices into ``sc.epcs``), reading only the row
     groups that hold them (for a distributed task). In EPC order."""
-    p = Path(path)
-    pf = _parquet(p)
-    present = set(pf.schema_arrow.names)
-    numeric = [*NUMERIC, *(c for c in OPTIONAL if c in present)]
     codes = np.sort(np.asarray(codes, dtype=np.int64))
     want = np.zeros(sc.n_tags, dtype=bool)
     want[codes] = True
-    g0, g1 = int(sc.first_group[codes].min()), int(sc.last_group[codes].max())
-    row0 = sum(pf.metadata.row_group(g).num_rows for g in range(g0))
-    lookup = sc._lookup  # type: ignore[attr-defined]
+    groups = range(int(sc.first_group[codes].min()), int(sc.last_group[codes].max()) + 1)
     parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
-    for _, batch in _batches(pf, ["epc", *numeric], sc.batch_rows, range(g0, g1 + 1)):
-        bc = _epc_codes(batch.column(0), str(p), row0, lookup, None)
-        cols = _batch_columns(batch, numeric)
-        _validate(cols, survey, poses, str(p), row0)
+    for bc, cols, _ in _checked_batches(Path(path), survey, poses, sc, groups):
         keep = want[bc]
         parts.append((bc[keep], {k: v[keep] for k, v in cols.items()}))
-        row0 += batch.num_rows
     allc = np.concatenate([c for c, _ in parts])
     cols = {k: np.concatenate([d[k] for _, d in parts]) for k in parts[0][1]}
-    order = np.argsort(allc, kind="stable")
-    allc = allc[order]
-    cuts = np.flatnonzero(np.diff(allc)) + 1
-    out = []
-    for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(allc)])),
-                    strict=True):
-        if z > a:
-            sel = order[a:z]
-            out.append(tag_reads(str(sc.epcs[allc[a]]), {k: v[sel] for k, v in cols.items()},
-                                 survey, poses))
-    return out
+    return [tag_reads(str(sc.epcs[code]), part, survey, poses)
+            for code, part in _by_code(allc, cols)]
 
 
 # ------------------------------------------------------------------------ locating

@@ -127,3 +127,34 @@ def test_scan_counts_every_read(aisle_bundle):
               batch_rows=333)
     assert sc.n_rows == 24 * 150 and np.all(sc.count == 150) and sc.known.all()
     assert np.all(sc.first_group <= sc.last_group)
+
+
+def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
+    """Duplicated and out-of-order rows: the stream recovers as the loader does and says
+    so (the same notes), and the result is the loader's."""
+    import pyarrow as pa
+
+    from tagorder.stream import StreamStats
+
+    root = tmp_path / "b"
+    root.mkdir()
+    for f in sim_bundle.iterdir():
+        if f.name != "reads.parquet":
+            (root / f.name).write_bytes(f.read_bytes())
+    t = pq.read_table(sim_bundle / "reads.parquet")
+    n = t.num_rows
+    rows = np.concatenate([np.arange(n), np.arange(0, n, 97)])  # duplicates
+    rows[[10, 11]] = rows[[11, 10]]  # two rows out of time order
+    pq.write_table(t.take(pa.array(rows)), root / "reads.parquet", row_group_size=1500)
+    ref_bundle = load_bundle(root)
+    st = StreamStats()
+    got = locate_stream(root, batch_rows=1000, stats=st)
+    _same(got, locate_bundle(ref_bundle))
+    # the stream skips EPCs not in the catalogue, so it counts the catalogued tags' ones
+    known = set(ref_bundle.catalog.epc)
+    epc = np.array(t.column("epc").to_pylist())
+    want = sum(str(e).upper() in known for e in epc[np.arange(0, n, 97)])
+    assert 0 < want < len(range(0, n, 97)) and st.duplicates_dropped == want
+    assert f"reads.parquet: {want} exactly duplicated read row(s) dropped" in st.notes
+    assert any("not in time order" in x for x in st.notes)
+    assert any("not in time order" in x for x in ref_bundle.notes)

@@ -161,13 +161,16 @@ def locate(
         if stream or dask:  # never the whole survey in memory here
             from tagorder.stream import load_meta
 
-            catalog = load_meta(bundle_dir).catalog
+            meta = load_meta(bundle_dir)
+            catalog = meta.catalog
         else:
             bundle = load_bundle(bundle_dir)
             catalog = bundle.catalog
+        notes: list[str] = []
         if dask:
             from tagorder.distributed import locate_distributed
 
+            notes = meta.notes  # (the tasks' dropped duplicate reads are not counted)
             result = locate_distributed(bundle_dir, method, scheduler=scheduler,
                                         workers=workers, options=opts)
         else:
@@ -175,14 +178,19 @@ def locate(
                 task = prog.add_task(f"{method}", total=None)
                 tick = lambda n: prog.advance(task, n)  # noqa: E731
                 if stream:
-                    from tagorder.stream import locate_stream
+                    from tagorder.stream import StreamStats, locate_stream
 
+                    st = StreamStats()
                     result = locate_stream(bundle_dir, method, options=opts, progress=tick,
-                                           workers=workers or 1)
+                                           workers=workers or 1, stats=st)
+                    notes = st.notes
                 else:
                     result = locate_bundle(bundle, method, options=opts, progress=tick)
+                    notes = bundle.notes
     except (TagorderError, KeyError, TypeError, ValueError) as exc:
         _fail(exc)
+    for note in notes:
+        console.print(f"[yellow]note:[/] {note}")
     print_result(console, result, catalog)
     if out is not None:
         write_result(result, out)

@@ -41,7 +41,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from tagorder.errors import BundleError
-from tagorder.io import TIME_TOLERANCE_S, load_bundle, load_catalog, load_poses, load_survey
+from tagorder.io import TIME_TOLERANCE_S, load_bundle, load_metadata
 from tagorder.io.bundle import _duplicates
 from tagorder.localize import Context, Localizer, get_method
 from tagorder.model import Catalog, Poses, Reads, Result, Survey, TagEstimate, TagReads
@@ -258,15 +258,19 @@ def _validate(cols: dict[str, np.ndarray], survey: Survey, poses: Poses, file: s
                "read at time {v!r} s is outside the poses' time span")
 
 
-def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Poses) -> TagReads:
+def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Poses,
+              stats: StreamStats | None = None) -> TagReads:
     """One tag's reads as :func:`tagorder.io.load_bundle` + ``Reads.by_tag`` give them:
-    exact duplicates dropped, sorted by time (stable), antenna positions resolved."""
+    exact duplicates dropped (counted in ``stats``), sorted by time (stable), antenna
+    positions resolved."""
     t = cols["time_s"]
     nan = np.full(len(t), np.nan)
     opt = {c: cols.get(c, nan) for c in OPTIONAL}
     drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
                         cols["phase_rad"], opt["rssi_dbm"], opt["channel"], opt["doppler_hz"]])
     if drop is not None:
+        if stats is not None:
+            stats.duplicates_dropped += int(drop.sum())
         cols = {k: v[~drop] for k, v in cols.items()}
         t = cols["time_s"]
         opt = {c: (v[~drop] if c in cols else np.full(len(t), np.nan)) for c, v in opt.items()}
@@ -295,6 +299,9 @@ class StreamStats:
     n_tags: int = 0
     peak_buffered_reads: int = 0
     peak_buffered_tags: int = 0
+    duplicates_dropped: int = 0
+    notes: list[str] = field(default_factory=list)
+    """The recoveries :func:`tagorder.io.load_bundle` would list in ``Bundle.notes``."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -339,7 +346,15 @@ def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
     due: dict[int, list[int]] = {}
     for code in np.flatnonzero(sc.known):
         due.setdefault(int(sc.last_batch[code]), []).append(int(code))
+    name = Path(path).name
+    low_f = np.inf
+    last_t, unsorted = -np.inf, False
     for b, (codes, cols, n_rows) in enumerate(_checked_batches(Path(path), survey, poses, sc)):
+        low_f = min(low_f, float(cols["frequency_hz"].min(initial=np.inf)))
+        t = cols["time_s"]
+        if len(t):
+            unsorted = unsorted or t[0] < last_t or bool(np.any(t[1:] < t[:-1]))
+            last_t = float(t[-1])
         keep = sc.known[codes]
         if not keep.all():
             codes = codes[keep]
@@ -361,7 +376,16 @@ def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
             buffered -= len(merged["time_s"])
             if stats is not None:
                 stats.n_tags += 1
-            yield tag_reads(str(sc.epcs[code]), merged, survey, poses)
+            yield tag_reads(str(sc.epcs[code]), merged, survey, poses, stats)
+    if stats is not None:
+        if low_f < 1e6:
+            stats.notes.append(f"{name}: frequencies below 1 MHz (lowest {low_f:g} Hz): "
+                               "survey-format.md asks for hertz; are these MHz?")
+        if stats.duplicates_dropped:
+            stats.notes.append(f"{name}: {stats.duplicates_dropped} exactly duplicated read "
+                               "row(s) dropped")
+        if unsorted:
+            stats.notes.append(f"{name}: rows not in time order; sorted by time_s")
 
 
 def read_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan,
@@ -468,20 +492,20 @@ def _reads_file(root: Path) -> Path | None:
 
 @dataclass
 class Survey3:
-    """survey.json, poses.csv and catalog.csv of a bundle (everything but the reads)."""
+    """survey.json, poses.csv and catalog.csv of a bundle (everything but the reads), and
+    the loader's recoveries on them."""
 
     survey: Survey
     poses: Poses
     catalog: Catalog | None
+    notes: list[str] = field(default_factory=list)
 
 
 def load_meta(root: str | Path) -> Survey3:
-    r = Path(root)
+    """:func:`tagorder.io.load_metadata` of a bundle (the same checks as the loader)."""
     notes: list[str] = []
-    survey = load_survey(r / "survey.json", notes)
-    poses = load_poses(r / "poses.csv", notes)
-    cat = load_catalog(r / "catalog.csv") if (r / "catalog.csv").is_file() else None
-    return Survey3(survey, poses, cat)
+    survey, poses, catalog, _ = load_metadata(root, notes)
+    return Survey3(survey, poses, catalog, notes)
 
 
 def stream_context(meta: Survey3, sc: Scan) -> Context:
@@ -562,6 +586,7 @@ def locate_stream(
         from tagorder.pipeline import prepare
 
         work, ignored = prepare(load_bundle(root))
+        stats.notes.extend(work.notes)
         ctx = Context(work.survey, work.poses,
                       search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
         tags: Iterator[TagReads] = work.reads.by_tag()
@@ -571,6 +596,7 @@ def locate_stream(
         sc = scan(rf, meta.survey, meta.poses, meta.catalog, batch_rows=batch_rows)
         ignored = [str(e) for e in sc.epcs[~sc.known]]
         ctx = stream_context(meta, sc)
+        stats.notes.extend(meta.notes)
         tags = iter_tags(rf, meta.survey, meta.poses, sc, stats=stats)
         catalog = meta.catalog
     estimates: list[TagEstimate] = []

@@ -58,7 +58,7 @@ from tagorder.io._csv import Kind, Table, first, read_csv, read_table
 from tagorder.io._meta import load_survey, load_truth, survey_to_json, truth_to_json
 from tagorder.model.geometry import resolve_antenna_positions
 from tagorder.model.reads import OPTIONAL_READ_COLUMNS, READ_COLUMNS, Reads
-from tagorder.model.survey import Bundle, Catalog, Poses, Survey
+from tagorder.model.survey import Bundle, Catalog, Poses, Survey, Truth
 
 SURVEY_FILE = "survey.json"
 READS_CSV = "reads.csv"
@@ -359,26 +359,37 @@ def load_bundle(path: str | Path, *, resolve: bool = True) -> Bundle:
         Naming the file, row and column at fault.
     """
     root = Path(path)
+    notes: list[str] = []
+    survey, poses, catalog, truth = load_metadata(root, notes)
+    reads = load_reads(_reads_path(root), survey, poses, notes)
+    if resolve:
+        reads = resolve_antenna_positions(reads, poses, survey)
+    return Bundle(survey=survey, reads=reads, poses=poses, catalog=catalog, truth=truth,
+                  path=root, notes=notes)
+
+
+def load_metadata(path: str | Path, notes: list[str] | None = None
+                  ) -> tuple[Survey, Poses, Catalog | None, Truth | None]:
+    """Everything of a bundle but its reads: survey, poses, catalogue and truth (the last
+    two None when absent), checked as :func:`load_bundle` checks them; recoveries are
+    appended to ``notes``. For readers of ``reads`` that do not load them whole
+    (:mod:`tagorder.stream`)."""
+    root = Path(path)
     if not root.exists():
         raise BundleError("bundle directory not found", file=str(root))
     if not root.is_dir():
         raise BundleError("a bundle is a directory (holding survey.json, reads.csv, ...)",
                           file=str(root))
-    notes: list[str] = []
+    notes = [] if notes is None else notes
     survey_p = root / SURVEY_FILE
     if not survey_p.is_file():
         raise BundleError("missing required file", file=str(survey_p))
     survey = load_survey(survey_p, notes)
-    reads_p = _reads_path(root)
     poses = load_poses(root / POSES_FILE, notes)
-    reads = load_reads(reads_p, survey, poses, notes)
     catalog = (load_catalog(root / CATALOG_FILE, notes) if (root / CATALOG_FILE).is_file()
                else None)
     truth = load_truth(root / TRUTH_FILE) if (root / TRUTH_FILE).is_file() else None
-    if resolve:
-        reads = resolve_antenna_positions(reads, poses, survey)
-    return Bundle(survey=survey, reads=reads, poses=poses, catalog=catalog, truth=truth,
-                  path=root, notes=notes)
+    return survey, poses, catalog, truth
 
 
 # ---------------------------------------------------------------------------- writing

@@ -207,4 +207,26 @@ def test_serial_and_parallel_drivers_agree():
         ser = fast.fast_image(prob, pts)
     finally:
         fast.SERIAL_EVALUATIONS = old
-    np.testing.assert_array_equal(par, ser)
+    # the same tile code in both drivers; LLVM may vectorise the two call sites
+    # differently (one unreproduced failure of bit equality right after a recompile), so
+    # agreement to rounding, which a race between tiles could not give
+    np.testing.assert_allclose(par, ser, rtol=1e-12, atol=0)
+
+
+def test_cached_path_decision_does_not_stop_a_layout_being_built():
+    """choose() remembers 'direct is cheaper' for a tag's arrays without building the
+    layout; an explicit layout request on the same arrays still builds it, and a problem
+    that only changes the weights reuses the decision."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(8)
+    p = continuous_problem(rng)
+    assert fast.choose(p) == "direct"
+    assert fast.choose(replace(p, weight=p.weight * 2)) == "direct"
+    lay = fast.problem_layout(p)
+    assert lay is not None and lay.n_virtual == p.n_virtual
+    assert fast.choose(p) == "direct"
+    pts = Grid.regular(np.array([[0.2, 0.8], [0.9, 1.1], [0.3, 0.3]]), 0.05).points()
+    np.testing.assert_allclose(fast.fast_image(p, pts, dtype=np.float64, path="dense"),
+                               fast.fast_image(p, pts, dtype=np.float64, path="direct"),
+                               rtol=1e-9, atol=1e-9)

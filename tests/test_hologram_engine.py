@@ -119,11 +119,12 @@ def test_search_finds_the_full_grid_peak_on_the_height_ridge():
         assert pk.evaluations * 10 <= full.size * prob.n_virtual
 
 
+@pytest.mark.parametrize("maxiter", [600, 10])  # converged, and stopped by maxiter
 @pytest.mark.parametrize("region", [
     np.array([[0.2, 0.8], [0.85, 1.15], [0.1, 0.8]]),   # 3D
     np.array([[0.2, 0.8], [0.85, 1.15], [0.45, 0.45]]),  # height known
 ])
-def test_compiled_nelder_mead_equals_scipy(region):
+def test_compiled_nelder_mead_equals_scipy(region, maxiter):
     from scipy.optimize import minimize
 
     from tagorder.localize.hologram.point import grouped_value, refine_grouped
@@ -144,10 +145,10 @@ def test_compiled_nelder_mead_equals_scipy(region):
         v0 = x0[free]
         simplex = np.vstack([v0] + [v0 + 0.003 * e for e in np.eye(len(v0))])
         ref = minimize(f, v0, method="Nelder-Mead",
-                       options={"xatol": 5e-5, "fatol": 1e-9, "maxiter": 600,
+                       options={"xatol": 5e-5, "fatol": 1e-9, "maxiter": maxiter,
                                 "initial_simplex": simplex})
-        xyz, value, it = refine_grouped(prob, x0, region)
+        xyz, value, it = refine_grouped(prob, x0, region, maxiter=maxiter)
         np.testing.assert_allclose(xyz[free], np.clip(ref.x, region[free, 0],
                                                       region[free, 1]), atol=1e-9)
         assert value == pytest.approx(-ref.fun, abs=1e-12)
-        assert abs(it - ref.nit) <= 1  # scipy counts its last, converged, pass
+        assert it == ref.nit

@@ -131,7 +131,8 @@ def test_scan_counts_every_read(aisle_bundle):
 
 def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
     """Duplicated and out-of-order rows: the stream recovers as the loader does and says
-    so (the same notes), and the result is the loader's."""
+    so (what it counted: the catalogued tags' duplicates), and the result is the
+    loader's."""
     import pyarrow as pa
 
     from tagorder.stream import StreamStats
@@ -155,6 +156,7 @@ def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
     epc = np.array(t.column("epc").to_pylist())
     want = sum(str(e).upper() in known for e in epc[np.arange(0, n, 97)])
     assert 0 < want < len(range(0, n, 97)) and st.duplicates_dropped == want
-    assert f"reads.parquet: {want} exactly duplicated read row(s) dropped" in st.notes
+    assert (f"reads.parquet: {want} exactly duplicated read row(s) (of the catalogued "
+            "tags' reads) dropped") in st.notes
     assert any("not in time order" in x for x in st.notes)
     assert any("not in time order" in x for x in ref_bundle.notes)

@@ -301,7 +301,10 @@ class StreamStats:
     peak_buffered_tags: int = 0
     duplicates_dropped: int = 0
     notes: list[str] = field(default_factory=list)
-    """The recoveries :func:`tagorder.io.load_bundle` would list in ``Bundle.notes``."""
+    """The recoveries applied, worded as :func:`tagorder.io.load_bundle`'s ``Bundle.notes``
+    but judged on what the stream reads: duplicates are counted among the tags it locates
+    (not the EPCs outside the catalogue, which it skips), and time order on the rows as
+    read, duplicates included."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -382,10 +385,12 @@ def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
             stats.notes.append(f"{name}: frequencies below 1 MHz (lowest {low_f:g} Hz): "
                                "survey-format.md asks for hertz; are these MHz?")
         if stats.duplicates_dropped:
+            among = "" if sc.known.all() else " (of the catalogued tags' reads)"
             stats.notes.append(f"{name}: {stats.duplicates_dropped} exactly duplicated read "
-                               "row(s) dropped")
+                               f"row(s){among} dropped")
         if unsorted:
-            stats.notes.append(f"{name}: rows not in time order; sorted by time_s")
+            stats.notes.append(f"{name}: rows (duplicates included) not in time order; each "
+                               "tag's reads sorted by time_s")
 
 
 def read_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan,
@@ -469,6 +474,8 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context, *,
     pre = {e.epc: e for e in estimates}
     stand_ins = [_Placed(e.epc, max(loc.min_reads, 1)) for e in estimates]
     loc.__dict__["_locate_tag"] = lambda tag, ctx: pre[tag.epc]
+    _unset = object()
+    saved = loc.__dict__.get("joint_map", _unset)
     if mapper is not None and hasattr(loc, "joint_map"):
         loc.__dict__["joint_map"] = mapper
     try:
@@ -478,7 +485,10 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context, *,
                          f"phase ({exc}); use tagorder.pipeline.locate_bundle") from None
     finally:
         del loc.__dict__["_locate_tag"]
-        loc.__dict__.pop("joint_map", None)
+        if saved is _unset:
+            loc.__dict__.pop("joint_map", None)
+        else:
+            loc.__dict__["joint_map"] = saved
     assert not unplaced
     return ests
 

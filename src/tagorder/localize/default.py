@@ -138,7 +138,8 @@ class DefaultLocalizer(HologramLocalizer):
 
     joint_map: Callable[[Callable, list], Iterable] | None = None
     """How the joint refinement's relocations are mapped (None: the builtin ``map``, in
-    this process); the streaming path sets its worker pool's ``map``."""
+    this process); set on an instance (the streaming path sets its worker pool's ``map``,
+    the Dask path a map over the cluster)."""
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
@@ -157,8 +158,8 @@ class DefaultLocalizer(HologramLocalizer):
         xs = xyz[order, 0]
         tasks: list[RelocateTask] = []
         for j, b in enumerate(ests):
-            lo, hi = np.searchsorted(xs, [xyz[j, 0] - self.joint_radius_m,
-                                          xyz[j, 0] + self.joint_radius_m])
+            r = self.joint_radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
+            lo, hi = np.searchsorted(xs, [xyz[j, 0] - r, xyz[j, 0] + r])
             near = np.sort(order[lo:hi])
             near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < self.joint_radius_m)
                         & (np.abs(xyz[near, 1] - xyz[j, 1]) < 0.1)
@@ -202,7 +203,8 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _refine(self, prob: Problem, x0: np.ndarray, region: np.ndarray) -> np.ndarray:
         """Nelder–Mead on the grouped image from the grid peak (compiled; the same
-        algorithm and result as scipy's, tests/test_point.py)."""
+        algorithm and result as scipy's:
+        tests/test_hologram_engine.py::test_compiled_nelder_mead_equals_scipy)."""
         return refine_grouped(prob, x0, region)[0]
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
@@ -234,5 +236,5 @@ class DefaultLocalizer(HologramLocalizer):
                            info={"peak": value, "sharpness": sharp, "residual_rad": spread,
                                  "virtual_antennas": len(va), "phase_mult": va.mult,
                                  "sigma_x_m": sigma_x,
-                                 "_work": joint_tag(va, prob.weight, region, xyz,
-                                                    self.cell_m)})
+                                 "_work": (joint_tag(va, prob.weight, region, xyz,
+                                                     self.cell_m) if self.joint else None)})

@@ -35,7 +35,8 @@ class HologramLocalizer(Localizer):
         Virtual antenna bin along the path, metres.
     coarse_step_m : float or (float, float, float)
         Coarse grid step per axis, metres; 0 collapses an axis (height by default: the
-        phase along the path hardly depends on it) until the first refinement.
+        phase along the path hardly depends on it) until the sweep of
+        :func:`~tagorder.localize.hologram.search`.
     fine_step_m : float
         Final refinement step, metres.
     pi_ambiguity : bool or None

@@ -12,7 +12,7 @@ shift) and the tags are ranked by the result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -123,9 +123,8 @@ def corrected_estimate(a: ResidualTable, b: JointTag, xyz_b: np.ndarray, *,
     corr = np.where(hit, a.total[pos], 0)
     corr = corr / np.maximum(np.abs(corr), 1e-12)
     p = b.problem
-    prob = Problem(p.ant_xyz_m, p.k_rad_m,
-                   np.ascontiguousarray(np.angle(b.phasor * np.conj(corr))),
-                   np.where(hit, p.weight, 0.0), p.row_start, Combine.GROUPED)
+    prob = replace(p, theta_rad=np.ascontiguousarray(np.angle(b.phasor * np.conj(corr))),
+                   weight=np.where(hit, p.weight, 0.0))
     pk, _ = find_peak(prob, grid if grid is not None else relocation_grid(b, xyz_b))
     return pk.xyz_m
 

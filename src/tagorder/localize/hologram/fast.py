@@ -559,7 +559,10 @@ def problem_layout(problem, *, worthwhile: bool = False) -> Layout | None:
     key = (id(p.ant_xyz_m), id(p.k_rad_m), id(p.row_start), coherent)
     cached = _structures.get(key)
     if cached is not None:
-        _structures.move_to_end(key)
+        try:
+            _structures.move_to_end(key)
+        except KeyError:  # evicted by another thread meanwhile: still valid here
+            pass
         st, worth = cached[3], cached[4]
     else:
         n_pos = _distinct_rows(p.ant_xyz_m)

@@ -113,22 +113,27 @@ def search(
        the middle of its range (height, by default: the phase along the path hardly depends
        on it). The ``candidates`` highest points at least ``lobe_exclude_m`` apart along x
        are the candidate lobes; a lobe below 0.7 of the best is dropped.
-    2. **Sweep** (only when an axis is collapsed): for each lobe, every free axis but x over
-       its whole range — at the coarse step, ``sweep_step_m`` for a collapsed one — at the
-       lobe's x (where a profile seen from a straight path is symmetric: its x hardly
-       depends on depth and height). A tag seen from a straight path is constrained
-       mostly in its distance from the path, so the image has a flat ridge along a circle
-       in (y, z); sweeping y and z together follows the ridge, where refining a box around
-       the coarse point (the previous schedule) stopped on its side.
+    2. **Sweep** (only when an axis is collapsed): for each lobe, every free axis but x
+       (x too, if x itself is collapsed) over its whole range — at the coarse step,
+       ``sweep_step_m`` for a collapsed one — at the lobe's x (where a profile seen from a
+       straight path is symmetric: its x hardly depends on depth and height). A tag seen
+       from a straight path is constrained mostly in its distance from the path, so the
+       image has a flat ridge along a circle in (y, z); sweeping y and z together follows
+       the ridge, where refining a box around the coarse point (the previous schedule)
+       stopped on its side.
     3. **Refinement** around the best point: grids of ±1 current step at step / ``refine_ratio``
-       (7 points per free axis) until ``fine_step_m``, then parabolic sub-grid
+       (7 points per free axis, fewer where the step is clamped at ``fine_step_m`` or the
+       grid at the region's edge) until ``fine_step_m``, then parabolic sub-grid
        interpolation. The best refined lobe wins.
 
     ``precision`` is the kernels' arithmetic on the grids ('float32' moves peaks by at most
-    0.005 mm on the benchmark's tags: ``bench/results/speed.json``, ``float32``); callers
-    polish the peak in float64. On the benchmark's tags this finds the full 5 mm grid's
-    peak on every tag with about 1/1000 of its evaluations (``coarse_to_fine``).
+    0.006 mm on the benchmark's tags: ``bench/results/speed.json``, ``float32``); the
+    default method polishes the peak in float64, the papers' methods report it as found.
+    On the benchmark's tags this finds the full 5 mm grid's peak on every tag with about
+    1/1500 of its evaluations (``coarse_to_fine``).
     """
+    if refine_ratio <= 1 or fine_step_m <= 0 or sweep_step_m <= 0:
+        raise ValueError("search needs refine_ratio > 1, fine_step_m > 0 and sweep_step_m > 0")
     region = np.asarray(region_m, dtype=np.float64)
     span = region[:, 1] - region[:, 0]
     free = span > 0
@@ -160,7 +165,7 @@ def search(
             center, value = pk.xyz_m, pk.value
         cur = start.copy()
         while np.any(cur[free] > fine_step_m + 1e-12):
-            new = np.maximum(cur / refine_ratio, fine_step_m)
+            new = np.minimum(cur, np.maximum(cur / refine_ratio, fine_step_m))
             g = Grid.around(center, np.where(free, cur, 0.0), new, region)
             pk, _ = find_peak(problem, g, precision=precision)
             evals += pk.evaluations

@@ -66,7 +66,7 @@ def _nelder_mead(x0, free, lo, hi, ant, k, theta, w, row_start, norm, step, xato
     order = np.argsort(fsim, kind="mergesort")
     sim = sim[order]
     fsim = fsim[order]
-    it = 0
+    it = 1  # scipy counts from 1: at most maxiter - 1 passes, nit = passes + 1
     while it < maxiter:
         dx = 0.0
         df = 0.0
@@ -146,6 +146,7 @@ def refine_grouped(problem: Problem, x0_m: np.ndarray, region_m: np.ndarray, *,
     value : float
         Normalised grouped image at ``xyz_m``.
     iterations : int
+        As scipy's ``nit``.
     """
     if problem.combine is not Combine.GROUPED:
         raise ValueError("refine_grouped needs a GROUPED problem")

@@ -57,3 +57,15 @@ def test_process_workers_equal_locate_bundle(bundle):
     got = locate_distributed(bundle, workers=2, processes=True, batch_tags=4)
     assert got.to_json() == locate_bundle(load_bundle(bundle)).to_json()
     assert any("x_independent_m" in t.info for t in got.tags)  # joint refinement ran
+
+
+def test_cluster_map_keeps_order_and_takes_no_items():
+    from dask.distributed import Client, LocalCluster
+
+    from tagorder.distributed import cluster_map
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        m = cluster_map(client, chunk=2)
+        assert m(abs, []) == []
+        assert m(abs, [-1, -2, 3, -4, 5]) == [1, 2, 3, 4, 5]

@@ -73,9 +73,11 @@ def cluster_map(client: Any, chunk: int = 64) -> Callable[[Callable, list], list
 
     def mapper(fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
         items = list(items)
-        parts = [items[i:i + chunk] for i in range(0, len(items), chunk)]
-        futures = client.map(_apply, [fn] * len(parts), parts,
-                             [os.getpid()] * len(parts), pure=False)
+        if not items:
+            return []
+        parts = client.scatter([items[i:i + chunk] for i in range(0, len(items), chunk)])
+        futures = client.map(_apply, [fn] * len(parts), parts,  # data sent once, not in
+                             [os.getpid()] * len(parts), pure=False)  # the task graph
         return [r for part in client.gather(futures) for r in part]
 
     return mapper

@@ -157,8 +157,8 @@ class DefaultLocalizer(HologramLocalizer):
         order = np.argsort(xyz[:, 0], kind="stable")
         xs = xyz[order, 0]
         tasks: list[RelocateTask] = []
+        r = self.joint_radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
         for j, b in enumerate(ests):
-            r = self.joint_radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
             lo, hi = np.searchsorted(xs, [xyz[j, 0] - r, xyz[j, 0] + r])
             near = np.sort(order[lo:hi])
             near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < self.joint_radius_m)
@@ -236,5 +236,5 @@ class DefaultLocalizer(HologramLocalizer):
                            info={"peak": value, "sharpness": sharp, "residual_rad": spread,
                                  "virtual_antennas": len(va), "phase_mult": va.mult,
                                  "sigma_x_m": sigma_x,
-                                 "_work": (joint_tag(va, prob.weight, region, xyz,
-                                                     self.cell_m) if self.joint else None)})
+                                 "_work": (joint_tag(va, prob, region, xyz, self.cell_m)
+                                           if self.joint else None)})

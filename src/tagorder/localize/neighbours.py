@@ -88,14 +88,17 @@ class JointTag:
     table: ResidualTable
 
 
-def joint_tag(va: VirtualArray, weight: np.ndarray, region_m: np.ndarray,
+def joint_tag(va: VirtualArray, problem: Problem, region_m: np.ndarray,
               xyz_m: np.ndarray, cell_m: float) -> JointTag:
-    """A placed tag's :class:`JointTag` (its estimate at ``xyz_m``)."""
+    """A placed tag's :class:`JointTag`: ``problem`` is its grouped problem of ``va`` with
+    the weights its estimate ``xyz_m`` used."""
+    if problem.combine is not Combine.GROUPED or problem.n_virtual != len(va):
+        raise ValueError("joint_tag needs the tag's grouped problem of these virtual antennas")
     key = cell_keys(va, cell_m)
     r = residual_phasor(va, xyz_m)
     uk, inv = np.unique(key, return_inverse=True)
     total = np.bincount(inv, r.real, len(uk)) + 1j * np.bincount(inv, r.imag, len(uk))
-    return JointTag(va.problem(Combine.GROUPED, weight), va.phasor, va.mult, region_m, key,
+    return JointTag(problem, va.phasor, va.mult, region_m, key,
                     ResidualTable(uk, total, va.mult))
 
 

@@ -71,16 +71,45 @@ def simulate(
 
 @app.command("import")
 def import_(
-    source: Annotated[Path, typer.Argument(help="ItemTest CSV export or sllurp JSON-lines.")],
-    out: Annotated[Path, typer.Option(help="Bundle directory to write.")] = Path("bundle"),
-    kind: Annotated[str, typer.Option(help="auto, itemtest or sllurp.")] = "auto",
+    source: Annotated[Path, typer.Argument(help="ItemTest CSV export, sllurp JSON-lines, or "
+                                           "(--format adarf) an AdaRF checkout, split or "
+                                           "experiment folder.")],
+    out: Annotated[Path, typer.Option(help="Bundle directory to write (adarf: a folder of "
+                                      "sets D<N>-<split>/<experiment>/).")] = Path("bundle"),
+    kind: Annotated[str, typer.Option("--kind", "--format",
+                                      help="auto, itemtest, sllurp or adarf.")] = "auto",
     hop_table: Annotated[str | None, typer.Option(
         help="sllurp: comma-separated hop table in Hz (ChannelIndex is 1-based into it).")]
     = None,
+    every: Annotated[int, typer.Option(help="adarf: convert every N-th experiment of a "
+                                       "split.")] = 1,
+    include_acceptance: Annotated[bool, typer.Option(
+        help="adarf: also convert dataset/4/test, which a whole checkout skips (it is kept "
+        "for acceptance).")] = False,
 ) -> None:
-    """Import another tool's recording (Impinj ItemTest, sllurp tag reports) as a bundle."""
+    """Import another tool's recording (Impinj ItemTest, sllurp tag reports, the AdaRF
+    recordings) as bundles."""
     from tagorder.io import import_any, write_bundle
 
+    if kind == "adarf":
+        from tagorder.io.adarf import convert_adarf
+
+        try:
+            with Progress("[progress.description]{task.description}", BarColumn(),
+                          MofNCompleteColumn(), TimeElapsedColumn(), console=err) as bar:
+                task = bar.add_task("converting", total=None)
+
+                def step(done: int, total: int, name: str) -> None:
+                    bar.update(task, completed=done, total=total, description=name)
+
+                summary = convert_adarf(source, out, every=every,
+                                        include_acceptance=include_acceptance, progress=step)
+        except (TagorderError, ValueError, OSError) as exc:
+            _fail(exc)
+        for name, s in summary.items():
+            console.print(f"{out / name}: {s['experiments']} experiments, "
+                          f"{s['with_truth']} with truth")
+        return
     hops = [float(v) for v in hop_table.split(",")] if hop_table else None
     try:
         bundle = import_any(source, kind=kind, hop_table_hz=hops)
@@ -256,6 +285,35 @@ def bench_accuracy(
         run(out, seeds=seeds, quick=quick, only=only)
     except ValueError as exc:
         _fail(exc)
+
+
+@bench_app.command("real")
+def bench_real(
+    data: Annotated[Path, typer.Option(help="Folder of converted sets (tagorder import "
+                                       "--format adarf ... --out DATA).")],
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    method: Annotated[list[str] | None, typer.Option(help="Only this method (repeatable).")]
+    = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Only this set "
+                                                   "(repeatable), e.g. D2-test.")] = None,
+    max_runs: Annotated[int, typer.Option(help="At most N runs per set, evenly spaced "
+                                          "(0: all).")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+) -> None:
+    """Every method on every converted real recording: exact/±1 order, x error, false
+    alarms and confidence reliability; writes real.md and real.json."""
+    from tagorder.bench.real import run
+
+    try:
+        res = run(out, data, methods=method, sets=set_, max_runs=max_runs, workers=workers)
+    except ValueError as exc:
+        _fail(exc)
+    for name, agg in res["sets"].items():
+        console.print(f"[bold]{name}[/] ({res['runs'][name]} runs)")
+        for m, a in agg.items():
+            ex = "–" if a["exact"] is None else f"{100 * a['exact']:.1f}"
+            w1 = "–" if a["within1"] is None else f"{100 * a['within1']:.1f}"
+            console.print(f"  {m:14s} exact {ex:>5} %  ±1 {w1:>5} %")
 
 
 @bench_app.command("stpp")

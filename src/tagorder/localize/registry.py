@@ -17,6 +17,8 @@ _METHODS: dict[str, str] = {
     "tagoram-nh": "tagorder.localize.tagoram:TagoramNH",
     "tagoram-ah": "tagorder.localize.tagoram:TagoramAH",
     "tagoram-dah": "tagorder.localize.tagoram:TagoramDAH",
+    "adarf-l1": "tagorder.localize.adarf:AdaRFL1",
+    "adarf-l2": "tagorder.localize.adarf:AdaRFL2",
     "stpp": "tagorder.localize.stpp:STPP",
     "grssi": "tagorder.localize.rssi:GRSSI",
     "otrack": "tagorder.localize.rssi:OTrack",

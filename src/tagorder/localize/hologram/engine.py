@@ -7,8 +7,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from tagorder.localize.hologram import fast, kernels, reference
+from tagorder.localize.hologram import fast, kernels, pairs, reference
 from tagorder.localize.hologram.grid import Grid
+from tagorder.localize.hologram.pairs import PairSet
 
 
 class Combine(StrEnum):
@@ -18,6 +19,7 @@ class Combine(StrEnum):
     COHERENT = "coherent"
     AUGMENTED = "augmented"
     DIFFERENTIAL = "differential"
+    PAIRS = "pairs"
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +45,9 @@ class Problem:
     robust_reference : bool
         DAH: reference each row to its circular mean (True) or to its first virtual
         antenna as the paper does (False).
+    pairs : PairSet, optional
+        ``Combine.PAIRS``: the pairs of virtual antennas whose phase differences make the
+        image (:mod:`.pairs`; AdaRF L1/L2, the default method).
     """
 
     ant_xyz_m: np.ndarray
@@ -53,6 +58,11 @@ class Problem:
     combine: Combine = Combine.GROUPED
     sigma_rad: float = 0.1
     robust_reference: bool = True
+    pairs: PairSet | None = None
+
+    def __post_init__(self) -> None:
+        if (self.combine is Combine.PAIRS) != (self.pairs is not None):
+            raise ValueError("a PAIRS problem needs pairs, and only it takes them")
 
     @property
     def n_virtual(self) -> int:
@@ -95,6 +105,9 @@ def image(problem: Problem, grid: Grid | np.ndarray, *, precision: str = "float6
     pts = _as_points(grid)
     p = problem
     args = (pts, p.ant_xyz_m, p.k_rad_m, p.theta_rad, p.weight)
+    if p.combine is Combine.PAIRS:
+        q = p.pairs
+        return pairs.normalise(pairs.pair_kernel(pts, q, p.ant_xyz_m, p.k_rad_m), q)
     if p.combine is Combine.GROUPED or p.combine is Combine.COHERENT:
         out = fast.fast_image(p, pts, dtype=np.float32 if precision == "float32"
                               else np.float64)
@@ -111,6 +124,9 @@ def image_reference(problem: Problem, grid: Grid | np.ndarray) -> np.ndarray:
     pts = _as_points(grid)
     p = problem
     args = (pts, p.ant_xyz_m, p.k_rad_m, p.theta_rad, p.weight)
+    if p.combine is Combine.PAIRS:
+        return pairs.normalise(pairs.pair_reference(pts, p.ant_xyz_m, p.k_rad_m, p.pairs),
+                               p.pairs)
     if p.combine is Combine.GROUPED:
         out = reference.grouped(*args, p.row_start)
     elif p.combine is Combine.COHERENT:

@@ -1,0 +1,227 @@
+"""``tagorder bench real``: every method on every converted real recording.
+
+The data are bundles converted by ``tagorder import --format adarf`` into
+``DATA/<set>/<experiment>/`` (only experiments with ``truth.json`` are scored). Per set
+and method: exact and ±1 order accuracy (pooled over the set's tags), median and 90th
+percentile along-shelf error, misplaced-item false alarms (the recordings' shelves are in
+catalogue order, so every item reported misplaced is a false alarm), and a reliability
+table of the stated confidence (tags grouped by confidence, observed rate of correct
+placement).
+
+The recordings carry no licence: nothing of them, nor of this benchmark's per-experiment
+output, is committed; ``real.md`` / ``real.json`` hold the aggregate numbers only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tagorder.bench._pool import run_scenes
+
+METHODS = ["default", "adarf-l1", "adarf-l2", "mobitagbot-mf", "mobitagbot", "tagoram-dah",
+           "tagoram-ah", "stpp", "grssi"]
+CONF_BINS = [0.0, 0.5, 0.8, 0.95, 0.99, 1.0001]
+
+
+def experiments(data: Path) -> dict[str, list[Path]]:
+    """Set name -> bundle folders with a truth.json, sorted."""
+    out: dict[str, list[Path]] = {}
+    for s in sorted(p for p in Path(data).iterdir() if p.is_dir()):
+        runs = sorted(p for p in s.iterdir() if (p / "truth.json").is_file())
+        if runs:
+            out[s.name] = runs
+    return out
+
+
+def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, Any]:
+    """Every method on one bundle (a module-level function: it runs in pool workers)."""
+    from tagorder.io import load_bundle
+    from tagorder.pipeline import locate_bundle
+    from tagorder.score import score_result
+
+    path, methods, options = job
+    b = load_bundle(path)
+    truth_rank = b.truth.rank_of()
+    out: dict[str, Any] = {"path": path, "n_tags": len(truth_rank), "methods": {}}
+    for m in methods:
+        t0 = time.perf_counter()
+        try:
+            res = locate_bundle(b, m, options=options.get(m))
+        except Exception as exc:  # recorded, never hidden
+            out["methods"][m] = {"error": f"{type(exc).__name__}: {exc}"}
+            continue
+        js = res.to_json()
+        sc = score_result(js, b.truth)
+        # per-tag correctness for the reliability table
+        placed = {t["epc"]: t for t in js["tags"] if t["epc"] in truth_rank}
+        order = sorted(placed, key=lambda e: placed[e]["rank"])
+        t_order = sorted(placed, key=lambda e: truth_rank[e])
+        right = {e: order.index(e) == t_order.index(e) for e in placed}
+        out["methods"][m] = {
+            "exact": sc.exact, "within1": sc.within1, "x_errors_m": sc.x_errors_m,
+            "all_exact": bool(sc.exact == 1.0),
+            "false_alarms": len(js.get("misplaced", [])),
+            "conf": [(placed[e].get("confidence"), right[e]) for e in placed],
+            "seconds": time.perf_counter() - t0,
+        }
+    return out
+
+
+def reliability(pairs: list[tuple[float | None, bool]]) -> list[dict[str, Any]]:
+    """Tags grouped by stated confidence: count, mean stated, observed rate of correct
+    placement."""
+    rows = []
+    c = np.array([p[0] for p in pairs if p[0] is not None], dtype=float)
+    ok = np.array([p[1] for p in pairs if p[0] is not None], dtype=bool)
+    for lo, hi in zip(CONF_BINS[:-1], CONF_BINS[1:], strict=True):
+        m = (c >= lo) & (c < hi)
+        if m.any():
+            rows.append({"bin": f"[{lo:g}, {min(hi, 1):g}{']' if hi > 1 else ')'}",
+                         "n": int(m.sum()), "stated": float(c[m].mean()),
+                         "observed": float(ok[m].mean())})
+    return rows
+
+
+def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
+    """Pooled metrics per method over one set's experiments."""
+    out: dict[str, Any] = {}
+    for m in methods:
+        ex = w1 = n = 0.0
+        xe: list[float] = []
+        fa = runs = runs_exact = 0
+        conf: list = []
+        errors = []
+        secs = 0.0
+        for r in rows:
+            d = r["methods"].get(m)
+            if d is None:
+                continue
+            if "error" in d:
+                errors.append(d["error"])
+                continue
+            k = r["n_tags"]
+            ex += d["exact"] * k
+            w1 += d["within1"] * k
+            n += k
+            xe += d["x_errors_m"]
+            fa += d["false_alarms"]
+            runs += 1
+            runs_exact += d["all_exact"]
+            conf += d["conf"]
+            secs += d["seconds"]
+        out[m] = {
+            "runs": runs, "tags": int(n),
+            "exact": ex / n if n else None, "within1": w1 / n if n else None,
+            "runs_all_exact": runs_exact / runs if runs else None,
+            "x_err_median_m": float(np.median(xe)) if xe else None,
+            "x_err_p90_m": float(np.percentile(xe, 90)) if xe else None,
+            "false_alarms_per_run": fa / runs if runs else None,
+            "reliability": reliability(conf),
+            "seconds_per_run": secs / runs if runs else None,
+            "errors": errors[:3], "n_errors": len(errors),
+        }
+    return out
+
+
+def _fmt(v: float | None, pct: bool = False, cm: bool = False) -> str:
+    if v is None:
+        return "–"
+    if pct:
+        return f"{100 * v:.1f}"
+    if cm:
+        return f"{100 * v:.2f}"
+    return f"{v:.2f}"
+
+
+def write_markdown(path: Path, res: dict[str, Any]) -> None:
+    lines = ["# Real recordings (AdaRF, development sets)", "",
+             f"Command: `{res['command']}`  ", f"Machine: {res['machine']}; "
+             f"{res['seconds']:.0f} s.", "",
+             "Pooled over each set's tags: exact / ±1 order accuracy (%), runs ordered "
+             "entirely right (%), along-shelf error median / p90 (cm), misplaced items "
+             "reported per run (every one a false alarm: the shelves are in catalogue "
+             "order).", ""]
+    for name, agg in res["sets"].items():
+        lines += [f"## {name} ({res['runs'][name]} runs)", "",
+                  "| method | exact | ±1 | runs exact | median | p90 | false alarms/run | "
+                  "s/run |", "|---|---|---|---|---|---|---|---|"]
+        for m, a in agg.items():
+            err = f" ({a['n_errors']} errors: {a['errors'][0]})" if a["n_errors"] else ""
+            lines.append(f"| {m}{err} | {_fmt(a['exact'], pct=True)} | "
+                         f"{_fmt(a['within1'], pct=True)} | "
+                         f"{_fmt(a['runs_all_exact'], pct=True)} | "
+                         f"{_fmt(a['x_err_median_m'], cm=True)} | "
+                         f"{_fmt(a['x_err_p90_m'], cm=True)} | "
+                         f"{_fmt(a['false_alarms_per_run'])} | "
+                         f"{_fmt(a['seconds_per_run'])} |")
+        lines.append("")
+    lines += ["## Confidence reliability (all sets pooled)", "",
+              "Tags grouped by stated confidence; observed = share placed exactly right.", "",
+              "| method | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+    for m, rel in res["reliability"].items():
+        for r in rel:
+            lines.append(f"| {m} | {r['bin']} | {r['n']} | {r['stated']:.3f} | "
+                         f"{r['observed']:.3f} |")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def run(out: Path, data: Path, *, methods: list[str] | None = None,
+        sets: list[str] | None = None, max_runs: int = 0, workers: int | None = None,
+        options: dict[str, dict] | None = None, write: bool = True) -> dict[str, Any]:
+    """Score every method on every converted set under ``data``.
+
+    Parameters
+    ----------
+    max_runs : int
+        At most this many experiments per set, evenly spaced (0: all).
+    options : dict
+        Method name -> options for it.
+    write : bool
+        Write ``real.md`` and ``real.json`` into ``out``.
+    """
+    from tagorder.localize import available_methods
+
+    t0 = time.time()
+    methods = [m for m in (methods or METHODS) if m in available_methods()]
+    found = experiments(Path(data))
+    if sets:
+        unknown = sorted(set(sets) - set(found))
+        if unknown:
+            raise ValueError(f"no converted set(s) {unknown} under {data}; have {sorted(found)}")
+        found = {k: v for k, v in found.items() if k in sets}
+    if not found:
+        raise ValueError(f"no converted bundles with truth.json under {data} "
+                         "(run tagorder import --format adarf first)")
+    jobs = []
+    for name, runs in found.items():
+        if max_runs and len(runs) > max_runs:
+            idx = np.unique(np.linspace(0, len(runs) - 1, max_runs).round().astype(int))
+            runs = [runs[i] for i in idx]
+            found[name] = runs
+        jobs += [((str(p), methods, options or {}), 0) for p in runs]
+    workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+    rows = run_scenes(_one, jobs, workers=workers, progress_every=20)
+    res: dict[str, Any] = {
+        "command": "tagorder bench real --data DATA" + (f" --max-runs {max_runs}"
+                                                        if max_runs else ""),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "runs": {k: len(v) for k, v in found.items()}, "sets": {}, "reliability": {},
+    }
+    for name in found:
+        sub = [r for r in rows if Path(r["path"]).parent.name == name]
+        res["sets"][name] = aggregate(sub, methods)
+    pooled = aggregate(rows, methods)
+    res["reliability"] = {m: pooled[m]["reliability"] for m in methods}
+    res["seconds"] = time.time() - t0
+    if write:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "real.json").write_text(json.dumps(res, indent=1) + "\n", encoding="utf-8")
+        write_markdown(out / "real.md", res)
+    return res

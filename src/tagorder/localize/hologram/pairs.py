@@ -1,0 +1,206 @@
+"""Differential (pair) holograms: likelihoods of phase *differences* between two virtual
+antennas of one row (one antenna port on one channel), as AdaRF's L1 and L2 holograms
+(Proc. ACM IMWUT 2019) and tagorder's default use them.
+
+For a pair (a, b) of one row and a candidate position X the measured difference
+Δθ_ab = wrap(θ_b − θ_a) is compared with the modelled k·(|X − A_b| − |X − A_a|); the
+row's unknown offset cancels exactly, and so does any error that is the same at both
+antennas (a slowly varying multipath term changes little over a short gap). With
+r_ab(X) = wrap(Δθ_ab − k·(d_b − d_a)):
+
+* ``Pairs.COSINE``: Σ w_ab cos r_ab, normalised by Σ w — AdaRF's L1 (the log of its
+  exp-likelihood up to a constant), a von Mises likelihood of the differences.
+* ``Pairs.ABSOLUTE``: exp(−Σ w_ab |r_ab| / Σ w) — AdaRF's L2 (a Laplace likelihood; the
+  exponent is normalised so a perfect fit is 1, which leaves the argmax unchanged).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from tagorder.localize.hologram.fast import (
+    TILE,
+    TWO_PI,
+    _grid_soa,
+    _sincos_reduced,
+    poly_tables,
+)
+
+COSINE = 0
+ABSOLUTE = 1
+
+
+@dataclass(frozen=True, eq=False)
+class PairSet:
+    """Pairs of virtual antennas (indices into a Problem's arrays).
+
+    Attributes
+    ----------
+    a, b : ndarray, shape (P,), int64
+        The two virtual antennas of each pair (same row, so the same wavenumber).
+    dtheta_rad : ndarray, shape (P,)
+        Measured difference wrap(θ_b − θ_a).
+    weight : ndarray, shape (P,)
+    mode : int
+        :data:`COSINE` or :data:`ABSOLUTE`.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    dtheta_rad: np.ndarray
+    weight: np.ndarray
+    mode: int = COSINE
+
+    def __post_init__(self) -> None:
+        if self.mode not in (COSINE, ABSOLUTE):
+            raise ValueError(f"mode must be COSINE (0) or ABSOLUTE (1), got {self.mode!r}")
+        n = len(self.a)
+        for name in ("b", "dtheta_rad", "weight"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"PairSet.{name} has {len(getattr(self, name))} entries, "
+                                 f"expected {n}")
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+
+def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray, *,
+               gap_m: float, tolerance_m: float = 0.004, weight: np.ndarray | None = None,
+               mode: int = COSINE) -> PairSet:
+    """Pair each virtual antenna with the first one of its row at least ``gap_m`` (less
+    ``tolerance_m``) further along the path, provided it is within 2·``gap_m`` (a hole
+    in the coverage makes no pair).
+
+    Parameters
+    ----------
+    theta_rad, path_m : ndarray, shape (K,)
+        Phase and path coordinate of each virtual antenna (sorted by path within a row).
+    row_start : ndarray, shape (R + 1,)
+    weight : ndarray, shape (K,), optional
+        Per virtual antenna; a pair's weight is the product of its two (default 1).
+    """
+    if gap_m <= 0:
+        raise ValueError(f"gap_m must be positive, got {gap_m!r}")
+    a_all, b_all = [], []
+    for r in range(len(row_start) - 1):
+        lo, hi = int(row_start[r]), int(row_start[r + 1])
+        s = path_m[lo:hi]
+        j = np.searchsorted(s, s + gap_m - tolerance_m, side="left")
+        ok = j < len(s)
+        i = np.flatnonzero(ok)
+        j = j[ok]
+        keep = s[j] - s[i] <= 2.0 * gap_m
+        a_all.append(lo + i[keep])
+        b_all.append(lo + j[keep])
+    a = np.concatenate(a_all).astype(np.int64) if a_all else np.zeros(0, np.int64)
+    b = np.concatenate(b_all).astype(np.int64) if b_all else np.zeros(0, np.int64)
+    d = np.angle(np.exp(1j * (theta_rad[b] - theta_rad[a])))
+    w = np.ones(len(a)) if weight is None else weight[a] * weight[b]
+    return PairSet(a, b, d, np.ascontiguousarray(w, dtype=np.float64), mode)
+
+
+@nb.njit(cache=True, fastmath=True)
+def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out):  # pragma: no cover
+    base = tile * TILE
+    n_ant = a.shape[1]
+    for i in range(n_ant):
+        ax = a[0, i]
+        ay = a[1, i]
+        az = a[2, i]
+        ki = kk[i]
+        for j in range(TILE):
+            dx = g[0, base + j] - ax
+            dy = g[1, base + j] - ay
+            dz = g[2, base + j] - az
+            t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
+            c, s = _sincos_reduced(t - np.floor(t + 0.5), q)
+            re[i, j] = c
+            im[i, j] = s
+    acc = np.zeros(TILE)
+    for p in range(pa.shape[0]):
+        ia = pa[p]
+        ib = pb[p]
+        wc = w[p] * cd[p]
+        ws = w[p] * sd[p]
+        for j in range(TILE):
+            # Re[e^{jΔθ} e^{-j k d_b} e^{+j k d_a}]
+            xr = re[ib, j] * re[ia, j] + im[ib, j] * im[ia, j]
+            xi = re[ib, j] * im[ia, j] - im[ib, j] * re[ia, j]
+            acc[j] += wc * xr - ws * xi
+    for j in range(TILE):
+        out[base + j] = acc[j]
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _cosine_kernel(g, a, kk, pa, pb, cd, sd, w, q):  # pragma: no cover - compiled
+    """Σ_p w_p cos r_p over tiles of grid points: ``g`` (3, N·TILE) and ``a`` (3, K)
+    float64, ``kk`` turns per metre; sin/cos by :mod:`.fast`'s vectorising polynomials."""
+    out = np.empty(g.shape[1])
+    n_ant = a.shape[1]
+    for tile in nb.prange(g.shape[1] // TILE):
+        re = np.empty((n_ant, TILE))
+        im = np.empty((n_ant, TILE))
+        _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out)
+    return out
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True)
+def _absolute_kernel(grid, ant, k, pa, pb, dtheta, w):  # pragma: no cover - compiled
+    n_grid = grid.shape[0]
+    n_ant = ant.shape[0]
+    out = np.empty(n_grid)
+    two_pi = 2.0 * math.pi
+    for g in nb.prange(n_grid):
+        gx, gy, gz = grid[g, 0], grid[g, 1], grid[g, 2]
+        ph = np.empty(n_ant)
+        for i in range(n_ant):
+            dx = gx - ant[i, 0]
+            dy = gy - ant[i, 1]
+            dz = gz - ant[i, 2]
+            ph[i] = k[i] * math.sqrt(dx * dx + dy * dy + dz * dz)
+        total = 0.0
+        for p in range(pa.shape[0]):
+            r = dtheta[p] - (ph[pb[p]] - ph[pa[p]]) + math.pi
+            r = r - two_pi * math.floor(r / two_pi) - math.pi
+            total += w[p] * abs(r)
+        out[g] = total
+    return out
+
+
+def pair_kernel(grid: np.ndarray, pairs: PairSet, ant: np.ndarray, k: np.ndarray
+                ) -> np.ndarray:
+    """Raw sums over ``grid`` (N, 3): Σ_p w_p·cos r_p for COSINE pairs (one polynomial
+    sincos per virtual antenna and grid point, vectorised over a tile of points, then a
+    complex product per pair: no trigonometry per pair), Σ_p w_p·|wrap r_p| for ABSOLUTE
+    ones; shape (N,)."""
+    if pairs.mode == COSINE:
+        center = grid.mean(axis=0) if len(grid) else np.zeros(3)
+        g, n = _grid_soa(grid, center)
+        a = np.ascontiguousarray((ant - center).T)
+        out = _cosine_kernel(g, a, np.ascontiguousarray(k / TWO_PI), pairs.a, pairs.b,
+                             np.cos(pairs.dtheta_rad), np.sin(pairs.dtheta_rad),
+                             pairs.weight, poly_tables(np.float64))
+        return out[:n]
+    return _absolute_kernel(grid, ant, k, pairs.a, pairs.b, pairs.dtheta_rad, pairs.weight)
+
+
+def pair_reference(grid: np.ndarray, ant: np.ndarray, k: np.ndarray, pairs: PairSet
+                   ) -> np.ndarray:
+    """The same sum as :func:`pair_kernel` in plain numpy (tests, benchmarks)."""
+    d = np.linalg.norm(grid[:, None, :] - ant[None, :, :], axis=2)
+    r = pairs.dtheta_rad[None, :] - k[pairs.a][None, :] * (d[:, pairs.b] - d[:, pairs.a])
+    if pairs.mode == COSINE:
+        return (pairs.weight[None, :] * np.cos(r)).sum(axis=1)
+    return (pairs.weight[None, :] * np.abs(np.angle(np.exp(1j * r)))).sum(axis=1)
+
+
+def normalise(raw: np.ndarray, pairs: PairSet) -> np.ndarray:
+    """Kernel sums → image values, 1 for a perfect fit."""
+    n = float(pairs.weight.sum())
+    if n <= 0:
+        return np.zeros_like(raw)
+    return raw / n if pairs.mode == COSINE else np.exp(-raw / n)

@@ -15,20 +15,28 @@ def _agg(preset, overrides, methods, seeds):
     return aggregate([run_scene(st, s) for s in range(seeds)], methods)
 
 
+# Issue 3's targets on the repository's first simulator rooms ("low", "prevalent") are
+# held by ``tagorder-grouped``, the default of that time. The present default (a
+# differential hologram, designed from the real recordings: issue 9) gives up precision
+# in those rooms, whose multipath errors are smaller than real rooms' (see
+# bench/results/real.md and realism.md); its floor there is checked here with margin.
 def test_fast_prevalent_close_spacing():
     r = _agg(PREV, {"spacing_min_m": 0.01, "spacing_max_m": 0.03},
-             ["default", "mobitagbot", "tagoram-dah"], 3)
-    assert r["default"]["exact"] >= 0.9
-    assert r["default"]["within1"] >= 0.98
-    assert r["default"]["x_err_median_cm"] <= 1.5
+             ["default", "tagorder-grouped", "mobitagbot", "tagoram-dah"], 3)
+    g = r["tagorder-grouped"]
+    assert g["exact"] >= 0.9 and g["within1"] >= 0.98 and g["x_err_median_cm"] <= 1.5
+    assert r["default"]["within1"] >= 0.95
+    assert r["default"]["x_err_median_cm"] <= 2.5
     # MobiTagbot beats Tagoram's DAH in prevalent multipath (MobiTagbot §6.2)
     assert r["mobitagbot"]["x_err_median_cm"] < r["tagoram-dah"]["x_err_median_cm"]
 
 
 def test_fast_misplaced_books_found():
-    r = _agg(PREV, {"n_misplaced": -1}, ["default"], 4)
-    assert r["default"]["misplaced_recall"] >= 0.85
-    assert r["default"]["misplaced_precision"] >= 0.85
+    r = _agg(PREV, {"n_misplaced": -1}, ["default", "tagorder-grouped"], 4)
+    # the default calls a book misplaced only when it is sure: no false alarm
+    assert r["default"]["misplaced_precision"] >= 0.99
+    assert r["default"]["misplaced_recall"] >= 0.7
+    assert r["tagorder-grouped"]["misplaced_recall"] >= 0.85
 
 
 @pytest.mark.slow
@@ -39,9 +47,9 @@ def test_fast_misplaced_books_found():
     (LOW, 0.03, 0.06, None, 1.0),
 ])
 def test_issue_targets_ordering(preset, lo, hi, exact, within1):
-    methods = ["default", "mobitagbot", "mobitagbot-mf", "tagoram-dah"]
+    methods = ["tagorder-grouped", "mobitagbot", "mobitagbot-mf", "tagoram-dah"]
     r = _agg(preset, {"spacing_min_m": lo, "spacing_max_m": hi}, methods, 20)
-    d = r["default"]
+    d = r["tagorder-grouped"]
     if exact is not None:
         assert d["exact"] >= exact
     if within1 is not None:
@@ -54,9 +62,9 @@ def test_issue_targets_ordering(preset, lo, hi, exact, within1):
 
 @pytest.mark.slow
 def test_issue_targets_misplaced():
-    r = _agg(PREV, {"n_misplaced": -1}, ["default"], 20)
-    assert r["default"]["misplaced_recall"] >= 0.99
-    assert r["default"]["misplaced_precision"] >= 0.99
+    r = _agg(PREV, {"n_misplaced": -1}, ["tagorder-grouped"], 20)
+    assert r["tagorder-grouped"]["misplaced_recall"] >= 0.99
+    assert r["tagorder-grouped"]["misplaced_precision"] >= 0.99
 
 
 def test_aggregate_pools_tags_and_counts():

@@ -54,8 +54,9 @@ def test_arguments_are_checked(bundle, tmp_path):
 
 @pytest.mark.slow
 def test_process_workers_equal_locate_bundle(bundle):
-    got = locate_distributed(bundle, workers=2, processes=True, batch_tags=4)
-    assert got.to_json() == locate_bundle(load_bundle(bundle)).to_json()
+    got = locate_distributed(bundle, "tagorder-grouped", workers=2, processes=True,
+                             batch_tags=4)
+    assert got.to_json() == locate_bundle(load_bundle(bundle), "tagorder-grouped").to_json()
     assert any("x_independent_m" in t.info for t in got.tags)  # joint refinement ran
 
 

@@ -12,9 +12,16 @@ def random_problem(rng, combine, k_virt=60, rows=4, robust=True):
     f = rng.choice(920.625e6 + 250e3 * np.arange(16), k_virt)
     row = np.sort(rng.integers(0, rows, k_virt))
     row_start = np.concatenate(([0], np.cumsum(np.bincount(row, minlength=rows))))
-    return Problem(ant, 4 * np.pi * f / 299792458.0, rng.uniform(-np.pi, np.pi, k_virt),
-                   rng.uniform(0.2, 1.5, k_virt), row_start.astype(np.int64), combine,
-                   0.1, robust)
+    theta = rng.uniform(-np.pi, np.pi, k_virt)
+    w = rng.uniform(0.2, 1.5, k_virt)
+    pairs = None
+    if combine is Combine.PAIRS:
+        from tagorder.localize.hologram.pairs import ABSOLUTE, COSINE, make_pairs
+
+        pairs = make_pairs(theta, np.arange(k_virt) * 0.01, row_start, gap_m=0.02,
+                           weight=w, mode=ABSOLUTE if robust else COSINE)
+    return Problem(ant, 4 * np.pi * f / 299792458.0, theta, w, row_start.astype(np.int64),
+                   combine, 0.1, robust, pairs)
 
 
 @pytest.mark.parametrize("combine", list(Combine))
@@ -26,6 +33,22 @@ def test_kernel_matches_numpy_reference(combine, robust):
         grid = Grid.regular(np.array([[0.0, 1.0], [0.8, 1.2], [0.3, 0.5]]), 0.05)
         np.testing.assert_allclose(image(prob, grid), image_reference(prob, grid),
                                    rtol=1e-9, atol=1e-9)
+
+
+def test_pairs_problems_are_checked_and_pair_within_rows():
+    from tagorder.localize.hologram.pairs import make_pairs
+
+    rng = np.random.default_rng(1)
+    with pytest.raises(ValueError, match="PAIRS"):
+        random_problem(rng, Combine.GROUPED).__class__(
+            np.zeros((2, 3)), np.ones(2), np.zeros(2), np.ones(2), np.array([0, 2]),
+            Combine.PAIRS)
+    path = np.array([0.0, 0.01, 0.02, 0.05, 0.0, 0.03])
+    ps = make_pairs(np.zeros(6), path, np.array([0, 4, 6]), gap_m=0.02, tolerance_m=0.0)
+    # row 0: 0→2 (0.02), 1→3 (0.04), 2→3 (0.03); 3 has none; row 1: 4→5 (0.03)
+    assert list(zip(ps.a, ps.b, strict=True)) == [(0, 2), (1, 3), (2, 3), (4, 5)]
+    ps = make_pairs(np.zeros(6), path, np.array([0, 4, 6]), gap_m=0.01, tolerance_m=0.0)
+    assert (2, 3) not in list(zip(ps.a, ps.b, strict=True))  # 0.03 > 2 × gap: a hole
 
 
 def test_grid_shapes_and_refinement():

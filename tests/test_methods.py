@@ -137,13 +137,20 @@ def test_dah_robust_reference_survives_a_bad_first_read():
 @pytest.mark.parametrize("motion", ["stop-and-go", "continuous"])
 def test_pi_ambiguity_detected_and_survived(motion):
     """Detected on every tag (continuous motion leaves few reads per bin: the detector
-    compares consecutive reads of a row instead), and the order survives."""
+    compares consecutive reads of a row instead), never on clean data, and π handling is
+    never worse than none: on flipped reads it orders better than ignoring the flips, on
+    clean reads it changes nothing."""
     b = sim.simulate("mobitagbot-prevalent", seed=5, pi_ambiguity=True, motion=motion)
-    res = locate_bundle(b, "default")
-    assert all(t.info["phase_mult"] == 2 for t in res.tags)
-    s = score_result(res.to_json(), b.truth)
-    assert s.exact >= 0.9
-    assert s.x_err_median_m < 0.02
-    clean = locate_bundle(sim.simulate("mobitagbot-prevalent", seed=5, motion=motion),
-                          "default")
+    for method in ("default", "tagorder-grouped", "mobitagbot-mf"):
+        res = locate_bundle(b, method)
+        assert all(t.info["phase_mult"] == 2 for t in res.tags)
+        s = score_result(res.to_json(), b.truth)
+        off = score_result(locate_bundle(b, method, options={"pi_ambiguity": False}
+                                         ).to_json(), b.truth)
+        assert s.within1 >= 0.9 and s.within1 >= off.within1
+        assert s.x_err_median_m < 0.03 and s.x_err_median_m < off.x_err_median_m
+    clean_b = sim.simulate("mobitagbot-prevalent", seed=5, motion=motion)
+    clean = locate_bundle(clean_b, "default")
     assert all(t.info["phase_mult"] == 1 for t in clean.tags)
+    forced = locate_bundle(clean_b, "default", options={"pi_ambiguity": False})
+    assert clean.to_json() == forced.to_json()

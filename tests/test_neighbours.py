@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tagorder.localize.default import order_confidence
+from tagorder.localize.grouped import order_confidence
 from tagorder.localize.neighbours import joint_positions
 from tagorder.model import TagEstimate
 

@@ -64,3 +64,40 @@ def test_missing_catalogue_items_are_listed():
     rep = misplaced_report(assign_ranks([est("A", 0.0), est("C", 0.1)]), catalog(list("ABC")))
     assert rep.missing == ["B"]
     assert rep.misplaced == []
+
+
+def est_s(epc, x, sigma):
+    return TagEstimate(epc, x, 1.0, 0.4, order_key=x, info={"sigma_x_m": sigma})
+
+
+def test_misplaced_only_when_sure_with_sigmas():
+    expected = list("ABCDE")
+    # C measured 2 cm beyond D: with σ = 3 mm it is surely out of place ...
+    xs = {"A": 0.0, "B": 0.05, "C": 0.17, "D": 0.15, "E": 0.20}
+    rep = misplaced_report(assign_ranks([est_s(e, x, 0.003) for e, x in xs.items()]),
+                           catalog(expected))
+    assert [m.epc for m in rep.misplaced] == ["C"] or [m.epc for m in rep.misplaced] == ["D"]
+    assert rep.misplaced[0].probability >= 0.99
+    # ... with σ = 2 cm the same measurement is only uncertain, with the reason
+    rep = misplaced_report(assign_ranks([est_s(e, x, 0.02) for e, x in xs.items()]),
+                           catalog(expected))
+    assert rep.misplaced == []
+    assert len(rep.uncertain) == 1
+    reason = rep.uncertain_reason[rep.uncertain[0]]
+    assert "P(out of place)" in reason and "< 0.99" in reason
+
+
+def test_p_out_of_place_is_the_gaussian_formula():
+    from scipy.stats import norm
+
+    from tagorder.order.misplaced import p_out_of_place
+
+    t, l, r = est_s("T", 0.10, 0.01), est_s("L", 0.0, 0.01), est_s("R", 0.08, 0.01)
+    s = np.hypot(0.01, 0.01)
+    want = 1 - norm.cdf(0.10 / s) * norm.cdf(-0.02 / s)
+    assert abs(p_out_of_place(t, l, r) - want) < 1e-12
+    assert p_out_of_place(est("T", 0.1), l, r) is None  # no σ: the old rule applies
+    import pytest
+
+    with pytest.raises(ValueError, match="sure"):
+        misplaced_report([], catalog(list("AB")), sure=1.5)

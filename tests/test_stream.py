@@ -48,8 +48,10 @@ def test_stream_equals_locate_bundle(sim_bundle, method):
 
 
 def test_stream_in_two_worker_processes(aisle_bundle):
-    ref = locate_bundle(load_bundle(aisle_bundle))
-    got = locate_stream(aisle_bundle, workers=2, batch_tags=5, batch_rows=500)
+    # tagorder-grouped: the method whose whole-survey phase (joint refinement) is spread
+    ref = locate_bundle(load_bundle(aisle_bundle), "tagorder-grouped")
+    got = locate_stream(aisle_bundle, "tagorder-grouped", workers=2, batch_tags=5,
+                        batch_rows=500)
     _same(got, ref)
     assert len(got.tags) == 24
     # the joint refinement ran (its relocations mapped over the workers)

@@ -94,6 +94,7 @@ def assemble_result(name: str, estimates: list[TagEstimate], unplaced: dict[str,
         result.misplaced = [m.epc for m in rep.misplaced]
         result.misplacements = rep.misplaced
         result.uncertain = rep.uncertain
+        result.uncertain_reason = rep.uncertain_reason
         result.missing = rep.missing
     result.ignored = ignored
     return result

@@ -21,7 +21,7 @@ import numpy as np
 
 from tagorder.bench._pool import run_scenes
 
-METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "default"]
+METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "adarf-l1", "tagorder-grouped", "default"]
 EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
          "tagoram-dah-first": ("tagoram-dah", {"reference": "first"})}
 

@@ -25,8 +25,8 @@ import numpy as np
 
 from tagorder.bench._pool import run_scenes
 
-METHODS = ["default", "adarf-l1", "adarf-l2", "mobitagbot-mf", "mobitagbot", "tagoram-dah",
-           "tagoram-ah", "stpp", "grssi"]
+METHODS = ["default", "tagorder-grouped", "adarf-l1", "adarf-l2", "mobitagbot-mf",
+           "mobitagbot", "tagoram-dah", "tagoram-ah", "stpp", "grssi"]
 CONF_BINS = [0.0, 0.5, 0.8, 0.95, 0.99, 1.0001]
 
 

@@ -1,211 +1,208 @@
-"""tagorder's own default method.
+"""tagorder's own default method: a weighted differential hologram with calibrated errors.
 
-Built on the shared hologram engine and designed from the physics, not tuned to a seed:
+Designed from what the real recordings show (issue 9; ``bench/results/real.md``): in a real
+room a tag's phase carries, besides one offset per (antenna, channel) row, an error of
+0.7–0.9 rad rms that is a *smooth, tag-specific function of the reader position* (it changes
+~0.13 rad between locations 2 cm apart). A model with one offset per row over the whole
+aperture (DAH, MobiTagbot, ``tagorder-grouped``) fits that error's low-frequency part as a
+position shift; a model of phase *differences between nearby locations* cancels it to first
+order. So:
 
-1. **Offsets cancelled per row.** Each (antenna, channel) row has its own unknown offset
-   (tag diversity, reader and tag frequency response); the image is the sum over rows of
-   each row's coherent magnitude (the maximum-likelihood combination for unknown
-   per-row offsets), so no single reference read is trusted (DAH's weakness).
-2. **Noise model per virtual antenna.** Repeated reads in a bin give a resultant length R
-   and a count n; the weight R·√n rewards consistent, well-read bins and discounts bins
-   where the phase wandered (dynamic multipath, MobiTagbot §7's per-location variance).
-3. **π ambiguity** detected per tag and handled with doubled phases.
-4. **Robust reweighting (IRLS).** After a first estimate, each virtual antenna's residual
-   from the fitted model (after its row's offset) is computed; bins and whole reader
-   locations whose residuals are outliers (multipath-prevalent locations, as MobiTagbot's
-   suppression intends, but judged against the fitted geometry instead of an entropy) are
-   down-weighted with a Cauchy weight, and the peak is searched again.
-5. **Continuous refinement** of the peak (Nelder–Mead on the same objective) below the grid
-   step, in 2D or 3D as the search region allows.
-6. **Joint refinement of neighbours** (:mod:`tagorder.localize.neighbours`): tags a few
-   centimetres apart share multipath and geometry errors; their phase differences measure
-   relative positions better than either tag's own phases measure its absolute one.
-7. **Confidence as a probability of the right place.** Each tag's along-shelf standard
-   deviation σ_x comes from the Fisher information of its phases (∂φ/∂x = k·(x − x_a)/d),
-   with the noise variance taken from the fitted residuals and the number of independent
-   looks counted as reader locations (multipath is correlated within one), and the
-   confidence is the probability that the tag is on the right side of both its measured
-   neighbours, Φ(gap / √(σ_i² + σ_j²)) for each.
+1. **Differential likelihood** (:mod:`.hologram.pairs`): per row, each virtual antenna is
+   paired with the ones ``gaps_m`` further along the path; the image is the von Mises
+   log-likelihood Σ w cos(Δθ_meas − k·Δd) (AdaRF's L1 is the unweighted one-gap case).
+   Two gaps, 2 and 4 cm: on the real development sets the pair of gaps ordered as well as
+   or better than either alone (``bench/results/real.md``).
+2. **Weights from the signal**: a pair's weight is the product of its two virtual
+   antennas' weights, by default the bin's resultant length (repeated reads that disagree
+   mark a location where the phase wandered). ``weighting='rssi'`` also multiplies by the
+   received amplitude 10^(RSSI/20); it was measured *worse* on the real recordings
+   (D2 test 0.69 vs 0.93 exact on 12 runs), so it is an option, not the default.
+3. **π ambiguity** detected per tag and handled with doubled phases (shared preprocessing).
+4. **Calibrated along-shelf σ.** At the peak, σ_x² = σ_r² / Σ w g² · n_eff-correction:
+   σ_r² is the weighted variance of the pair residuals, g = ∂(k·Δd)/∂x, and the residuals'
+   correlation along the path (lag-one autocorrelation ρ of consecutive pairs in a row,
+   measured per tag) inflates it by (1 + ρ)/(1 − ρ), the variance factor of an AR(1)
+   error; ``sigma_scale`` multiplies the result (1 by default: no constant fitted to data).
+5. **Confidence** = the probability that the tag is on the right side of both its measured
+   neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
+   probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
+
+Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
+per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
+curves correlate only 0.15–0.4).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from typing import Any
+from dataclasses import replace
+from typing import Any, Literal
 
 import numpy as np
-from scipy.stats import norm
 
 from tagorder.localize.base import Context, NotLocatable
+from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer, tag_region
-from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
-from tagorder.localize.hologram.point import grouped_value, refine_grouped
-from tagorder.localize.neighbours import (
-    JointTag,
-    RelocateTask,
-    joint_positions,
-    joint_tag,
-    relocate,
-)
+from tagorder.localize.hologram import Combine, Problem, search
+from tagorder.localize.hologram.pairs import COSINE, PairSet, make_pairs
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
-
-def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
-    """Residual phase of every virtual antenna at ``xyz_m`` after its row's best offset,
-    wrapped to (−π, π], shape (K,)."""
-    d = np.linalg.norm(prob.ant_xyz_m - xyz_m[None, :], axis=1)
-    z = np.exp(1j * (prob.theta_rad - prob.k_rad_m * d))
-    sums = np.add.reduceat(prob.weight * z, prob.row_start[:-1])
-    rows = np.repeat(np.arange(prob.n_rows), np.diff(prob.row_start))
-    ref = sums[rows]
-    return np.angle(z * np.conj(ref / np.maximum(np.abs(ref), 1e-300)))
+__all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x"]
 
 
-def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
-                      residual_rad: np.ndarray) -> float:
-    """Standard deviation of x from the Fisher information of the phases, metres.
+def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
+    """wrap(Δθ_meas − k·(d_b − d_a)) of every pair at ``xyz_m``, shape (P,)."""
+    ps = prob.pairs
+    assert ps is not None
+    d = np.linalg.norm(prob.ant_xyz_m - np.asarray(xyz_m)[None, :], axis=1)
+    ph = prob.k_rad_m * d
+    r = ps.dtheta_rad - (ph[ps.b] - ph[ps.a])
+    return np.angle(np.exp(1j * r))
 
-    I = Σ_i w_i (∂φ_i/∂x)² / σ²  with ∂φ_i/∂x = k_i (x − x_i)/d_i, σ² the weighted
-    residual variance, and the weights normalised to the number of reader locations (the
-    independent looks: multipath is correlated within a location)."""
-    v = xyz_m[None, :] - prob.ant_xyz_m
+
+def correlation_factor(residual_rad: np.ndarray, seq: np.ndarray, *,
+                       max_lag: int = 60) -> float:
+    """Variance inflation τ = 1 + 2 Σ_ℓ ρ_ℓ of residuals correlated along the path.
+
+    ρ_ℓ is the autocorrelation at lag ℓ of the residuals within each sequence (``seq``
+    labels rows of consecutive virtual antennas or pairs, in path order), pooled over
+    sequences; the sum runs over the initial positive run of lags (ρ_ℓ > 0.05), as in
+    Geyer's initial-sequence estimator of an integrated autocorrelation time. White
+    residuals give τ ≈ 1; a smooth error spanning the aperture gives τ of the order of
+    the samples per row, so the σ it implies counts one look, not hundreds.
+    """
+    r = np.asarray(residual_rad, dtype=np.float64)
+    var = float((r ** 2).mean()) if len(r) else 0.0
+    if var <= 0 or len(r) < 4:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, min(max_lag, len(r) - 1) + 1):
+        ok = seq[lag:] == seq[:-lag]
+        if ok.sum() < 3:
+            break
+        rho = float((r[lag:][ok] * r[:-lag][ok]).mean()) / var
+        if rho <= 0.05:
+            break
+        tau += 2.0 * rho
+    return tau
+
+
+def grouped_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> float:
+    """Standard deviation of x of the absolute (one offset per row) model at ``xyz_m``,
+    metres: σ_r² / Σ w (g − ḡ_row)², g = k·∂d/∂x (each row's offset absorbs its mean
+    slope), times the residuals' correlation factor along each row (:func:`correlation_factor`)."""
+    v = np.asarray(xyz_m)[None, :] - prob.ant_xyz_m
     d = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
     g = prob.k_rad_m * v[:, 0] / d
-    w = prob.weight / max(prob.weight.sum(), 1e-300) * (int(va.location.max()) + 1)
-    var = max(float(np.average(residual_rad ** 2, weights=prob.weight)), 1e-6)
+    w = prob.weight
+    rows = np.repeat(np.arange(prob.n_rows), np.diff(prob.row_start))
+    wsum_row = np.bincount(rows, w, prob.n_rows)
+    gbar = np.bincount(rows, w * g, prob.n_rows) / np.maximum(wsum_row, 1e-300)
+    gc = g - gbar[rows]
+    wsum = float(w.sum())
+    if wsum <= 0:
+        return float("inf")
+    var = max(float((w * residual_rad ** 2).sum() / wsum), 1e-8)
+    info = float((w * gc ** 2).sum()) / var
+    if not info > 0:
+        return float("inf")
+    return float(np.sqrt(correlation_factor(residual_rad, rows) / info))
+
+
+def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> float:
+    """Standard deviation of x at the peak, metres (module docstring, item 4).
+
+    Returns inf when the pairs carry no information on x.
+    """
+    ps = prob.pairs
+    assert ps is not None
+    v = np.asarray(xyz_m)[None, :] - prob.ant_xyz_m
+    d = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
+    ux = v[:, 0] / d  # ∂d/∂x
+    g = prob.k_rad_m[ps.b] * ux[ps.b] - prob.k_rad_m[ps.a] * ux[ps.a]
+    w = ps.weight
+    wsum = float(w.sum())
+    if wsum <= 0:
+        return float("inf")
+    var = max(float((w * residual_rad ** 2).sum() / wsum), 1e-8)
     info = float((w * g ** 2).sum()) / var
-    return float(1.0 / np.sqrt(info)) if info > 0 else float("inf")
-
-
-def order_confidence(ests: list[TagEstimate]) -> None:
-    """Set each estimate's confidence to the probability that it lies on the right side of
-    both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``)."""
-    ranked = sorted(ests, key=lambda e: e.order_key)
-    if not ranked:
-        return
-    x = np.array([e.order_key for e in ranked], dtype=np.float64)
-    s = np.array([e.info.get("sigma_x_m", np.inf) for e in ranked], dtype=np.float64)
-    # one factor per gap between ranked neighbours, shared by the two tags beside it
-    sd = np.hypot(s[:-1], s[1:])
-    ok = np.isfinite(sd) & (sd > 0)
-    gap = np.abs(np.diff(x))
-    p_gap = np.where(ok, norm.cdf(gap / np.where(ok, sd, 1.0)), 0.5)
-    p = np.ones(len(ranked))
-    p[1:] *= p_gap
-    p[:-1] *= p_gap
-    for e, v in zip(ranked, np.clip(p, 0.0, 1.0), strict=True):
-        e.confidence = float(v)
-
-
-def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
-    return 1.0 / (1.0 + (r / scale) ** 2)
+    if not info > 0:
+        return float("inf")
+    # pairs run in (gap, row, path) order: a new sequence wherever a does not step by one
+    seq = np.concatenate(([0], np.cumsum(ps.a[1:] != ps.a[:-1] + 1)))
+    return float(np.sqrt(correlation_factor(residual_rad, seq) / info))
 
 
 class DefaultLocalizer(HologramLocalizer):
-    """``default``: tagorder's method (grouped multi-frequency hologram with a noise model,
-    π handling, robust reweighting of bins and locations, and continuous refinement).
+    """``default``: tagorder's method (module docstring).
 
     Parameters
     ----------
-    irls_iterations : int
-        Robust reweighting rounds after the first estimate.
-    robust_scale : float
-        Cauchy scale in units of the residuals' robust standard deviation.
-    refine : bool
-        Continuous (Nelder–Mead) refinement below the grid step.
-    joint : bool
-        Refine neighbouring tags jointly from their phase differences
-        (:mod:`tagorder.localize.neighbours`).
-    joint_radius_m : float
-        Tags closer than this along x (and within 0.1 m in y and z) are neighbours.
-    cell_m : float
-        Position cell for matching two tags' reads, metres.
+    gaps_m : sequence of float
+        Path distances of the pairs, metres.
+    weighting : {'rssi', 'resultant', 'none'}
+        Virtual-antenna weights (a pair's is the product of its two).
+    sigma_scale : float
+        Factor on the computed along-shelf σ.
+    max_gap_m : float
+        Longest pair: a virtual antenna is paired with the next one of its row at least a
+        gap ahead if that one is within 1.5 times the row's revisit distance (in continuous
+        motion a hopping reader comes back to a channel only every several centimetres) or
+        twice the gap, whichever is longer, and within ``max_gap_m``
+        (:func:`~tagorder.localize.hologram.pairs.make_pairs`).
     """
 
     name = "default"
 
-    def __init__(self, *, irls_iterations: int = 0, robust_scale: float = 2.0,
-                 refine: bool = True, joint: bool = True, joint_radius_m: float = 0.08,
-                 cell_m: float = 0.01, **options: Any) -> None:
+    def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
+                 weighting: Literal["rssi", "resultant", "none"] = "resultant",
+                 sigma_scale: float = 1.0, max_gap_m: float = 0.25,
+                 **options: Any) -> None:
         super().__init__(**options)
-        self.irls_iterations = irls_iterations
-        self.robust_scale = robust_scale
-        self.refine = refine
-        self.joint = joint
-        self.joint_radius_m = joint_radius_m
-        self.cell_m = cell_m
+        gaps = tuple(float(g) for g in np.atleast_1d(gaps_m))
+        if not gaps or min(gaps) <= 0:
+            raise ValueError(f"gaps_m must be positive path distances, got {gaps_m!r}")
+        if weighting not in ("rssi", "resultant", "none"):
+            raise ValueError(f"weighting must be 'rssi', 'resultant' or 'none', "
+                             f"got {weighting!r}")
+        if not sigma_scale > 0:
+            raise ValueError(f"sigma_scale must be positive, got {sigma_scale!r}")
+        self.gaps_m = gaps
+        self.weighting = weighting
+        self.sigma_scale = float(sigma_scale)
+        if not max_gap_m >= max(gaps):
+            raise ValueError(f"max_gap_m must be at least the largest gap, got {max_gap_m!r}")
+        self.max_gap_m = float(max_gap_m)
 
-    joint_map: Callable[[Callable, list], Iterable] | None = None
-    """How the joint refinement's relocations are mapped (None: the builtin ``map``, in
-    this process); set on an instance (the streaming path sets its worker pool's ``map``,
-    the Dask path a map over the cluster)."""
+    def weights(self, va: VirtualArray) -> np.ndarray:
+        """Per virtual antenna weight, shape (K,)."""
+        w = np.abs(va.phasor)
+        if self.weighting == "none":
+            return np.ones(len(va))
+        if self.weighting == "rssi" and va.rssi_dbm is not None:
+            r = va.rssi_dbm
+            if np.isfinite(r).any():
+                r = np.where(np.isfinite(r), r, np.nanmin(r))
+                w = w * 10.0 ** ((r - np.max(r)) / 20.0)
+        return w
+
+    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
+        base = va.problem(Combine.GROUPED)
+        w = self.weights(va)
+        sets = [make_pairs(base.theta_rad, va.path_m, va.row_start, gap_m=g, weight=w,
+                           max_gap_m=self.max_gap_m) for g in self.gaps_m]
+        ps = PairSet(*(np.concatenate([getattr(p, f) for p in sets])
+                       for f in ("a", "b", "dtheta_rad", "weight")), COSINE)
+        if len(ps) == 0 or not ps.weight.sum() > 0:
+            raise NotLocatable("no two reads of one channel a pair's gap apart "
+                               f"({', '.join(f'{g:g}' for g in self.gaps_m)} m)")
+        return replace(base, combine=Combine.PAIRS, pairs=ps)
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
-        work = {e.epc: e.info.pop("_work") for e in ests}
-        if self.joint and len(ests) > 1:
-            self._joint(ests, work)
         order_confidence(ests)
         return ests, unplaced
-
-    def _joint(self, ests: list[TagEstimate], work: dict[str, JointTag]) -> None:
-        """Neighbours (within ``joint_radius_m`` along x, 0.1 m across) relocate each
-        other (:func:`~tagorder.localize.neighbours.relocate`, one task per tag), and the
-        relative positions are combined by least squares."""
-        xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
-        order = np.argsort(xyz[:, 0], kind="stable")
-        xs = xyz[order, 0]
-        tasks: list[RelocateTask] = []
-        r = self.joint_radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
-        for j, b in enumerate(ests):
-            lo, hi = np.searchsorted(xs, [xyz[j, 0] - r, xyz[j, 0] + r])
-            near = np.sort(order[lo:hi])
-            near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < self.joint_radius_m)
-                        & (np.abs(xyz[near, 1] - xyz[j, 1]) < 0.1)
-                        & (np.abs(xyz[near, 2] - xyz[j, 2]) < 0.1) & (near != j)]
-            if len(near):
-                tasks.append((j, work[b.epc], xyz[j],
-                              [(int(i), work[ests[i].epc].table, float(xyz[i, 0]))
-                               for i in near]))
-        mapper = self.joint_map or map
-        pairs = [p for out in mapper(relocate, tasks) for p in out]
-        if not pairs:
-            return
-        x = joint_positions(xyz[:, 0], pairs)
-        for e, xi in zip(ests, x, strict=True):
-            e.info["x_independent_m"] = e.x_m
-            e.x_m = float(xi)
-            e.order_key = float(xi)
-
-    def base_weights(self, va: VirtualArray) -> np.ndarray:
-        return np.abs(va.phasor) * np.sqrt(va.count)
-
-    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
-        return va.problem(Combine.GROUPED, self.base_weights(va))
-
-    def _robust_weights(self, va: VirtualArray, prob: Problem, w0: np.ndarray,
-                        xyz: np.ndarray) -> np.ndarray:
-        r = row_residuals(prob, xyz)
-        a = np.abs(r)
-        s = max(1.4826 * float(np.median(a)), 0.05 * va.mult)
-        w = w0 * cauchy(r, self.robust_scale * s)
-        # whole reader locations: their mean |residual| against the others
-        n_loc = int(va.location.max()) + 1
-        cnt = np.bincount(va.location, minlength=n_loc)
-        loc_mean = np.bincount(va.location, a, n_loc) / np.maximum(cnt, 1)
-        ok = cnt > 0
-        med = float(np.median(loc_mean[ok]))
-        mad = max(1.4826 * float(np.median(np.abs(loc_mean[ok] - med))), 0.02 * va.mult)
-        excess = np.maximum(loc_mean - med, 0.0) / mad
-        w *= cauchy(excess, self.robust_scale)[va.location]
-        return w
-
-    def _refine(self, prob: Problem, x0: np.ndarray, region: np.ndarray) -> np.ndarray:
-        """Nelder–Mead on the grouped image from the grid peak (compiled; the same
-        algorithm and result as scipy's:
-        tests/test_hologram_engine.py::test_compiled_nelder_mead_equals_scipy)."""
-        return refine_grouped(prob, x0, region)[0]
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va = self.virtual_antennas(tag)
@@ -213,28 +210,14 @@ class DefaultLocalizer(HologramLocalizer):
             raise NotLocatable(f"only {len(va)} virtual antennas")
         region = tag_region(tag, ctx)
         prob = self.problem(va, tag, ctx)
-        w0 = prob.weight
         pk = search(prob, region, coarse_step_m=self.coarse_step_m,
                     fine_step_m=self.fine_step_m)
         xyz = pk.xyz_m
-        sharp = pk.sharpness
-        for _ in range(self.irls_iterations):
-            w = self._robust_weights(va, prob, w0, xyz)
-            prob = prob.with_weight(w)
-            hw = np.where(region[:, 1] > region[:, 0], 0.03, 0.0)
-            g = Grid.around(xyz, hw, self.fine_step_m * 2, region)
-            xyz = find_peak(prob, g)[0].xyz_m
-        if self.refine:
-            xyz = self._refine(prob, xyz, region)
-        value = grouped_value(prob, xyz)
-        r = row_residuals(prob, xyz)
-        spread = float(np.sqrt(np.average(r ** 2, weights=prob.weight))) / va.mult
-        sigma_x = along_shelf_sigma(va, prob, xyz, r)
-        conf = float(np.clip(value, 0, 1) * (0.5 + 0.5 * sharp))
+        r = pair_residuals(prob, xyz)
+        sigma_x = self.sigma_scale * pair_sigma_x(prob, xyz, r)
         x, y, z = (float(v) for v in xyz)
-        return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,
-                           info={"peak": value, "sharpness": sharp, "residual_rad": spread,
-                                 "virtual_antennas": len(va), "phase_mult": va.mult,
-                                 "sigma_x_m": sigma_x,
-                                 "_work": (joint_tag(va, prob, region, xyz, self.cell_m)
-                                           if self.joint else None)})
+        return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=float(pk.value),
+                           info={"peak": pk.value, "sharpness": pk.sharpness,
+                                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
+                                 "virtual_antennas": len(va), "pairs": len(prob.pairs),
+                                 "phase_mult": va.mult, "sigma_x_m": sigma_x})

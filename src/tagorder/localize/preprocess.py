@@ -46,6 +46,8 @@ class VirtualArray:
         Mean path coordinate (distance travelled by that antenna) of the bin.
     mult : int
         1, or 2 when the π ambiguity is handled by doubling phases.
+    rssi_dbm : ndarray, shape (K,)
+        Mean reported RSSI of the bin's reads, NaN where none was reported.
     """
 
     xyz_m: np.ndarray
@@ -59,6 +61,7 @@ class VirtualArray:
     location: np.ndarray
     path_m: np.ndarray
     mult: int
+    rssi_dbm: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.freq_hz)
@@ -148,6 +151,10 @@ def virtual_array(
     phasor = (np.bincount(inv, np.cos(ph), m) + 1j * np.bincount(inv, np.sin(ph), m)) / cnt
     pos = np.stack([np.bincount(inv, xyz[:, j], m) for j in range(3)], axis=1) / cnt[:, None]
     path = np.bincount(inv, s, m) / cnt
+    rssi_ok = np.isfinite(r.rssi_dbm)
+    n_rssi = np.bincount(inv, rssi_ok, m)
+    rssi = np.where(n_rssi > 0, np.bincount(inv, np.where(rssi_ok, r.rssi_dbm, 0.0), m)
+                    / np.maximum(n_rssi, 1), np.nan)
     vrow_full = uniq // nb_bins
     rows_used, vrow = np.unique(vrow_full, return_inverse=True)
     row_start = np.concatenate(([0], np.cumsum(np.bincount(vrow, minlength=len(rows_used)))))
@@ -166,4 +173,5 @@ def virtual_array(
         location=location,
         path_m=path,
         mult=mult,
+        rssi_dbm=rssi,
     )

@@ -12,6 +12,7 @@ from tagorder.localize.base import Localizer
 _METHODS: dict[str, str] = {
     # name: "module:Class"
     "default": "tagorder.localize.default:DefaultLocalizer",
+    "tagorder-grouped": "tagorder.localize.grouped:GroupedLocalizer",
     "mobitagbot-mf": "tagorder.localize.mobitagbot:MobiTagbotMF",
     "mobitagbot": "tagorder.localize.mobitagbot:MobiTagbot",
     "tagoram-nh": "tagorder.localize.tagoram:TagoramNH",

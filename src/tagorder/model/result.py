@@ -73,6 +73,8 @@ class Misplacement:
         Its catalogue position.
     belongs_between : (str or None, str or None)
         The catalogue neighbours it must go between (left, right).
+    probability : float or None
+        P(it is really out of place) where the method gives calibrated σ's.
     """
 
     epc: str
@@ -82,6 +84,7 @@ class Misplacement:
     found_between: tuple[str | None, str | None]
     expected_position: int
     belongs_between: tuple[str | None, str | None]
+    probability: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -92,6 +95,8 @@ class Misplacement:
             "found_between": list(self.found_between),
             "expected_position": self.expected_position,
             "belongs_between": list(self.belongs_between),
+            **({} if self.probability is None
+               else {"p_out_of_place": round(float(self.probability), 4)}),
         }
 
 
@@ -107,7 +112,9 @@ class Result:
     """EPCs the method could not place (e.g. too few reads), with the reason in ``notes``."""
     notes: dict[str, str] = field(default_factory=dict)
     uncertain: list[str] = field(default_factory=list)
-    """Catalogue diff: items one position off and within the measurement tolerance."""
+    """Catalogue diff: items out of order but not surely out of place (the reason in
+    ``uncertain_reason``)."""
+    uncertain_reason: dict[str, str] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     """Catalogue items the survey did not place."""
     ignored: list[str] = field(default_factory=list)
@@ -127,6 +134,9 @@ class Result:
         for key in ("uncertain", "missing", "ignored"):
             if getattr(self, key):
                 out[key] = list(getattr(self, key))
+        if self.uncertain_reason:
+            out["uncertain_detail"] = [{"epc": e, "reason": self.uncertain_reason.get(e, "")}
+                                       for e in self.uncertain]
         return out
 
     def by_epc(self) -> dict[str, TagEstimate]:

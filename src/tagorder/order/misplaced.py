@@ -5,9 +5,18 @@ a longest increasing subsequence (LIS) of catalogue positions read along the mea
 order. Ties between equally long subsequences are broken towards keeping the books the
 method is most confident of.
 
-An item displaced by a single position whose measured position is within
-``swap_tolerance_m`` of its catalogue slot is indistinguishable from a measurement swap of
-two close neighbours: it is reported under ``uncertain``, not as misplaced.
+An item is reported **misplaced only when the method is sure**: where every estimate
+carries an along-shelf standard deviation (``info["sigma_x_m"]``, calibrated; the default
+method's is), the probability that a candidate is really out of its catalogue slot is
+
+    P(out) = 1 − Φ((x̂ − x̂_L) / s_L) · Φ((x̂_R − x̂) / s_R),   s_• = √(σ² + σ_•²),
+
+with L and R the correctly placed books its catalogue slot lies between (Gaussian errors,
+independent between tags; a book measured beyond its slot has one factor well below ½).
+It is ``misplaced`` when P(out) ≥ ``sure`` (0.99), otherwise ``uncertain`` with the reason
+(its P(out)). For methods without a σ, an item displaced by a single position whose
+measured position is within ``swap_tolerance_m`` of its slot is indistinguishable from a
+measurement swap of two close neighbours: it is ``uncertain``, not misplaced.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import norm
 
 from tagorder.model import Catalog, Misplacement, TagEstimate
 
@@ -60,12 +70,36 @@ def find_misplaced(measured: Sequence[str], expected: Sequence[str],
 class MisplacedReport:
     misplaced: list[Misplacement] = field(default_factory=list)
     uncertain: list[str] = field(default_factory=list)
+    uncertain_reason: dict[str, str] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     """Catalogue items the survey did not place."""
 
 
+def _sigma(t: TagEstimate) -> float | None:
+    s = t.info.get("sigma_x_m") if t.info else None
+    return float(s) if s is not None and np.isfinite(s) and s > 0 else None
+
+
+def p_out_of_place(t: TagEstimate, left: TagEstimate | None, right: TagEstimate | None
+                   ) -> float | None:
+    """P(out of the slot between ``left`` and ``right``) from the three estimates' x and
+    σ (module docstring); None when a σ is missing."""
+    st = _sigma(t)
+    if st is None or t.x_m is None:
+        return None
+    p_in = 1.0
+    for nb, sign in ((left, 1.0), (right, -1.0)):
+        if nb is None:
+            continue
+        sn = _sigma(nb)
+        if sn is None or nb.x_m is None:
+            return None
+        p_in *= float(norm.cdf(sign * (t.x_m - nb.x_m) / np.hypot(st, sn)))
+    return 1.0 - p_in
+
+
 def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
-                     swap_tolerance_m: float = 0.015) -> MisplacedReport:
+                     swap_tolerance_m: float = 0.015, sure: float = 0.99) -> MisplacedReport:
     """Misplaced books with where they are and where they belong, per catalogue shelf.
 
     Parameters
@@ -74,8 +108,12 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
         Ranked (``assign_ranks``).
     catalog : Catalog
     swap_tolerance_m : float
-        See the module docstring.
+        See the module docstring (methods without σ).
+    sure : float
+        Smallest P(out of place) reported as misplaced (methods with σ).
     """
+    if not 0.5 < sure < 1.0:
+        raise ValueError(f"sure must be in (0.5, 1), got {sure!r}")
     report = MisplacedReport()
     labels = catalog.label_of()
     by_epc = {e.epc: e for e in estimates}
@@ -101,8 +139,17 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
             xs = [k.x_m if k.x_m is not None else k.order_key for k in (left, right) if k]
             x_here = t.x_m if t.x_m is not None else t.order_key
             gap = min((abs(x_here - x) for x in xs), default=np.inf)
-            if displacement <= 1 and gap <= swap_tolerance_m:
+            p_out = p_out_of_place(t, left, right)
+            if p_out is not None and p_out < sure:
                 report.uncertain.append(t.epc)
+                report.uncertain_reason[t.epc] = (
+                    f"out of order, but P(out of place) = {p_out:.3f} < {sure:g}")
+                continue
+            if p_out is None and displacement <= 1 and gap <= swap_tolerance_m:
+                report.uncertain.append(t.epc)
+                report.uncertain_reason[t.epc] = (
+                    f"one place off and {100 * gap:.1f} cm from its slot (within the "
+                    f"{100 * swap_tolerance_m:g} cm swap tolerance)")
                 continue
             report.misplaced.append(Misplacement(
                 epc=t.epc,
@@ -113,5 +160,6 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
                                placed[idx + 1].epc if idx + 1 < len(placed) else None),
                 expected_position=p,
                 belongs_between=(left.epc if left else None, right.epc if right else None),
+                probability=p_out,
             ))
     return report

@@ -1,6 +1,7 @@
 """Differential (pair) holograms: likelihoods of phase *differences* between two virtual
 antennas of one row (one antenna port on one channel), as AdaRF's L1 and L2 holograms
-(Proc. ACM IMWUT 2019) and tagorder's default use them.
+(Proc. ACM IMWUT 2019) and tagorder's default use them. (The model phase of each antenna is
+its own k_i·d_i, so the sums stay exact if a caller pairs antennas of two wavenumbers.)
 
 For a pair (a, b) of one row and a candidate position X the measured difference
 Δθ_ab = wrap(θ_b − θ_a) is compared with the modelled k·(|X − A_b| − |X − A_a|); the
@@ -70,10 +71,14 @@ class PairSet:
 
 def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray, *,
                gap_m: float, tolerance_m: float = 0.004, weight: np.ndarray | None = None,
-               mode: int = COSINE) -> PairSet:
+               mode: int = COSINE, max_gap_m: float | None = None) -> PairSet:
     """Pair each virtual antenna with the first one of its row at least ``gap_m`` (less
-    ``tolerance_m``) further along the path, provided it is within 2·``gap_m`` (a hole
-    in the coverage makes no pair).
+    ``tolerance_m``) further along the path, provided it is within reach: 2·``gap_m`` (a
+    hole in the coverage makes no pair), or, with ``max_gap_m``, up to 1.5 times the row's
+    typical revisit distance (the median of its steps longer than half the gap: in
+    continuous motion a hopping reader comes back to a channel only every several
+    centimetres, while a stop-and-go row steps by its stop spacing), capped at
+    ``max_gap_m``.
 
     Parameters
     ----------
@@ -89,11 +94,17 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     for r in range(len(row_start) - 1):
         lo, hi = int(row_start[r]), int(row_start[r + 1])
         s = path_m[lo:hi]
+        reach = 2.0 * gap_m
+        if max_gap_m is not None and hi - lo > 1:
+            steps = np.diff(s)
+            steps = steps[steps > 0.5 * gap_m]
+            if len(steps):
+                reach = min(max(reach, 1.5 * float(np.median(steps))), max_gap_m)
         j = np.searchsorted(s, s + gap_m - tolerance_m, side="left")
         ok = j < len(s)
         i = np.flatnonzero(ok)
         j = j[ok]
-        keep = s[j] - s[i] <= 2.0 * gap_m
+        keep = s[j] - s[i] <= reach
         a_all.append(lo + i[keep])
         b_all.append(lo + j[keep])
     a = np.concatenate(a_all).astype(np.int64) if a_all else np.zeros(0, np.int64)
@@ -192,7 +203,8 @@ def pair_reference(grid: np.ndarray, ant: np.ndarray, k: np.ndarray, pairs: Pair
                    ) -> np.ndarray:
     """The same sum as :func:`pair_kernel` in plain numpy (tests, benchmarks)."""
     d = np.linalg.norm(grid[:, None, :] - ant[None, :, :], axis=2)
-    r = pairs.dtheta_rad[None, :] - k[pairs.a][None, :] * (d[:, pairs.b] - d[:, pairs.a])
+    ph = k[None, :] * d
+    r = pairs.dtheta_rad[None, :] - (ph[:, pairs.b] - ph[:, pairs.a])
     if pairs.mode == COSINE:
         return (pairs.weight[None, :] * np.cos(r)).sum(axis=1)
     return (pairs.weight[None, :] * np.abs(np.angle(np.exp(1j * r)))).sum(axis=1)

@@ -150,8 +150,9 @@ def search(
     start = np.where(step > 0, step, np.minimum(sweep_step_m, np.maximum(span, 1e-9)))
     best: Peak | None = None
     for idx in picks:
-        if float(img[idx]) < 0.7 * top:
+        if idx != picks[0] and float(img[idx]) < 0.7 * top:
             continue  # a lobe this much weaker does not win after refinement
+            # (the best lobe is always refined: an image can be negative everywhere)
         center = _subgrid(img, coarse, idx)
         value = float(img[idx])
         if collapsed.any():

@@ -55,7 +55,8 @@ def write_experiment(folder: Path, tags: dict[str, tuple[float, float]], *, seed
             for c, f in enumerate(FREQS):
                 for _ in range(reads):
                     ph = (4 * np.pi * d * f / C + off[e][c] + rng.normal(0, 0.02)) % (2 * np.pi)
-                    lines.append(f"{e},1,{f},0,{-50 - 20 * d:.1f},{float(ph)!r},0,0,{x_a},1.63,0,0\n")
+                    rssi = -50 - 20 * d
+                    lines.append(f"{e},1,{f},0,{rssi:.1f},{float(ph)!r},0,0,{x_a},1.63,0,0\n")
         if stray is not None and i % 3 == 0:  # a tag elsewhere in the room, rarely read
             lines.append(f"{stray},1,{FREQS[0]},0,-70,1.0,0,0,{x_a},1.63,0,0\n")
         (folder / f"{i}.csv").write_text(HEADER + "".join(lines), encoding="utf-8")

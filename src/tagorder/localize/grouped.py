@@ -106,8 +106,8 @@ def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 
 class GroupedLocalizer(HologramLocalizer):
-    """``tagorder-grouped``: tagorder's first method (grouped multi-frequency hologram with a noise model,
-    π handling, robust reweighting of bins and locations, and continuous refinement).
+    """``tagorder-grouped``: tagorder's first method (grouped multi-frequency hologram with a
+    noise model, π handling, robust reweighting of bins and locations, and continuous refinement).
 
     Parameters
     ----------

@@ -107,7 +107,8 @@ def reach_x_m(scene: Scene, kin, env: Environment, tag_xyz_m: np.ndarray,
 
 
 def view_grid(scene: Scene, kin, env: Environment, tag_xyz_m: np.ndarray,
-              coupling: np.ndarray, freq_hz: np.ndarray, seq: np.ndarray) -> ViewGrid:
+              coupling: np.ndarray, freq_hz: np.ndarray, seq: np.ndarray, *,
+              reach_m: float | None = None) -> ViewGrid:
     """Which tags can answer, per port, every ``view_dt_s`` (see module docstring).
 
     Tags whose direct-path power is more than ``view_margin_db`` above the sensitivity are
@@ -124,6 +125,9 @@ def view_grid(scene: Scene, kin, env: Environment, tag_xyz_m: np.ndarray,
     freq_hz : ndarray, shape (n_ch,)
     seq : ndarray
         The hop sequence.
+    reach_m : float, optional
+        :func:`reach_x_m`, when the caller has it already (the live emulator calls this
+        per time slice).
     """
     dt = scene.view_dt_s
     t_grid = np.arange(0.0, kin.duration_s, dt) + 0.5 * dt
@@ -131,7 +135,7 @@ def view_grid(scene: Scene, kin, env: Environment, tag_xyz_m: np.ndarray,
     loss = scene.shadow_loss_db * coupling
     thresh = scene.tag_sensitivity_dbm
     margin = scene.view_margin_db
-    reach = reach_x_m(scene, kin, env, tag_xyz_m, freq_hz)
+    reach = reach_x_m(scene, kin, env, tag_xyz_m, freq_hz) if reach_m is None else reach_m
     by_x = np.argsort(tag_xyz_m[:, 0], kind="stable")
     x_sorted = tag_xyz_m[by_x, 0]
     rows_g: list[np.ndarray] = []

@@ -295,5 +295,9 @@ def bench_load(
     console.print_json(json.dumps(run(out, n_reads=n_reads, repeats=repeats)))
 
 
+from tagorder.acquire.commands import register as _register_acquire  # noqa: E402
+
+_register_acquire(app)  # survey, emulate-reader, emulate-robot, emulate, calibrate-speed
+
 if __name__ == "__main__":  # pragma: no cover
     app()

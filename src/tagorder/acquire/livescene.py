@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tagorder.model import Truth
+from tagorder.model import Catalog, Truth
 from tagorder.sim.engine import TWO_PI
 from tagorder.sim.inventory import (
     channel_at,
@@ -177,6 +177,14 @@ class LiveScene:
         rank[order] = np.arange(len(shelf))
         return Truth(epc=lay.epc[shelf], xyz_m=xyz.copy(), rank=rank,
                      misplaced=[str(e) for e in lay.epc[shelf][lay.misplaced[shelf]]])
+
+    def catalog(self) -> Catalog:
+        """The shelf's catalogue (as :func:`tagorder.sim.run` writes catalog.csv)."""
+        lay = self.layout
+        shelf = lay.shelf_tags
+        cat = shelf[np.lexsort((lay.position[shelf], lay.level[shelf]))]
+        return Catalog(epc=lay.epc[cat], shelf=lay.shelf[cat],
+                       position=lay.position[cat].astype(np.int64), label=lay.label[cat])
 
     # ------------------------------------------------------------------ reads
     def _hops(self, n_dwell: int) -> np.ndarray:

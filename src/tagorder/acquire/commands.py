@@ -1,0 +1,298 @@
+"""The acquisition commands: ``survey``, ``emulate-reader``, ``emulate-robot``, ``emulate``
+and ``calibrate-speed``. :func:`register` adds them to the ``tagorder`` Typer app."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+console = Console()
+err = Console(stderr=True)
+
+TimeScale = Annotated[float, typer.Option(
+    "--time-scale", help="Emulated seconds per wall second (tests); every process of one "
+    "run must use the same value.")]
+
+
+def _fail(msg: str) -> None:
+    err.print("[bold red]error:[/] ", end="")
+    err.print(msg, markup=False, highlight=False, soft_wrap=True)
+    raise typer.Exit(code=2)
+
+
+def _wait_forever(closers: list) -> None:
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        while not done.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    for c in closers:
+        c()
+
+
+def _scene(preset: str, seed: int):
+    from tagorder.acquire.livescene import LiveScene
+    from tagorder.sim import scene_for
+
+    try:
+        return LiveScene(scene_for(preset, seed))
+    except (KeyError, TypeError, ValueError) as exc:
+        _fail(str(exc))
+
+
+def _write_truth(live, truth: Path | None, catalog: Path | None) -> None:
+    from tagorder.io._meta import truth_to_json
+
+    if truth is not None:
+        truth.write_text(json.dumps(truth_to_json(live.truth()), indent=1) + "\n")
+        console.print(f"truth: {truth}")
+    if catalog is not None:
+        cat = live.catalog()
+        rows = ["epc,shelf,position,label"] + [
+            f"{e},{s},{int(p)},{lab}" for e, s, p, lab in
+            zip(cat.epc, cat.shelf, cat.position, cat.label, strict=True)]
+        catalog.write_text("\n".join(rows) + "\n")
+        console.print(f"catalog: {catalog}")
+
+
+def emulate_reader(
+    preset: Annotated[str, typer.Option(help="Scene preset (tagorder simulate --list).")]
+    = "mobitagbot-prevalent",
+    seed: Annotated[int, typer.Option(help="Scene seed.")] = 0,
+    port: Annotated[int, typer.Option(help="LLRP port on 127.0.0.1 (0: any free).")] = 5084,
+    time_scale: TimeScale = 1.0,
+    truth: Annotated[Path | None, typer.Option(help="Write the scene's truth.json here.")]
+    = None,
+    no_impinj: Annotated[bool, typer.Option(help="Emulate a reader without the Impinj "
+                                                 "extensions.")] = False,
+    clock_unset: Annotated[bool, typer.Option(help="The reader's clock was never set "
+                                                   "(timestamps from 2000).")] = False,
+) -> None:
+    """An LLRP reader on loopback; the antennas move along the scene's scripted path."""
+    from tagorder.acquire.clock import Clock
+    from tagorder.acquire.livescene import ScriptedTrack
+    from tagorder.acquire.reader_emulator import ReaderEmulator
+
+    live = _scene(preset, seed)
+    sc = live.scene
+    track = ScriptedTrack(sc.speed_m_s * (1 + sc.speed_drift),
+                          live.path_length_m * (1 + sc.speed_drift))
+    emu = ReaderEmulator(live, track, Clock(time_scale), port=port, impinj=not no_impinj,
+                         clock_unset=clock_unset).start()
+    _write_truth(live, truth, None)
+    console.print(f"reader: 127.0.0.1:{emu.port}", highlight=False)
+    sys.stdout.flush()
+    _wait_forever([emu.close])
+
+
+def emulate_robot(
+    floor: Annotated[str, typer.Option(help="Floor type: tile, wood, carpet, concrete.")]
+    = "tile",
+    time_scale: TimeScale = 1.0,
+) -> None:
+    """A Create 2 on a pseudo-terminal; prints its path (/dev/pts/N)."""
+    from tagorder.acquire.clock import Clock
+    from tagorder.acquire.robot_emulator import Create2Emulator
+
+    try:
+        emu = Create2Emulator(Clock(time_scale), floor=floor).start()
+    except ValueError as exc:
+        _fail(str(exc))
+    console.print(f"robot: {emu.path}", highlight=False)
+    sys.stdout.flush()
+    _wait_forever([emu.close])
+
+
+def emulate(
+    preset: Annotated[str, typer.Option(help="Scene preset.")] = "mobitagbot-prevalent",
+    seed: Annotated[int, typer.Option(help="Scene seed.")] = 0,
+    port: Annotated[int, typer.Option(help="LLRP port (0: any free).")] = 5084,
+    time_scale: TimeScale = 1.0,
+    truth: Annotated[Path | None, typer.Option(help="Write the scene's truth.json here.")]
+    = None,
+    catalog: Annotated[Path | None, typer.Option(help="Write the scene's catalog.csv "
+                                                      "here.")] = None,
+    floor: Annotated[str | None, typer.Option(
+        help="Floor type (its wheel slip); default the scene's own speed drift.")] = None,
+) -> None:
+    """Both emulators: the reader's scene follows the robot's true motion. Prints the
+    reader's address and the robot's pseudo-terminal."""
+    from tagorder.acquire.clock import Clock
+    from tagorder.acquire.livescene import MotionTrack
+    from tagorder.acquire.reader_emulator import ReaderEmulator
+    from tagorder.acquire.robot_emulator import Create2Emulator
+
+    live = _scene(preset, seed)
+    clock = Clock(time_scale)
+    track = MotionTrack()
+    try:
+        robot = Create2Emulator(clock, track, floor=floor or "tile",
+                                slip=None if floor else live.speed_drift).start()
+    except ValueError as exc:
+        _fail(str(exc))
+    reader = ReaderEmulator(live, track, clock, port=port).start()
+    _write_truth(live, truth, catalog)
+    console.print(f"reader: 127.0.0.1:{reader.port}", highlight=False)
+    console.print(f"robot: {robot.path}", highlight=False)
+    sys.stdout.flush()
+    _wait_forever([reader.close, robot.close])
+
+
+def _load_calibration(path: Path | None, floor: str | None):
+    from tagorder.model import SpeedCalibration
+
+    if floor is None:
+        return None
+    if path is None or not path.is_file():
+        _fail(f"no speed calibration file {path} (run tagorder calibrate-speed first)")
+    data = json.loads(path.read_text())
+    if floor not in data.get("floors", {}):
+        _fail(f"{path}: no calibration for floor {floor!r} (have "
+              f"{sorted(data.get('floors', {}))})")
+    c = data["floors"][floor]
+    return SpeedCalibration(c["commanded_m_s"], c["duration_s"], c["measured_distance_m"])
+
+
+def survey(
+    reader: Annotated[str, typer.Option(help="Reader address HOST[:PORT].")],
+    robot: Annotated[str, typer.Option(help="Robot serial port (/dev/ttyUSB0, /dev/pts/N).")],
+    length: Annotated[float, typer.Option(help="Path length along the shelf, m.")],
+    out: Annotated[Path, typer.Option(help="Bundle directory to write.")],
+    mode: Annotated[str, typer.Option(help="continuous or stop (stop-and-go).")]
+    = "continuous",
+    speed: Annotated[float, typer.Option(help="Commanded speed, m/s.")] = 0.05,
+    step: Annotated[float, typer.Option(help="Stop-and-go step, m.")] = 0.02,
+    dwell: Annotated[float, typer.Option(help="Stop-and-go dwell, s.")] = 1.0,
+    catalog: Annotated[Path | None, typer.Option(help="catalog.csv to copy into the "
+                                                      "bundle (misplaced items).")] = None,
+    antennas: Annotated[str, typer.Option(help="Antenna ports to use, comma-separated.")]
+    = "1,2",
+    shelf_distance: Annotated[float | None, typer.Option(
+        help="Nominal distance from the path to the shelf face, m.")] = None,
+    floor: Annotated[str | None, typer.Option(help="Floor name of a stored speed "
+                                                   "calibration.")] = None,
+    calibration: Annotated[Path | None, typer.Option(help="Speed calibration file.")]
+    = Path("speed-calibration.json"),
+    takeover: Annotated[bool, typer.Option(help="If another client holds the reader, wait "
+                                                "for it to let go.")] = False,
+    time_scale: TimeScale = 1.0,
+    locate: Annotated[bool, typer.Option(help="Order the shelf when done.")] = True,
+) -> None:
+    """Drive the robot along the shelf, read, write the bundle as it goes, then order it."""
+    from rich.live import Live
+
+    from tagorder.acquire.clock import Clock
+    from tagorder.acquire.reader import ReaderClient, ReaderError
+    from tagorder.acquire.robot import Robot, RobotError
+    from tagorder.acquire.survey import DEFAULT_ANTENNAS, SurveyPlan, run_survey
+    from tagorder.errors import TagorderError
+    from tagorder.io import load_catalog
+
+    try:
+        plan = SurveyPlan(length_m=length, mode=mode, speed_m_s=speed, step_m=step,
+                          dwell_s=dwell)
+        ports = [int(p) for p in antennas.split(",")]
+    except ValueError as exc:
+        _fail(str(exc))
+    cal = _load_calibration(calibration, floor)
+    cat = None
+    if catalog is not None:
+        try:
+            cat = load_catalog(catalog)
+        except TagorderError as exc:
+            _fail(str(exc))
+    clock = Clock(time_scale)
+    ant_geom = {p: DEFAULT_ANTENNAS.get(p, ((0.0, 0.0, 0.3), (0.0, 1.0, 0.0))) for p in ports}
+    rc = ReaderClient(reader, antennas=ports)
+    try:
+        bot = Robot(robot, settle_s=min(0.5, 0.5 / time_scale))
+    except RobotError as exc:
+        _fail(str(exc))
+    live = Live(console=err, transient=True, auto_refresh=False,
+                redirect_stdout=False) if sys.stderr.isatty() else None
+
+    def show(st) -> None:
+        if live is None:
+            return
+        chans = " ".join(f"{c}:{n}" for c, n in sorted(st.per_channel.items()))
+        ants = " ".join(f"{a}:{n}" for a, n in sorted(st.per_antenna.items()))
+        live.update(f"{st.distance_m:6.3f} m  {st.rate_per_s:5.0f} reads/s  tags "
+                    f"{len(st.tags)}  left {st.time_left_s:5.1f} s\nantennas {ants}\n"
+                    f"channels {chans}", refresh=True)
+
+    try:
+        if live is not None:
+            live.start()
+        st = run_survey(rc, bot, plan, out, clock=clock, catalog=cat, antennas=ant_geom,
+                        shelf_y_m=shelf_distance, calibration=cal, takeover=takeover,
+                        on_update=show)
+    except (ReaderError, RobotError, FileExistsError) as exc:
+        bot.close()
+        _fail(str(exc))
+    finally:
+        if live is not None:
+            live.stop()
+    for note in st.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    console.print(f"survey {st.ended}: {st.reads} reads of {len(st.tags)} tags over "
+                  f"{st.distance_m:.3f} m in {st.elapsed_s:.1f} s -> {out}")
+    if locate and st.reads:
+        from tagorder.io import load_bundle
+        from tagorder.pipeline import locate_bundle
+        from tagorder.report import print_result
+
+        try:
+            b = load_bundle(out)
+            print_result(console, locate_bundle(b), b.catalog)
+        except TagorderError as exc:
+            _fail(str(exc))
+    if st.ended != "done":
+        raise typer.Exit(code=1)
+
+
+def calibrate_speed(
+    robot: Annotated[str, typer.Option(help="Robot serial port.")],
+    floor: Annotated[str, typer.Option(help="Name of the floor this calibration is for.")],
+    speed: Annotated[float, typer.Option(help="Commanded speed, m/s.")] = 0.05,
+    duration: Annotated[float, typer.Option(help="Drive time, s.")] = 20.0,
+    measured: Annotated[float | None, typer.Option(
+        help="Measured distance, m (asked for when not given).")] = None,
+    store: Annotated[Path, typer.Option(help="Calibration file to update.")]
+    = Path("speed-calibration.json"),
+    time_scale: TimeScale = 1.0,
+) -> None:
+    """MobiTagbot §5.2: drive ``duration`` s at ``speed``, measure how far the robot really
+    went, store Δv = measured/duration − speed for this floor."""
+    from tagorder.acquire.calibration import drive_for, store_calibration
+    from tagorder.acquire.clock import Clock
+    from tagorder.acquire.robot import Robot, RobotError
+
+    try:
+        bot = Robot(robot, settle_s=min(0.5, 0.5 / time_scale))
+        odo = drive_for(bot, speed, duration, Clock(time_scale))
+    except (RobotError, ValueError) as exc:
+        _fail(str(exc))
+    console.print(f"drove {duration:g} s at {speed:g} m/s; the encoders say {odo:.4f} m")
+    if measured is None:
+        measured = typer.prompt("measured distance (m)", type=float)
+    entry = store_calibration(store, floor, speed, duration, measured)
+    console.print(f"floor {floor!r}: Δv = {entry['delta_v_m_s']:+.5f} m/s "
+                  f"(true/commanded {entry['scale']:.4f}) -> {store}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the acquisition commands to ``app``."""
+    app.command("survey")(survey)
+    app.command("emulate-reader")(emulate_reader)
+    app.command("emulate-robot")(emulate_robot)
+    app.command("emulate")(emulate)
+    app.command("calibrate-speed")(calibrate_speed)

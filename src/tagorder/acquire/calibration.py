@@ -24,25 +24,29 @@ from tagorder.acquire.clock import Clock
 from tagorder.model import Result, SpeedCalibration
 
 
-def drive_for(robot, speed_m_s: float, duration_s: float, clock: Clock) -> float:
+def drive_for(robot, speed_m_s: float, duration_s: float, clock: Clock
+              ) -> tuple[float, float]:
     """Start the robot, drive straight at ``speed_m_s`` for ``duration_s`` (emulated)
-    seconds, stop; returns the encoder odometry's distance (m)."""
+    seconds, stop. Returns the encoder odometry's distance (m) and the time really spent
+    between the drive and the stop commands (s), which is what the measured distance
+    divides by."""
     if not 0 < speed_m_s <= 0.5 or not duration_s > 0:
         raise ValueError(f"need 0 < speed <= 0.5 m/s and duration > 0, got {speed_m_s!r}, "
                          f"{duration_s!r}")
     robot.start()
     try:
-        t0 = clock.now_s()
         robot.drive(speed_m_s)
+        t0 = clock.now_s()
         while clock.now_s() - t0 < duration_s:
             robot.read_odometry()
-            clock.sleep(0.05)
+            clock.sleep(min(0.05, max(duration_s - (clock.now_s() - t0), 0.0)))
+        t1 = clock.now_s()
         robot.stop()
         clock.sleep(0.1)
         x, _, _ = robot.read_odometry()
     finally:
         robot.close()
-    return float(x)
+    return float(x), float(t1 - t0)
 
 
 def store_calibration(path: str | Path, floor: str, commanded_m_s: float, duration_s: float,

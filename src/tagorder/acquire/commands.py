@@ -178,6 +178,9 @@ def survey(
     = "1,2",
     shelf_distance: Annotated[float | None, typer.Option(
         help="Nominal distance from the path to the shelf face, m.")] = None,
+    shelf_z: Annotated[str | None, typer.Option(
+        help="Height range of the tags, MIN,MAX in m (with --shelf-distance: the search "
+             "region).")] = None,
     floor: Annotated[str | None, typer.Option(help="Floor name of a stored speed "
                                                    "calibration.")] = None,
     calibration: Annotated[Path | None, typer.Option(help="Speed calibration file.")]
@@ -201,6 +204,9 @@ def survey(
         plan = SurveyPlan(length_m=length, mode=mode, speed_m_s=speed, step_m=step,
                           dwell_s=dwell)
         ports = [int(p) for p in antennas.split(",")]
+        z_rng = tuple(float(v) for v in shelf_z.split(",")) if shelf_z else None
+        if z_rng is not None and (len(z_rng) != 2 or z_rng[0] > z_rng[1]):
+            raise ValueError(f"--shelf-z wants MIN,MAX, got {shelf_z!r}")
     except ValueError as exc:
         _fail(str(exc))
     cal = _load_calibration(calibration, floor)
@@ -233,7 +239,8 @@ def survey(
         if live is not None:
             live.start()
         st = run_survey(rc, bot, plan, out, clock=clock, catalog=cat, antennas=ant_geom,
-                        shelf_y_m=shelf_distance, calibration=cal, takeover=takeover,
+                        shelf_y_m=shelf_distance, shelf_z_m=z_rng, calibration=cal,
+                        takeover=takeover,
                         on_update=show)
     except (ReaderError, RobotError, FileExistsError) as exc:
         bot.close()
@@ -278,13 +285,13 @@ def calibrate_speed(
 
     try:
         bot = Robot(robot, settle_s=min(0.5, 0.5 / time_scale))
-        odo = drive_for(bot, speed, duration, Clock(time_scale))
+        odo, spent_s = drive_for(bot, speed, duration, Clock(time_scale))
     except (RobotError, ValueError) as exc:
         _fail(str(exc))
-    console.print(f"drove {duration:g} s at {speed:g} m/s; the encoders say {odo:.4f} m")
+    console.print(f"drove {spent_s:.2f} s at {speed:g} m/s; the encoders say {odo:.4f} m")
     if measured is None:
         measured = typer.prompt("measured distance (m)", type=float)
-    entry = store_calibration(store, floor, speed, duration, measured)
+    entry = store_calibration(store, floor, speed, spent_s, measured)
     console.print(f"floor {floor!r}: Δv = {entry['delta_v_m_s']:+.5f} m/s "
                   f"(true/commanded {entry['scale']:.4f}) -> {store}")
 

@@ -162,6 +162,7 @@ class ReaderEmulator:
         self.connections = 0
         self._threads: list[threading.Thread] = []
         self._boot_s = clock.now_s()
+        self._down_until = -np.inf
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ReaderEmulator:
@@ -179,17 +180,19 @@ class ReaderEmulator:
             pass
         self.drop_connection()
 
-    def drop_connection(self) -> None:
-        """Fault: the network drops the client's connection (the ROSpec is lost with it,
-        as on a reader that does not hold reports for a reconnecting client)."""
+    def drop_connection(self, down_s: float = 0.0) -> None:
+        """Fault: the reader drops the client's connection and (for ``down_s`` emulated
+        seconds) accepts no new one, as when its LLRP service restarts. The ROSpec goes
+        with the connection (no reads are made until a client sets up a new one); what
+        was sent before the drop still reaches the client (FIN, not RST)."""
         with self._lock:
             c, self._client, self._rospec = self._client, None, None
+            self._down_until = self.clock.now_s() + down_s
         if c is not None:
             try:
-                c.shutdown(socket.SHUT_RDWR)
+                c.shutdown(socket.SHUT_WR)
             except OSError:
                 pass
-            c.close()
 
     @property
     def connected(self) -> bool:
@@ -229,6 +232,9 @@ class ReaderEmulator:
             except OSError:
                 return
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.clock.now_s() < self._down_until:
+                sock.close()
+                continue
             with self._lock:
                 old = self._client
                 if old is not None and not self.allow_takeover:
@@ -409,6 +415,67 @@ class ReaderEmulator:
                 ">h", int(np.clip(round(doppler_hz * 16), -32768, 32767)))))
         return L.tlv(L.P_TAG_REPORT_DATA, b"", *parts)
 
+    def _report_records(self, cfg: ROSpecConfig, epc: np.ndarray, port: np.ndarray,
+                        ch_index: np.ndarray, rssi_dbm: np.ndarray, phase_rad: np.ndarray,
+                        doppler_hz: np.ndarray, ts_us: np.ndarray) -> list[bytes] | None:
+        """The TagReportData of many reads at once, as fixed-size big-endian records (what
+        :meth:`_tag_report` builds one by one), when every EPC is 96 bits; else None."""
+        if not all(len(e) == 24 for e in epc):
+            return None
+        sel = cfg.selector
+        fields: list[tuple[str, str, object]] = [("h_t", ">u2", L.P_TAG_REPORT_DATA),
+                                                 ("h_l", ">u2", 0),
+                                                 ("epc_h", "u1", 0x80 | L.TV_EPC96),
+                                                 ("epc", "S12", None)]
+
+        def tv(name: str, t: int, fmt: str) -> None:
+            fields.extend([(name + "_h", "u1", 0x80 | t), (name, fmt, None)])
+
+        def cu(name: str, sub: int, fmt: str) -> None:
+            fields.extend([(name + "_t", ">u2", L.TYPE_CUSTOM), (name + "_l", ">u2", 14),
+                           (name + "_v", ">u4", L.VENDOR_IMPINJ), (name + "_s", ">u4", sub),
+                           (name, fmt, None)])
+
+        if sel & SEL_ROSPEC_ID:
+            tv("rospec", L.TV_ROSPEC_ID, ">u4")
+        if sel & SEL_ANTENNA:
+            tv("ant", L.TV_ANTENNA_ID, ">u2")
+        if sel & SEL_PEAK_RSSI:
+            tv("prssi", L.TV_PEAK_RSSI, "i1")
+        if sel & SEL_CHANNEL:
+            tv("chan", L.TV_CHANNEL_INDEX, ">u2")
+        if sel & SEL_FIRST_SEEN:
+            tv("first", L.TV_FIRST_SEEN_UTC, ">u8")
+        if sel & SEL_LAST_SEEN:
+            tv("last", L.TV_LAST_SEEN_UTC, ">u8")
+        if sel & SEL_SEEN_COUNT:
+            tv("count", L.TV_TAG_SEEN_COUNT, ">u2")
+        if self.impinj and cfg.phase:
+            cu("phase", L.IMPINJ_RF_PHASE_ANGLE, ">u2")
+        if self.impinj and cfg.peak_rssi:
+            cu("irssi", L.IMPINJ_PEAK_RSSI, ">i2")
+        if self.impinj and cfg.doppler:
+            cu("dop", L.IMPINJ_RF_DOPPLER, ">i2")
+        dt = np.dtype([(n, f) for n, f, _ in fields])
+        rec = np.zeros(len(epc), dtype=dt)
+        for n, _, const in fields:
+            if const is not None:
+                rec[n] = const
+        rec["h_l"] = dt.itemsize
+        rec["epc"] = [bytes.fromhex(e) for e in epc]
+        values = {"rospec": cfg.rospec_id, "ant": port,
+                  "prssi": np.clip(np.round(rssi_dbm), -128, 127), "chan": ch_index,
+                  "first": ts_us, "last": ts_us, "count": 1,
+                  "phase": np.mod(np.round(phase_rad / (2 * np.pi) * 4096), 4096),
+                  "irssi": np.round(rssi_dbm * 100),
+                  "dop": np.clip(np.round(doppler_hz * 16), -32768, 32767)}
+        for n, v in values.items():
+            if n in dt.names:
+                rec[n] = v
+        raw = rec.tobytes()
+        size = dt.itemsize
+        return [raw[i * size:(i + 1) * size] for i in range(len(epc))]
+
     def _inventory_loop(self) -> None:
         t_prev: float | None = None
         while not self._stop.is_set():
@@ -425,35 +492,34 @@ class ReaderEmulator:
             ports = np.asarray([p for p in cfg.antennas if p != 0] or self.live.ports)
             r = self.live.reads(t_prev, t_now, self.track, ports=ports)
             t_prev = t_now
+            idx = np.arange(len(r))
             if cfg.channels is not None:
-                keep = np.isin(self.channel_index_of[r.channel], cfg.channels)
-            else:
-                keep = np.ones(len(r), dtype=bool)
-            idx = np.flatnonzero(keep)
-            n_per = cfg.report_n if cfg.report_n > 0 else max(len(idx), 1)
+                idx = idx[np.isin(self.channel_index_of[r.channel], cfg.channels)]
+            if not len(idx):
+                continue
+            epc = self.live.epc[r.tag[idx]].astype(str)
+            port = r.port[idx]
+            chi = self.channel_index_of[r.channel[idx]]
+            ts = np.array([self.reader_utc_us(float(t)) for t in r.time_s[idx]], dtype=np.int64)
+            args = (epc, port, chi, r.rssi_dbm[idx], r.phase_rad[idx], r.doppler_hz[idx], ts)
+            recs = self._report_records(cfg, *args)
+            if recs is None:
+                recs = [self._tag_report(cfg, *(a[i].item() if hasattr(a[i], "item") else a[i]
+                                                for a in args)) for i in range(len(idx))]
+            n_per = cfg.report_n if cfg.report_n > 0 else len(idx)
             for a in range(0, len(idx), n_per):
-                chunk = idx[a:a + n_per]
-                rows = []
-                keys = []
-                vals = []
-                for i in chunk:
-                    ts = self.reader_utc_us(float(r.time_s[i]))
-                    epc = str(self.live.epc[r.tag[i]])
-                    rows.append(self._tag_report(
-                        cfg, epc, int(r.port[i]), int(self.channel_index_of[r.channel[i]]),
-                        float(r.rssi_dbm[i]), float(r.phase_rad[i]), float(r.doppler_hz[i]),
-                        ts))
-                    keys.append((epc, int(r.port[i]), ts))
-                    vals.append((int(self.channel_index_of[r.channel[i]]),
-                                 float(r.phase_rad[i]), float(r.rssi_dbm[i]),
-                                 float(r.doppler_hz[i])))
-                msg = L.message(L.RO_ACCESS_REPORT, self._next_id(), b"".join(rows))
+                sl = slice(a, a + n_per)
+                msg = L.message(L.RO_ACCESS_REPORT, self._next_id(), b"".join(recs[sl]))
                 with self._lock:
-                    if self._client is not sock:
-                        break
+                    if self._client is not sock or self._rospec is not cfg or not cfg.active:
+                        break  # stopped or deleted meanwhile: these reads are not reported
                     if self._send(sock, msg):
-                        self.sent_reads.extend(keys)
-                        self.sent_values.extend(vals)
+                        self.sent_reads.extend(zip(epc[sl].tolist(), port[sl].tolist(),
+                                                   ts[sl].tolist(), strict=True))
+                        self.sent_values.extend(zip(
+                            chi[sl].tolist(), r.phase_rad[idx][sl].tolist(),
+                            r.rssi_dbm[idx][sl].tolist(), r.doppler_hz[idx][sl].tolist(),
+                            strict=True))
 
     def _keepalive_loop(self) -> None:
         import time

@@ -22,6 +22,7 @@ Faults:
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -34,7 +35,7 @@ from tagorder.acquire.bundle_writer import LiveBundleWriter
 from tagorder.acquire.clock import Clock
 from tagorder.acquire.reader import ReaderClient, ReaderError, ReaderTimeMap
 from tagorder.acquire.robot import Robot, RobotError
-from tagorder.model import Antenna, Catalog, SpeedCalibration, Survey
+from tagorder.model import Antenna, Catalog, SearchRegion, SpeedCalibration, Survey
 
 DEFAULT_ANTENNAS = {1: ((0.0, 0.0, 0.30), (0.0, 1.0, 0.0)),
                     2: ((0.0, 0.0, 0.60), (0.0, 1.0, 0.0))}
@@ -55,6 +56,7 @@ class SurveyPlan:
     poll_s: float = 0.02
     reconnect_every_s: float = 0.5
     reconnect_timeout_s: float = 30.0
+    catch_up_wall_s: float = 5.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("continuous", "stop"):
@@ -84,14 +86,21 @@ class SurveyStatus:
 
 
 def make_survey(antennas: dict[int, tuple] | None = None, *, shelf_y_m: float | None = None,
+                shelf_z_m: tuple[float, float] | None = None, length_m: float | None = None,
                 calibration: SpeedCalibration | None = None,
                 hop_hz: np.ndarray | None = None) -> Survey:
     """survey.json for a live survey: the antennas' mounting, the reader's hop table, the
-    speed calibration."""
+    speed calibration, and where the tags can be when the shelf is described: x over the
+    path ± 0.3 m, y the shelf's distance ± 0.2 m, z the given range."""
     ants = {int(p): Antenna(np.asarray(o, float), np.asarray(b, float) / np.linalg.norm(b))
             for p, (o, b) in (antennas or DEFAULT_ANTENNAS).items()}
+    region = None
+    if shelf_y_m is not None and shelf_z_m is not None and length_m is not None:
+        region = SearchRegion(x_m=(-0.3, length_m + 0.3),
+                              y_m=(shelf_y_m - 0.2, shelf_y_m + 0.2),
+                              z_m=(float(shelf_z_m[0]), float(shelf_z_m[1])))
     return Survey(antennas=ants, frequencies_hz=None if hop_hz is None else np.sort(hop_hz),
-                  speed_calibration=calibration, shelf_y_m=shelf_y_m,
+                  speed_calibration=calibration, shelf_y_m=shelf_y_m, search_region=region,
                   extra={"motion": {"kind": "robot"},
                          "generator": {"name": "tagorder.acquire.survey"}})
 
@@ -106,8 +115,10 @@ class _Plan:
         self.next_stop_m = plan.step_m
         self.moving = False
 
-    def step(self, t_s: float, x_m: float) -> float | None:
-        """The speed to command now (None: no change)."""
+    def step(self, t_s: float, x_m: float, lead_m: float = 0.0) -> float | None:
+        """The speed to command now (None: no change). ``lead_m``: how far the robot goes
+        before the next turn of the loop (a stop is commanded when the target lies
+        closer than half of it)."""
         p = self.p
         if self.phase == "settle":
             if t_s >= self.until_s:
@@ -117,9 +128,9 @@ class _Plan:
             return None
         if self.phase == "move":
             target = p.length_m if p.mode == "continuous" else min(self.next_stop_m, p.length_m)
-            if x_m >= target - 1e-4:
+            if x_m + 0.5 * lead_m >= target - 1e-4:
                 self.moving = False
-                if x_m >= p.length_m - 1e-4:
+                if x_m + 0.5 * lead_m >= p.length_m - 1e-4:
                     self.phase, self.until_s = "final", t_s + p.settle_s
                 else:
                     self.phase, self.until_s = "dwell", t_s + p.dwell_s
@@ -146,10 +157,14 @@ class _Plan:
 def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | Path, *,
                clock: Clock | None = None, catalog: Catalog | None = None,
                antennas: dict[int, tuple] | None = None, shelf_y_m: float | None = None,
+               shelf_z_m: tuple[float, float] | None = None,
                calibration: SpeedCalibration | None = None, takeover: bool = False,
-               on_update: Callable[[SurveyStatus], None] | None = None,
-               reader_factory: Callable[[], ReaderClient] | None = None) -> SurveyStatus:
+               on_update: Callable[[SurveyStatus], None] | None = None) -> SurveyStatus:
     """Run a survey and write the bundle at ``out`` (module docstring).
+
+    The robot is driven by its own thread (encoders, plan, commands every ``poll_s``), so
+    that a burst of reports never delays a stop; this thread takes the reads, reconnects
+    the reader and writes the files.
 
     Returns
     -------
@@ -170,19 +185,22 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
     except RobotError:
         reader.close()
         raise
-    survey = make_survey(antennas, shelf_y_m=shelf_y_m, calibration=calibration,
-                         hop_hz=reader.hop_hz)
+    survey = make_survey(antennas, shelf_y_m=shelf_y_m, shelf_z_m=shelf_z_m,
+                         length_m=plan.length_m, calibration=calibration, hop_hz=reader.hop_hz)
     writer = LiveBundleWriter(out, survey, catalog)
+    wlock = threading.Lock()
     tmap = ReaderTimeMap(calibrate_s=min(plan.settle_s, 1.0))
     seen: set[tuple[str, int, int]] = set()
     pending: list = []  # converted batches waiting for the time map
     mp = _Plan(plan)
     t_start = clock.now_s()
     mono0 = time.monotonic()
-    next_flush = plan.flush_s
-    x = 0.0
-    first_pose_s = np.inf
-    last_rate = (0.0, 0)
+    state = {"x": 0.0, "pose": (0.0, 0.0, 0.0), "first_pose": np.inf,
+             "newest_read": -np.inf, "robot_error": None, "done": False}
+    reader_ok = threading.Event()
+    reader_ok.set()
+    paused_ack = threading.Event()
+    stop_all = threading.Event()
 
     def now_s() -> float:
         return clock.now_s() - t_start
@@ -191,13 +209,48 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
         return (mono - mono0) * clock.scale
 
     def pose() -> None:
-        nonlocal x, first_pose_s
         t_a = now_s()
         x_, y_, h_ = robot.read_odometry()
         t_p = 0.5 * (t_a + now_s())
-        first_pose_s = min(first_pose_s, t_p)
-        x = x_
-        writer.add_pose(t_p, x_, y_, 0.0, h_)
+        state["first_pose"] = min(state["first_pose"], t_p)
+        state["x"] = x_
+        state["pose"] = (x_, y_, h_)
+        with wlock:
+            writer.add_pose(t_p, x_, y_, 0.0, h_)
+
+    def drive_loop() -> None:
+        paused = False
+        t_last = now_s()
+        try:
+            while not stop_all.is_set() and mp.phase != "done":
+                pose()
+                if not reader_ok.is_set():
+                    if not paused:
+                        robot.stop()
+                        paused = True
+                        paused_ack.set()
+                    clock.sleep(plan.poll_s)
+                    t_last = now_s()
+                    continue
+                if paused:
+                    paused = False
+                    paused_ack.clear()
+                    if mp.moving:
+                        robot.drive(plan.speed_m_s)
+                t = now_s()
+                lead = plan.speed_m_s * (t - t_last) if mp.moving else 0.0
+                t_last = t
+                cmd = mp.step(t, state["x"], lead)
+                if cmd is not None:
+                    robot.drive(cmd) if cmd > 0 else robot.stop()
+                clock.sleep(plan.poll_s)
+            if not stop_all.is_set():
+                pose()
+        except RobotError as exc:
+            state["robot_error"] = exc
+            robot.try_stop()
+        finally:
+            state["done"] = True
 
     def take_reads() -> None:
         for mono, conv in reader.drain():
@@ -213,96 +266,100 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
             st.duplicates += int((~fresh).sum())
             seen.update(k for k, f in zip(keys, fresh, strict=True) if f)
             t_c = tmap.survey_s(conv.time_us)
-            early = t_c < first_pose_s
+            early = t_c < state["first_pose"]
             st.early += int((fresh & early).sum())
             c = conv.take(np.flatnonzero(fresh & ~early))
             if not len(c):
                 continue
-            writer.add_reads(tmap.survey_s(c.time_us), c.epc, c.antenna, c.frequency_hz,
-                             c.phase_rad, c.rssi_dbm, c.channel, c.doppler_hz)
+            state["newest_read"] = max(state["newest_read"], float(t_c.max()))
+            with wlock:
+                writer.add_reads(tmap.survey_s(c.time_us), c.epc, c.antenna, c.frequency_hz,
+                                 c.phase_rad, c.rssi_dbm, c.channel, c.doppler_hz)
             st.reads += len(c)
             st.per_antenna.update(c.antenna.tolist())
             st.per_channel.update(c.channel.tolist())
             st.tags.update(c.epc.tolist())
 
     def reconnect() -> bool:
-        nonlocal reader
-        robot.stop()
-        pose()
-        st.notes.append(f"reader connection lost at x = {x:.3f} m (t = {now_s():.1f} s): "
-                        "robot paused, reconnecting")
+        reader_ok.clear()  # the drive thread stops the robot and waits
+        paused_ack.wait(2.0)
+        st.notes.append(f"reader connection lost at x = {state['x']:.3f} m (t = "
+                        f"{now_s():.1f} s): robot paused, reconnecting")
         deadline = time.monotonic() + plan.reconnect_timeout_s
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not state["done"]:
             take_reads()  # whatever arrived before the drop
             try:
-                fresh = reader_factory() if reader_factory else reader
-                fresh.connect(timeout_s=5.0, takeover=True, takeover_wait_s=2.0)
+                reader.connect(timeout_s=5.0, takeover=True, takeover_wait_s=2.0)
             except ReaderError:
-                time.sleep(plan.reconnect_every_s)
+                clock.sleep(plan.reconnect_every_s)
                 continue
-            if fresh is not reader:
-                reader.close(polite=False)
-                reader = fresh
             st.reconnects += 1
-            st.notes.append(f"reader reconnected after {now_s():.1f} s; survey resumed")
+            st.notes.append(f"reader reconnected at t = {now_s():.1f} s; survey resumed")
+            reader_ok.set()
             return True
         return False
 
+    driver = threading.Thread(target=drive_loop, daemon=True, name="survey-drive")
+    next_flush = plan.flush_s
+    last_rate = (0.0, 0)
     try:
         try:
-            while mp.phase != "done":
-                pose()
+            driver.start()
+            catch_up = None
+            while True:
                 take_reads()
-                if not reader.connected:
-                    if not reconnect():
-                        st.ended = "reader lost"
-                        st.notes.append("reader did not come back: survey ended with what "
-                                        "was recorded")
+                if state["done"]:
+                    if state["robot_error"] is not None:
+                        st.ended = "robot link lost"
+                        st.notes.append(f"{state['robot_error']}: stop commanded; survey "
+                                        f"ended with what was recorded (x = "
+                                        f"{state['x']:.3f} m)")
                         break
-                    if mp.moving:
-                        robot.drive(plan.speed_m_s)
-                cmd = mp.step(now_s(), x)
-                if cmd is not None:
-                    if cmd > 0:
-                        robot.drive(cmd)
-                    else:
-                        robot.stop()
+                    # wait (a little) for the reader's reports to catch up with the stop
+                    catch_up = catch_up or time.monotonic() + plan.catch_up_wall_s
+                    if (state["newest_read"] >= mp.until_s - 0.5 * plan.settle_s
+                            or time.monotonic() > catch_up):
+                        break
+                elif not reader.connected and not reconnect():
+                    st.ended = "reader lost"
+                    st.notes.append("reader did not come back: survey ended with what was "
+                                    "recorded")
+                    break
                 t = now_s()
                 if t >= next_flush:
-                    writer.flush()
+                    with wlock:
+                        writer.flush()
                     next_flush = t + plan.flush_s
-                    st.elapsed_s, st.distance_m = t, x
-                    st.time_left_s = mp.time_left_s(x)
+                    st.elapsed_s, st.distance_m = t, state["x"]
+                    st.time_left_s = mp.time_left_s(state["x"])
                     st.rate_per_s = (st.reads - last_rate[1]) / max(t - last_rate[0], 1e-9)
                     last_rate = (t, st.reads)
                     if on_update:
                         on_update(st)
                 clock.sleep(plan.poll_s)
-        except RobotError as exc:
-            robot.try_stop()
-            st.ended = "robot link lost"
-            st.notes.append(f"{exc}: stop commanded; survey ended with what was recorded "
-                            f"(x = {x:.3f} m)")
         except KeyboardInterrupt:
+            stop_all.set()
             robot.try_stop()
             st.ended = "interrupted"
-            st.notes.append(f"interrupted at x = {x:.3f} m: robot stopped, files closed")
-        # the last reads in flight, then a closing pose so that every read is in span
-        time.sleep(0.05)
+            st.notes.append(f"interrupted at x = {state['x']:.3f} m: robot stopped, files "
+                            "closed")
+        stop_all.set()
+        driver.join(5.0)
+        reader.close()  # DELETE_ROSPEC: the reports sent before its response are all in
         take_reads()
-        if st.ended != "robot link lost":
-            try:
-                pose()
-            except RobotError:
-                pass
-        else:
-            writer.add_pose(now_s(), x, 0.0, 0.0, 0.0)
+        # the robot stands still now (or its link is gone): close the poses' span over
+        # the last reads with its last known pose
+        x_, y_, h_ = state["pose"]
+        with wlock:
+            writer.add_pose(max(now_s(), state["newest_read"]), x_, y_, 0.0, h_)
     finally:
+        stop_all.set()
         robot.try_stop()
         reader.close()
         robot.close()
-        writer.finish()
-    st.elapsed_s, st.distance_m = now_s(), x
+        with wlock:
+            writer.finish()
+    st.elapsed_s, st.distance_m = now_s(), state["x"]
     st.notes.extend(tmap.notes)
     if reader.dropped_batches:
         st.notes.append(f"{reader.dropped_batches} report batches dropped (queue full)")

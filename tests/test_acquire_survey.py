@@ -1,0 +1,255 @@
+"""`tagorder survey` end to end against both emulators, and its faults.
+
+Time-scaled (emulated seconds run ``SCALE`` times faster than the wall clock)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from tagorder.acquire.clock import Clock
+from tagorder.acquire.livescene import LiveScene, MotionTrack
+from tagorder.acquire.reader import ReaderClient
+from tagorder.acquire.reader_emulator import ReaderEmulator
+from tagorder.acquire.robot import Robot
+from tagorder.acquire.robot_emulator import Create2Emulator
+from tagorder.acquire.survey import SurveyPlan, run_survey
+from tagorder.io import load_bundle
+from tagorder.io._meta import load_truth
+from tagorder.pipeline import locate_bundle
+from tagorder.score import score_result
+from tagorder.sim import scene_for
+
+SCALE = 5.0
+SPEED = 0.1  # m/s: 15 s of emulated driving over the 1.5 m path
+TAGORDER = [sys.executable, "-m", "tagorder.cli"]
+
+
+class Rig:
+    """Both emulators in this process, the reader following the robot's true motion."""
+
+    def __init__(self, preset="mobitagbot-prevalent", seed=3, *, scale=SCALE, **reader_kw):
+        self.live = LiveScene(scene_for(preset, seed))
+        self.clock = Clock(scale)
+        self.track = MotionTrack()
+        self.robot_emu = Create2Emulator(self.clock, self.track,
+                                         slip=self.live.speed_drift).start()
+        self.reader_emu = ReaderEmulator(self.live, self.track, self.clock, port=0,
+                                         **reader_kw).start()
+
+    def survey(self, out, plan, **kw):
+        rc = ReaderClient("127.0.0.1", self.reader_emu.port)
+        bot = Robot(self.robot_emu.path, settle_s=0.02)
+        return run_survey(rc, bot, plan, out, clock=self.clock, shelf_y_m=1.0,
+                          shelf_z_m=(0.3, 0.6), **kw)
+
+    def close(self):
+        self.reader_emu.close()
+        self.robot_emu.close()
+
+
+def _sent_counts(emu) -> Counter:
+    return Counter((e, a) for e, a, _ in emu.sent_reads)
+
+
+def _bundle_counts(b) -> Counter:
+    r = b.reads
+    return Counter(zip(r.epcs[r.epc_index].tolist(), r.antenna.tolist(), strict=True))
+
+
+def _order_score(bundle, truth):
+    return score_result(locate_bundle(bundle).to_json(), truth)
+
+
+def test_survey_end_to_end_with_the_cli(tmp_path):
+    """tagorder emulate + tagorder survey (two processes, as a user runs them) → bundle →
+    locate gives the simulator's truth order."""
+    truth, cat = tmp_path / "truth.json", tmp_path / "catalog.csv"
+    emu = subprocess.Popen(TAGORDER + ["emulate", "--preset", "mobitagbot-prevalent",
+                                       "--seed", "5", "--port", "0", "--time-scale",
+                                       str(SCALE), "--truth", str(truth), "--catalog",
+                                       str(cat)], stdout=subprocess.PIPE, text=True)
+    try:
+        lines = {}
+        while "robot" not in lines:
+            line = emu.stdout.readline()
+            assert line, "the emulator exited"
+            k, _, v = line.partition(": ")
+            lines[k] = v.strip()
+        out = tmp_path / "bundle"
+        t0 = time.monotonic()
+        done = subprocess.run(TAGORDER + [
+            "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
+            "1.5", "--out", str(out), "--catalog", str(cat), "--time-scale", str(SCALE),
+            "--shelf-distance", "1.0", "--shelf-z", "0.3,0.6", "--speed", str(SPEED),
+            "--no-locate"],
+            capture_output=True, text=True,
+            timeout=120)
+        wall = time.monotonic() - t0
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu.wait(10)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "survey done" in done.stdout
+    assert wall < 60  # ~5 s on an idle machine (15 s emulated at x5)
+    assert (out / "reads.parquet").is_file() and not (out / "reads.csv").exists()
+    import pyarrow.parquet as pq
+
+    n_groups = pq.ParquetFile(out / "reads.parquet").num_row_groups
+    assert n_groups >= 5  # one per flush that had reads (reports come in bursts)
+    b = load_bundle(out)
+    # went the whole length; the stop's latency (one loop turn, x5 on this clock) overshoots
+    assert 1.49 <= b.poses.x_m[-1] <= 1.56
+    assert b.reads.n_tags == 20 and b.catalog is not None
+    s = _order_score(b, load_truth(truth))
+    assert s.within1 >= 0.95 and s.exact >= 0.9
+    assert s.misplaced_recall == 1.0
+
+
+@pytest.mark.parametrize("seed", [11])
+def test_stop_and_go_survey_orders_the_shelf(tmp_path, seed):
+    rig = Rig(seed=seed, scale=10.0)
+    try:
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, mode="stop", step_m=0.05,
+                                                   dwell_s=0.4, speed_m_s=0.1))
+    finally:
+        rig.close()
+    assert st.ended == "done"
+    b = load_bundle(tmp_path / "b")
+    # the poses show the stops: many dwell intervals with the odometry standing still
+    dx = np.diff(b.poses.x_m)
+    assert (np.abs(dx) < 1e-6).sum() > 30
+    s = _order_score(b, rig.live.truth())
+    assert s.within1 >= 0.95
+
+
+def test_killed_survey_bundle_still_loads(tmp_path):
+    """kill -9 mid-survey: the bundle has everything up to the last second and loads."""
+    truth = tmp_path / "truth.json"
+    emu = subprocess.Popen(TAGORDER + ["emulate", "--seed", "3", "--port", "0",
+                                       "--time-scale", str(SCALE), "--truth", str(truth)],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        lines = {}
+        while "robot" not in lines:
+            k, _, v = emu.stdout.readline().partition(": ")
+            lines[k] = v.strip()
+        out = tmp_path / "bundle"
+        sv = subprocess.Popen(TAGORDER + [
+            "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
+            "1.5", "--out", str(out), "--time-scale", str(SCALE), "--speed", str(SPEED),
+            "--no-locate"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # wait until it has flushed ~10 s of survey
+            p = out / "poses.csv"
+            if p.is_file() and p.read_text().count("\n") > 15:
+                break
+            time.sleep(0.1)
+        os.kill(sv.pid, signal.SIGKILL)
+        sv.wait(10)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu.wait(10)
+    b = load_bundle(out)  # reads.csv journal, poses.csv: a valid bundle
+    assert len(b.reads) > 500 and len(b.poses) > 15
+    assert b.reads.time_s.max() <= b.poses.time_s[-1] + 1e-9
+    assert 0.05 < b.poses.x_m[-1] < 1.5
+
+
+def test_reader_drop_pauses_reconnects_and_loses_nothing(tmp_path):
+    rig = Rig()
+    drops = []
+
+    def drop_later():
+        time.sleep(8 / SCALE)
+        drops.append(rig.track.at(np.array([rig.clock.now_s()]))[0])
+        rig.reader_emu.drop_connection(down_s=2.0)
+
+    threading.Thread(target=drop_later, daemon=True).start()
+    try:
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
+    finally:
+        rig.close()
+    assert st.ended == "done" and st.reconnects == 1
+    assert rig.reader_emu.connections == 2
+    assert any("reconnected" in n for n in st.notes)
+    b = load_bundle(tmp_path / "b")
+    # every read the reader sent is in the bundle once (less those before the first pose)
+    assert len(b.reads) == len(rig.reader_emu.sent_reads) - st.early
+    assert st.duplicates == 0
+    got, sent = _bundle_counts(b), _sent_counts(rig.reader_emu)
+    assert all(got[k] <= sent[k] for k in got) and sum(sent.values()) - sum(got.values()) \
+        == st.early
+    # the robot paused: the odometry stood still for a while around the drop
+    x = b.poses.x_m
+    t = b.poses.time_s
+    moving = np.abs(np.diff(x)) > 1e-6
+    gaps = []  # (duration, x) of each stretch standing still mid-path
+    i = 0
+    while i < len(moving):
+        if not moving[i] and 0.2 < x[i] < 1.4:
+            j = i
+            while j < len(moving) and not moving[j]:
+                j += 1
+            gaps.append((t[j] - t[i], x[i]))
+            i = j
+        i += 1
+    assert any(d >= 1.5 for d, _ in gaps), gaps  # paused >= the 2 s the reader was down
+    assert any(abs(xg - drops[0] / (1 + rig.live.speed_drift)) < 0.05 for d, xg in gaps
+               if d >= 1.5)
+    assert _order_score(b, rig.live.truth()).within1 >= 0.95
+
+
+def test_robot_link_lost_ends_cleanly(tmp_path):
+    rig = Rig()
+    threading.Timer(8 / SCALE, rig.robot_emu.hangup).start()
+    try:
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
+    finally:
+        rig.close()
+    assert st.ended == "robot link lost"
+    assert any("stop commanded" in n for n in st.notes)
+    b = load_bundle(tmp_path / "b")
+    assert len(b.reads) > 100 and b.reads.time_s.max() <= b.poses.time_s[-1] + 1.0
+
+
+def test_ctrl_c_stops_the_robot_first(tmp_path):
+    rig = Rig()
+    calls = []
+
+    def interrupt(st):
+        calls.append(st.distance_m)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+
+    try:
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED),
+                        on_update=interrupt)
+        time.sleep(0.05)
+        assert rig.robot_emu.v_left_mm_s == rig.robot_emu.v_right_mm_s == 0
+    finally:
+        rig.close()
+    assert st.ended == "interrupted"
+    b = load_bundle(tmp_path / "b")
+    assert 0.05 < b.poses.x_m[-1] < 1.0
+
+
+def test_unset_reader_clock_is_mapped_with_a_note(tmp_path):
+    rig = Rig(clock_unset=True)
+    try:
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
+    finally:
+        rig.close()
+    assert any("clock is not set" in n and "2000" in n for n in st.notes)
+    b = load_bundle(tmp_path / "b")
+    assert b.reads.time_s.min() >= 0 and b.reads.time_s.max() <= b.poses.time_s[-1]
+    assert _order_score(b, rig.live.truth()).within1 >= 0.95

@@ -1,0 +1,162 @@
+"""Workers: threads of the service process that take queued surveys off the database,
+process them (:mod:`tagorder.service.processing`) and send alert notifications
+(:mod:`tagorder.service.notify`), all off the request path.
+
+A survey is claimed by one conditional UPDATE (``status`` queued → running), so several
+workers, in one process or in several sharing the database, never take the same survey.
+The claiming worker writes a heartbeat every ``lease_s / 4``; a running survey whose
+heartbeat is older than ``lease_s`` belonged to a process that died and is claimed again
+(after ``max_attempts`` such claims it is failed with the reason). A failure is recorded
+with its error, never dropped.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import os
+import socket
+import threading
+import traceback
+import uuid
+
+from sqlalchemy import or_, select, update
+
+from tagorder.errors import BundleError, TagorderError
+from tagorder.service.db import Database
+from tagorder.service.models import Survey, now
+from tagorder.service.settings import Settings
+
+log = logging.getLogger("tagorder.service")
+
+
+class Workers:
+    """``settings.workers`` survey threads and one notification thread."""
+
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.settings = settings
+        self.stop = threading.Event()
+        self.wake = threading.Event()
+        self.threads: list[threading.Thread] = []
+        self.name = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+
+    def start(self) -> None:
+        from tagorder.service.notify import Notifier
+
+        for i in range(self.settings.workers):
+            t = threading.Thread(target=self._loop, name=f"tagorder-worker-{i}", daemon=True)
+            t.start()
+            self.threads.append(t)
+        if self.settings.workers:
+            notifier = Notifier(self.db, self.settings)
+            t = threading.Thread(target=notifier.run, args=(self.stop,),
+                                 name="tagorder-notifier", daemon=True)
+            t.start()
+            self.threads.append(t)
+
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        self.stop.set()
+        self.wake.set()
+        for t in self.threads:
+            t.join(timeout_s)
+
+    def _loop(self) -> None:
+        while not self.stop.is_set():
+            try:
+                sid = self.claim()
+            except Exception:  # the database is away for a moment: try again later
+                log.exception("claiming a survey failed")
+                sid = None
+            if sid is None:
+                self.wake.wait(self.settings.poll_s)
+                self.wake.clear()
+                continue
+            self.process(sid)
+
+    def claim(self) -> int | None:
+        """Take the oldest queued survey, or a running one whose worker died."""
+        s = self.settings
+        stale = now() - dt.timedelta(seconds=s.lease_s)
+        with self.db.session() as session:
+            cands = session.execute(
+                select(Survey.id, Survey.status, Survey.attempts, Survey.heartbeat_at)
+                .where(or_(Survey.status == "queued",
+                           (Survey.status == "running") & (Survey.heartbeat_at < stale)))
+                .order_by(Survey.id).limit(10)).all()
+        for sid, status, attempts, beat in cands:
+            with self.db.session() as session:
+                cond = (Survey.status == status) & (Survey.attempts == attempts)
+                if status == "running":
+                    cond = cond & (Survey.heartbeat_at == beat)
+                if attempts >= s.max_attempts:
+                    n = session.execute(update(Survey).where(Survey.id == sid, cond).values(
+                        status="failed", finished_at=now(),
+                        error=f"processing was interrupted {attempts} times (the worker "
+                              "died each time); not retried")).rowcount
+                    continue
+                n = session.execute(update(Survey).where(Survey.id == sid, cond).values(
+                    status="running", attempts=attempts + 1, worker=self.name,
+                    heartbeat_at=now(), started_at=now())).rowcount
+            if n == 1:
+                return int(sid)
+        return None
+
+    def _beat(self, sid: int, done: threading.Event) -> None:
+        while not done.wait(self.settings.lease_s / 4):
+            try:
+                with self.db.session() as session:
+                    session.execute(update(Survey).where(
+                        Survey.id == sid, Survey.worker == self.name,
+                        Survey.status == "running").values(heartbeat_at=now()))
+            except Exception:
+                log.exception("heartbeat of survey %s failed", sid)
+
+    def process(self, sid: int) -> None:
+        """Process claimed survey ``sid`` and record done or failed."""
+        from tagorder.service.processing import locate_stored, record
+
+        done = threading.Event()
+        beat = threading.Thread(target=self._beat, args=(sid, done), daemon=True)
+        beat.start()
+        try:
+            with self.db.session() as session:
+                survey = session.get(Survey, sid)
+                assert survey is not None
+                path = self.settings.data_dir / "surveys" / survey.digest
+                method = survey.method
+            result, bundle, notes = locate_stored(self.db, path, method)
+            with self.db.session() as session:
+                record(session, self.settings, sid, result, bundle)
+                mine = session.execute(update(Survey).where(
+                    Survey.id == sid, Survey.worker == self.name).values(
+                    status="done", result_json=json.dumps(result.to_json()),
+                    notes_json=json.dumps(notes), finished_at=now(), error=None)).rowcount
+                if mine != 1:  # another worker took it over (we were presumed dead)
+                    session.rollback()
+        except Exception as exc:
+            if isinstance(exc, BundleError):
+                from tagorder.service.storage import relative_error
+
+                msg = str(relative_error(exc, self.settings.data_dir / "surveys"
+                                         / _digest(self.db, sid)))
+            elif isinstance(exc, TagorderError | ValueError | KeyError):
+                msg = f"{type(exc).__name__}: {exc}"
+            else:
+                msg = "".join(traceback.format_exception_only(exc)).strip()
+                log.exception("survey %s failed", sid)
+            try:
+                with self.db.session() as session:
+                    session.execute(update(Survey).where(
+                        Survey.id == sid, Survey.worker == self.name).values(
+                        status="failed", error=msg, finished_at=now()))
+            except Exception:
+                log.exception("recording the failure of survey %s failed", sid)
+        finally:
+            done.set()
+
+
+def _digest(db: Database, sid: int) -> str:
+    with db.session() as session:
+        return session.get(Survey, sid).digest  # type: ignore[union-attr]

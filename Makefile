@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow lint bench clean
+.PHONY: install demo test test-deps test-slow lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -20,7 +20,11 @@ install: $(STAMP)
 demo: install
 	$(BIN)/tagorder demo --out demo-output
 
-test: install
+# The service tests drive a real PostgreSQL and Chromium: installed here when missing.
+test-deps:
+	bash scripts/test-deps.sh
+
+test: install test-deps
 	$(BIN)/python -m ruff check src tests
 	$(BIN)/python -m pytest -q
 

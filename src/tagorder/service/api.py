@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, File, HTTPException, Query, Request, UploadFile
-from fastapi.responses import JSONResponse
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
 from sqlalchemy import func, select
@@ -297,3 +297,30 @@ def health(session: SessionDep) -> dict[str, Any]:
     queued = session.scalar(select(func.count()).where(Survey.status == "queued")) or 0
     running = session.scalar(select(func.count()).where(Survey.status == "running")) or 0
     return {"ok": True, "queued": queued, "running": running}
+
+
+@router.get("/surveys/{survey_id}/hologram/{epc}.png", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}}},
+            summary="A tag's hologram (default method) in a processed survey")
+def hologram(survey_id: int, epc: str, request: Request, session: SessionDep) -> FileResponse:
+    from tagorder.service.pictures import hologram_png
+
+    s = session.get(Survey, survey_id)
+    if s is None:
+        raise HTTPException(404, f"no survey {survey_id}")
+    if s.status != "done" or s.result_json is None:
+        raise HTTPException(409, f"survey {survey_id} is {s.status}, not done")
+    if not epc.isalnum():
+        raise HTTPException(404, f"no tag {epc!r} in survey {survey_id}")
+    tags = {t["epc"]: t for t in json.loads(s.result_json).get("tags", [])}
+    if epc not in tags:
+        raise HTTPException(404, f"no tag {epc} placed in survey {survey_id}")
+    t = tags[epc]
+    est = None if t["x_m"] is None or t["y_m"] is None else (t["x_m"], t["y_m"])
+    data_dir = Path(request.app.state.settings.data_dir)
+    out = data_dir / "pictures" / s.digest / f"{epc}.png"
+    try:
+        hologram_png(data_dir / "surveys" / s.digest, epc, est, out)
+    except KeyError as exc:
+        raise HTTPException(404, str(exc)) from exc
+    return FileResponse(out, media_type="image/png")

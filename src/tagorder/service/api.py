@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, File, HTTPException, Query, Request, UploadFile
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
@@ -35,6 +36,8 @@ def get_session(request: Request) -> Iterator[Session]:
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+MAX_ID = 2**31 - 1  # the columns are 32-bit integers
+Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
 
 
 def require(scope: str) -> Callable[..., Token]:
@@ -143,7 +146,7 @@ def list_shelves(session: SessionDep) -> list[ShelfSummary]:
 
 @router.get("/shelves/{shelf_id}", summary="Catalogue order, latest measured order, "
             "misplaced items and survey history of a shelf")
-def get_shelf(shelf_id: int, session: SessionDep) -> dict[str, Any]:
+def get_shelf(shelf_id: Id, session: SessionDep) -> dict[str, Any]:
     shelf = session.get(Shelf, shelf_id)
     if shelf is None:
         raise HTTPException(404, f"no shelf {shelf_id}")
@@ -240,7 +243,7 @@ def list_surveys(session: SessionDep,
 
 @router.get("/surveys/{survey_id}", response_model=SurveyOut,
             summary="A survey's status and its tagorder-result/1 result")
-def get_survey(survey_id: int, session: SessionDep) -> SurveyOut:
+def get_survey(survey_id: Id, session: SessionDep) -> SurveyOut:
     s = session.get(Survey, survey_id)
     if s is None:
         raise HTTPException(404, f"no survey {survey_id}")
@@ -252,7 +255,8 @@ def get_survey(survey_id: int, session: SessionDep) -> SurveyOut:
 def list_alerts(session: SessionDep,
                 status: Annotated[Literal["open", "acked", "resolved"] | None,
                                   Query(description="only alerts in this state")] = None,
-                shelf_id: int | None = None) -> list[dict[str, Any]]:
+                shelf_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None
+                ) -> list[dict[str, Any]]:
     q = select(Alert, Shelf).join(Shelf, Shelf.id == Alert.shelf_id).order_by(Alert.id)
     if status is not None:
         q = q.where(Alert.status == status)
@@ -280,14 +284,14 @@ def _move(session: Session, alert_id: int, to: str) -> dict[str, Any]:
 
 
 @router.post("/alerts/{alert_id}/ack", summary="Acknowledge an alert (staff)")
-def ack_alert(alert_id: int, session: SessionDep,
+def ack_alert(alert_id: Id, session: SessionDep,
               _tok: Annotated[Token, Depends(require("staff"))]) -> dict[str, Any]:
     return _move(session, alert_id, "acked")
 
 
 @router.post("/alerts/{alert_id}/resolve", summary="Resolve an alert: the item was moved "
              "(staff)")
-def resolve_alert(alert_id: int, session: SessionDep,
+def resolve_alert(alert_id: Id, session: SessionDep,
                   _tok: Annotated[Token, Depends(require("staff"))]) -> dict[str, Any]:
     return _move(session, alert_id, "resolved")
 
@@ -302,7 +306,7 @@ def health(session: SessionDep) -> dict[str, Any]:
 @router.get("/surveys/{survey_id}/hologram/{epc}.png", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}}},
             summary="A tag's hologram (default method) in a processed survey")
-def hologram(survey_id: int, epc: str, request: Request, session: SessionDep) -> FileResponse:
+def hologram(survey_id: Id, epc: str, request: Request, session: SessionDep) -> FileResponse:
     from tagorder.service.pictures import hologram_png
 
     s = session.get(Survey, survey_id)

@@ -356,6 +356,10 @@ def bench_load(
 from tagorder.acquire.commands import register as _register_acquire  # noqa: E402
 
 _register_acquire(app)  # survey, emulate-reader, emulate-robot, emulate, calibrate-speed
+from tagorder.service.cli import register as _register_service  # noqa: E402
+
+_register_service(app)
+
 
 if __name__ == "__main__":  # pragma: no cover
     app()

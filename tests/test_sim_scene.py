@@ -30,7 +30,8 @@ PRESET_CASES = [(name, {"n_tags": 200} if name == "aisle" else {}) for name in P
 def test_presets_are_the_documented_set() -> None:
     assert set(PRESETS) == {
         "mobitagbot-low", "mobitagbot-prevalent", "library-demo", "stpp-library",
-        "stpp-conveyor", "tagoram-linear", "tagoram-circular", "aisle"}
+        "stpp-conveyor", "tagoram-linear", "tagoram-circular", "tagoram-trackpoint",
+        "tagoram-unknown", "aisle"}
     for name, desc in PRESETS.items():
         assert desc, name
         doc = preset_builder(name).__doc__
@@ -103,11 +104,16 @@ def test_every_preset_gives_a_valid_bundle(name: str, kw: dict) -> None:
     assert np.all(np.diff(truth.xyz_m[np.argsort(truth.rank), 0]) > 0)
     assert set(truth.epc) <= set(r.epcs)
     reg = s.search_region
+    # world-frame moving tags: truth is where they are at t = 0, the region where they
+    # can be when first read (tests/test_track.py tracks them from it)
+    moving = s.extra.get("motion", {}).get("kind") == "tags-moving"
     for axis, (lo, hi) in enumerate((reg.x_m, reg.y_m, reg.z_m)):
+        if moving and axis == 0:
+            continue
         assert np.all(truth.xyz_m[:, axis] >= lo - 1e-9), (name, axis)
         assert np.all(truth.xyz_m[:, axis] <= hi + 1e-9), (name, axis)
     assert "motion" in s.extra
-    if name == "tagoram-circular":
+    if name in ("tagoram-circular", "tagoram-unknown"):
         assert b.catalog is None
     else:
         assert set(b.catalog.epc) == set(truth.epc)

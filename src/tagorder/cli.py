@@ -295,5 +295,10 @@ def bench_load(
     console.print_json(json.dumps(run(out, n_reads=n_reads, repeats=repeats)))
 
 
+from tagorder.track.cli import register as _register_track  # noqa: E402
+
+_register_track(app, _fail, console, bench_app)
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

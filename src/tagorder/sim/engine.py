@@ -124,6 +124,16 @@ class Simulation:
     def duration_s(self) -> float:
         return self.kinematics.duration_s
 
+    def truth_xyz(self, epc: str, time_s: np.ndarray) -> np.ndarray:
+        """The true world-frame position of tag ``epc`` at ``time_s`` (n,), shape (n, 3)
+        (its trajectory for moving tags; survey frame = world frame for robots)."""
+        idx = np.flatnonzero(self.layout.epc == epc)
+        if len(idx) == 0:
+            raise KeyError(f"no tag {epc!r} in this simulation")
+        t = np.atleast_1d(np.asarray(time_s, dtype=np.float64))
+        x0 = np.broadcast_to(self.layout.xyz_m[idx[0]], (len(t), 3))
+        return self.kinematics.tags_world(t, x0)
+
     def offsets_rad(self) -> np.ndarray:
         """The sum of the unknown offsets of each read, shape (n_reads,)."""
         return (self.tag_offset_rad[self.tag_index]
@@ -273,6 +283,14 @@ def _bundle(scene: Scene, layout: Layout, kin: Kinematics, reads: Reads,
         r = scene.track_radius_m + 0.1
         region = SearchRegion(x_m=(c[0] - r, c[0] + r), y_m=(c[1] - r, c[1] + r),
                               z_m=tuple(z_rng))
+        shelf_y = None
+    elif not scene.known_track:
+        # world frame, tags moving past fixed antennas: where a tag can be when first
+        # read (the antennas' x span +- reach), across the belt as for the belt frame
+        ax = np.asarray(scene.antenna_offsets_m)[:, 0]
+        region = SearchRegion(
+            x_m=(float(ax.min() - scene.track_reach_m), float(ax.max() + scene.track_reach_m)),
+            y_m=(scene.shelf_distance_m - 0.2, scene.shelf_distance_m + 0.2), z_m=tuple(z_rng))
         shelf_y = None
     else:
         region = SearchRegion(

@@ -105,6 +105,45 @@ def _tagoram_circular(rng: np.random.Generator) -> dict[str, Any]:
     )
 
 
+def _tagoram_trackpoint(rng: np.random.Generator) -> dict[str, Any]:
+    """A TrackPoint (Tagoram §8, Fig. 18c-d): three antennas across a 1.3 m belt at x = 0,
+    two at the belt's sides 0.65 m from its centre line and one 0.8 m above it; 10 bags
+    10-20 cm apart (peak hours) whose tags lie anywhere across the middle of the belt, at
+    0.3 m/s, 16 channels. Written in the world frame (fixed antennas, tags moving:
+    ``known_track=False``); track it with ``tagorder track --track linear --speed 0.3``."""
+    return dict(
+        environment="low", motion="conveyor", known_track=False, n_tags=10,
+        spacing_min_m=0.10, spacing_max_m=0.20, shelf_distance_m=0.65, tag_y_jitter_m=0.08,
+        tag_height_m=0.25, tag_height_jitter_m=0.0, antenna_ports=(1, 2, 3),
+        antenna_offsets_m=((0.0, 0.0, 0.25), (0.0, 1.3, 0.25), (0.0, 0.65, 1.05)),
+        antenna_boresights=((0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)),
+        back_reflection=0.0, speed_m_s=0.3, speed_drift_range=(0.0, 0.0),
+        calibration=False, wobble_y_m=0.0, wobble_heading_rad=0.0,
+        search_z_m=(0.25, 0.25), path_margin_m=0.8,
+    )
+
+
+def _tagoram_unknown(rng: np.random.Generator) -> dict[str, Any]:
+    """Tagoram's uncontrollable case (§7.2, Fig. 14): tags on a track the tracker is not
+    told (here the 0.54 m circle at 0.176 m/s), four antennas at (±2 m, ±2 m) from its
+    centre facing it, one channel (922.375 MHz: eq. 12 differences adjacent reads, which
+    hopping would put on different channels), two laps, world frame (``known_track=False``);
+    ``tagorder track --track unknown``."""
+    d = 2.0
+    offs = ((d, d, 0.25), (-d, d, 0.25), (-d, -d, 0.25), (d, -d, 0.25))
+    s = 1 / np.sqrt(2)
+    bores = ((-s, -s, 0.0), (s, -s, 0.0), (s, s, 0.0), (-s, s, 0.0))
+    return dict(
+        environment="low", motion="turntable", known_track=False, n_tags=3,
+        spacing_min_m=0.3, spacing_max_m=0.5, track_radius_m=0.27,
+        track_centre_m=(0.0, 1.0, 0.0), tag_y_jitter_m=0.0, tag_height_m=0.25,
+        tag_height_jitter_m=0.0, antenna_ports=(1, 2, 3, 4), antenna_offsets_m=offs,
+        antenna_boresights=bores, frequencies_hz=(FIXED_CHANNEL_HZ,), speed_m_s=0.176,
+        speed_drift_range=(0.0, 0.0), calibration=False, n_laps=2.0,
+        search_z_m=(0.25, 0.25), shelf_distance_m=1.0,
+    )
+
+
 def _aisle(rng: np.random.Generator) -> dict[str, Any]:
     """A library aisle: 2000 books on four shelf levels (0.25-1.30 m), 1-6 cm apart, 1 m
     from the path, the robot at 5 cm/s with two antennas (0.45 and 1.10 m), 16 channels,
@@ -125,6 +164,8 @@ _BUILDERS: dict[str, Callable[[np.random.Generator], dict[str, Any]]] = {
     "stpp-conveyor": _stpp_conveyor,
     "tagoram-linear": _tagoram_linear,
     "tagoram-circular": _tagoram_circular,
+    "tagoram-trackpoint": _tagoram_trackpoint,
+    "tagoram-unknown": _tagoram_unknown,
     "aisle": _aisle,
 }
 
@@ -143,6 +184,10 @@ PRESETS: dict[str, str] = {
                       "antennas, 2D, 16 channels",
     "tagoram-circular": "Tagoram §7.1-7.2: tags on a 0.54 m circular track, four antennas "
                         "around it, 2D, 16 channels",
+    "tagoram-trackpoint": "Tagoram §8: a TrackPoint, 3 antennas across a 1.3 m belt, 10 bags "
+                          "10-20 cm apart at 0.3 m/s, world frame",
+    "tagoram-unknown": "Tagoram §7.2: tags on a track the tracker is not told, 4 antennas at "
+                       "(+-2, +-2) m, one channel, world frame",
     "aisle": "scale test: 2000 books on 4 shelf levels along an aisle, 2 antennas, "
              "16 channels (n_tags up to 10000)",
 }

@@ -236,6 +236,9 @@ class Scene:
         Circular track (turntable); its centre is the robot base of the pose rows.
     n_laps : float
         Turntable survey duration in laps.
+    track_reach_m : float
+        Unknown-track conveyor (world frame): the search region spans the antennas' x
+        ± this (where a tag can be when first read).
     search_z_m : (float, float) or None
         survey.json's search_region z; None = the tag band +-0.15 m.
     """
@@ -340,6 +343,7 @@ class Scene:
     track_radius_m: float = 0.27
     track_centre_m: Vec3 = (0.0, 1.0, 0.0)
     n_laps: float = 2.0
+    track_reach_m: float = 1.6
     search_z_m: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ resolution

@@ -192,3 +192,41 @@ def test_realtime_tracker_read_by_read_converges(linear_sims):
     err = np.hypot(*(rt.position(t_end) - sim.truth_xyz(tag.epc, [t_end])[0])[:2])
     assert err < 0.01
     assert rt.t0_s == float(r.time_s[0])
+
+
+@pytest.mark.parametrize("preset", ["tagoram-linear", "tagoram-circular"])
+def test_known_track_is_exact_without_noise_and_multipath(preset):
+    """No multipath, no thermal noise, no quantisation: f(t0) to a tenth of a millimetre
+    (what is left in the seeded scenes is the simulator's multipath and noise)."""
+    sim = run(scene_for(preset, seed=5, known_track=False, multipath=False,
+                        phase_noise_rad=0.0, phase_bits=0, n_tags=3))
+    sc = sim.scene
+    tr = (make_track("linear", speed_m_s=sc.speed_m_s) if preset.endswith("linear") else
+          make_track("circular", speed_m_s=sc.speed_m_s, centre_m=sc.track_centre_m,
+                     radius_m=sc.track_radius_m))
+    e = _start_errors(sim, track_known(sim.bundle, tr, method="default"))
+    assert len(e) == 3 and np.max(np.hypot(e[:, 0], e[:, 1])) < 1e-4
+
+
+def test_bench_targets_compare_values_with_the_issue_thresholds():
+    from tagorder.bench.tracking import targets
+
+    def q(v):
+        return {"median_mm": v}
+
+    res = {"linear": {"methods": {"DAH": {"combined": q(9.9), "x": q(4.1)},
+                                  "own": {"combined": q(10.1), "x": q(1.0)}}},
+           "circular": {"methods": {"DAH": {"combined": q(5.0)}, "own": {"combined": q(7)}}},
+           "unknown": {"methods": {"paper": q(123.0), "rts": q(90.0), "own": q(79.0)}},
+           "trackpoint": {"methods": {"DAH": {"exact_order": 0.97},
+                                      "own": {"exact_order": 0.99}}},
+           "realtime": {"methods": {"dah": {"per_read_ms": {"median": 2.5}}}}}
+    t = targets(res)
+    assert t["known_linear_combined_median_le_10_mm"]["ok"] == {"DAH": True, "own": False}
+    assert t["known_linear_x_median_le_4_mm"]["ok"] == {"DAH": False, "own": True}
+    assert t["known_circular_combined_median_le_6_mm"]["ok"] == {"DAH": True, "own": False}
+    assert t["unknown_track_4_antennas_median_le_8_cm"]["ok"] == {
+        "paper": False, "rts": False, "own": True}
+    assert t["trackpoint_order_exact_ge_98pct"]["ok"] == {"DAH": False, "own": True}
+    assert t["realtime_per_read_le_2_ms"]["ok"] == {"dah": False}
+    assert t["aisle_ge_500_tags_per_s"]["ok"] is False

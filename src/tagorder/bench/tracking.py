@@ -15,6 +15,7 @@ track, of the whole trajectory at every round edge.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from tagorder.model import TagReads
 from tagorder.pipeline import search_region
 from tagorder.sim import run as simulate_scene
 from tagorder.sim import scene_for
 from tagorder.track import make_track, track_known
+from tagorder.track.fit import fit_trajectory
 from tagorder.track.known import fixed_antenna_reads
 from tagorder.track.order import pass_order
 from tagorder.track.realtime import RealtimeTracker
@@ -110,7 +113,9 @@ def trackpoint_case(seeds: int) -> dict:
 
 
 def unknown_case(seeds: int) -> dict:
-    errs = {"paper": [], "own": []}
+    """Tagoram's chain ('paper'), the chain through the Kalman/RTS smoother ('rts') and
+    tagorder's trajectory fit ('own'), errors at the chain's round edges / the fit's knots."""
+    errs = {"paper": [], "rts": [], "own": []}
     speeds, true_speeds = [], []
     example = None
     t_total = 0.0
@@ -121,18 +126,25 @@ def unknown_case(seeds: int) -> dict:
         region = search_region(work.survey, work.poses, reads.antenna_xyz_m)
         ants = {int(p): reads.antenna_xyz_m[int(np.flatnonzero(reads.antenna == p)[0])]
                 for p in np.unique(reads.antenna)}
+        ports = np.array(sorted(ants))
+        amat = np.array([ants[int(p)] for p in ports])
         for tag in reads.by_tag():
             t0 = time.perf_counter()
             ut = track_unknown_tag(tag, ants, region)
             sm, _ = smooth(ut)
+            r = tag.reads.sorted_by_time()
+            kt, pk, _ = fit_trajectory(TagReads(tag.epc, r), amat,
+                                       np.searchsorted(ports, r.antenna), ut.time_s,
+                                       sm[:, :2], float(np.mean(region[2])))
             t_total += time.perf_counter() - t0
             truth = sim.truth_xyz(tag.epc, ut.time_s)
             errs["paper"].append(np.hypot(*(ut.xyz_m - truth)[:, :2].T))
-            errs["own"].append(np.hypot(*(sm - truth)[:, :2].T))
+            errs["rts"].append(np.hypot(*(sm - truth)[:, :2].T))
+            errs["own"].append(np.hypot(*(pk - sim.truth_xyz(tag.epc, kt)[:, :2]).T))
             speeds.append(np.hypot(ut.velocity_m_s[:, 0], ut.velocity_m_s[:, 1]))
             true_speeds.append(sim.scene.speed_m_s)
             if example is None:
-                example = {"truth": truth, "paper": ut.xyz_m, "own": sm}
+                example = {"truth": truth, "paper": ut.xyz_m, "rts": sm, "own": pk}
     out = {k: _q(np.concatenate(v)) for k, v in errs.items()}
     sp = np.concatenate(speeds)
     return {"preset": "tagoram-unknown", "seeds": seeds, "methods": out,
@@ -219,12 +231,12 @@ def _plot(res: dict, path: Path) -> None:
         v = np.sort(a) * 1e2
         ax.plot(v, np.arange(1, len(v) + 1) / len(v), label=k)
     ax.set_xlabel("trajectory error (cm)")
-    ax.set_title("unknown track: paper chain vs RTS")
+    ax.set_title("unknown track: paper chain, RTS, own fit")
     ax.legend(fontsize=8)
     ax = axes[1, 2]
     ex = res["unknown"]["_example"]
     if ex is not None:
-        for k in ("truth", "paper", "own"):
+        for k in ("truth", "paper", "rts", "own"):
             ax.plot(ex[k][:, 0], ex[k][:, 1], label=k, lw=1)
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=8)
@@ -259,7 +271,7 @@ def targets(res: dict) -> dict:
     v = best(circ, ("DAH", "own"), "combined")
     t["known_circular_combined_median_le_6_mm"] = {"value": v,
                                                    "ok": {k: x <= 6 for k, x in v.items()}}
-    v = {k: round(unk[k]["median_mm"] / 10, 2) for k in ("paper", "own")}
+    v = {k: round(unk[k]["median_mm"] / 10, 2) for k in ("paper", "rts", "own")}
     t["unknown_track_4_antennas_median_le_8_cm"] = {"value": v,
                                                     "ok": {k: x <= 8 for k, x in v.items()}}
     v = {k: tp[k]["exact_order"] for k in tp}
@@ -276,7 +288,9 @@ def targets(res: dict) -> dict:
 
 def _md(res: dict, command: str) -> str:
     lines = ["# Tracking benchmark (Tagoram §7–8 on the simulator)", "",
-             f"Command: `{command}` ({res['total_s']:.0f} s). Errors in mm unless noted; "
+             f"Command: `{command}` ({res['total_s']:.0f} s wall, load average "
+             f"{res['load_average_1min_before']}–{res['load_average_1min_after']} on this "
+             "2-core machine shared with other jobs). Errors in mm unless noted; "
              "known tracks: the initial position f(t0) per tag against the truth at its "
              "first read; unknown track: the trajectory at every round edge.", ""]
     for case, title in (("linear", "Known linear track (Fig. 8, 10; paper DAH: 5 / 13 / "
@@ -340,10 +354,17 @@ def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    res: dict[str, Any] = {"benchmark": "tracking", "command": COMMAND.format(seeds=seeds)}
+    res: dict[str, Any] = {"benchmark": "tracking", "command": COMMAND.format(seeds=seeds),
+                           "load_average_1min_before": round(os.getloadavg()[0], 2)}
+    def note(what: str) -> None:
+        print(f"[{time.perf_counter() - t_start:7.1f} s] {what}", file=sys.stderr, flush=True)
+
+    note("known linear")
     res["linear"] = known_case("tagoram-linear", seeds, METHODS)
+    note("known circular")
     res["circular"] = known_case("tagoram-circular", seeds, METHODS)
     two = {"DAH": METHODS["DAH"], "own": METHODS["own"]}
+    note("speed and distance sweeps")
     few = max(2, seeds // 3)
     res["speed"] = {f"{v} m/s": _strip(known_case("tagoram-linear", few, two, speed_m_s=v))
                     for v in (0.1, 0.2, 0.3)}
@@ -352,10 +373,14 @@ def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
         res["distance"][f"{d} m"] = _strip(known_case(
             "tagoram-circular", few, two, antenna_ports=(1,),
             antenna_offsets_m=((0.0, -d, 0.25),), antenna_boresights=((0.0, 1.0, 0.0),)))
+    note("trackpoint")
     res["trackpoint"] = trackpoint_case(seeds)
+    note("unknown track")
     res["unknown"] = unknown_case(max(2, seeds // 2))
+    note("real time")
     res["realtime"] = realtime_case()
     res["total_s"] = round(time.perf_counter() - t_start, 1)
+    res["load_average_1min_after"] = round(os.getloadavg()[0], 2)
     res["targets"] = targets(res)
     _plot(res, out / "tracking_cdf.png")
     (out / "tracking.json").write_text(json.dumps(_strip(res), indent=1) + "\n")

@@ -359,6 +359,9 @@ _register_acquire(app)  # survey, emulate-reader, emulate-robot, emulate, calibr
 from tagorder.service.cli import register as _register_service  # noqa: E402
 
 _register_service(app)
+from tagorder.track.cli import register as _register_track  # noqa: E402
+
+_register_track(app, _fail, console, bench_app)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -263,11 +263,18 @@ def bench_stpp(
     out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
     seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 20,
     quick: Annotated[bool, typer.Option(help="A small run.")] = False,
+    only: Annotated[list[str] | None, typer.Option(
+        help="Rerun just this group (repeatable; e.g. home, pi) and merge it into "
+             "stpp.json.")] = None,
 ) -> None:
-    """STPP's evaluation reproduced on the simulator (STPP, G-RSSI, OTrack)."""
+    """STPP's evaluation reproduced on the simulator (STPP, G-RSSI, OTrack), and STPP's
+    home ground and π flips beside the hologram methods."""
     from tagorder.bench.stpp import run
 
-    run(out, seeds=seeds, quick=quick)
+    try:
+        run(out, seeds=seeds, quick=quick, only=only)
+    except ValueError as exc:
+        _fail(exc)
 
 
 @bench_app.command("speed")

@@ -17,6 +17,13 @@ Settings (each ``seeds`` seeded scenes; all methods of a setting see the same sc
 - **Latency**: ordering 100 tags on the belt (the localizer alone and the whole pipeline).
 - **Stress** rows (not in the paper): the 'prevalent' multipath environment, 16 hopping
   channels, the π ambiguity.
+- **Home ground** (issue 9): ``stpp-home`` (20 books 8–12 cm apart at 1 m, two antennas at
+  0.30 / 0.60 m, 16 channels, continuous motion, low multipath) at the robot's 5 cm/s and
+  STPP's cart speed 0.3 m/s, at the simulator's read rate and at 0.3 of it; STPP beside the
+  hologram methods, and STPP without the reference-profile steps and paper-literal.
+- **π flips** (issue 9): ``stpp-home-pi`` (30 % of reads flipped by π) and MobiTagbot's
+  prevalent room at 1–3 cm with 30 % flips, every method with its π handling on (auto) and
+  off, so that "π handling never does worse than none" can be read off one table.
 
 Ordering accuracy is STPP's eq. 2: the fraction of tags whose rank is exactly right (±1
 also given); tags a method could not place count as wrong. Y accuracy: the tags sorted by
@@ -84,6 +91,54 @@ def _spacing(lo: float, hi: float) -> dict[str, float]:
 
 def _three(name: str) -> dict[str, tuple[str, dict[str, Any]]]:
     return {"stpp": ("stpp", {}), "otrack": ("otrack", {}), "grssi": ("grssi", {})}
+
+
+HOME, HOME_PI = "stpp-home", "stpp-home-pi"
+HOLOGRAMS = ("mobitagbot-mf", "default", "tagoram-dah")
+
+
+def _home_variants() -> dict[str, tuple[str, dict[str, Any]]]:
+    v: dict[str, tuple[str, dict[str, Any]]] = {
+        "stpp": ("stpp", {}),
+        "stpp without reference steps": ("stpp", {"scan": False, "verify": 0.0,
+                                                  "refine_channels": 0}),
+        "stpp paper-literal": ("stpp", {"seg_weight": "min", "seg_distance": "gap",
+                                        "circular": False, "candidates": 1,
+                                        "refine_below": 0.0, "scan": False, "verify": 0.0,
+                                        "refine_channels": 0}),
+    }
+    v.update({m: (m, {}) for m in HOLOGRAMS})
+    return v
+
+
+def _pi_variants() -> dict[str, tuple[str, dict[str, Any]]]:
+    v: dict[str, tuple[str, dict[str, Any]]] = {
+        "stpp": ("stpp", {}), "stpp π off": ("stpp", {"half_wave": False})}
+    for m in HOLOGRAMS:
+        v[m] = (m, {})
+        v[f"{m} π off"] = (m, {"pi_ambiguity": False})
+    return v
+
+
+def home_settings(quick: bool = False) -> list[Setting]:
+    """STPP's home ground and the π-flip settings (groups ``home`` and ``pi``)."""
+    fast, sparse = {"speed_m_s": 0.3}, {"speed_m_s": 0.3, "read_miss_prob": 0.7}
+    if quick:
+        return [Setting("home 0.3 m/s, read rate x0.3", "home", HOME, sparse,
+                        {"stpp": ("stpp", {})}, param="sparse")]
+    return [
+        Setting("home: robot 5 cm/s", "home", HOME, {}, _home_variants(), param="robot"),
+        Setting("home: cart 0.3 m/s", "home", HOME, fast, _home_variants(), param="cart"),
+        Setting("home: cart 0.3 m/s, read rate x0.3", "home", HOME, sparse, _home_variants(),
+                param="sparse"),
+        Setting("home π 30 %: robot 5 cm/s", "pi", HOME_PI, {}, _pi_variants(),
+                param="home-pi"),
+        Setting("home π 30 %: cart 0.3 m/s, read rate x0.3", "pi", HOME_PI, sparse,
+                _pi_variants(), param="home-pi-sparse"),
+        Setting("prevalent 1-3 cm, π 30 %", "pi", "mobitagbot-prevalent",
+                {"pi_ambiguity": True, "pi_flip_prob": 0.3, **_spacing(0.01, 0.03)},
+                _pi_variants(), param="prevalent-pi"),
+    ]
 
 
 def settings(quick: bool = False) -> list[Setting]:
@@ -155,7 +210,7 @@ def settings(quick: bool = False) -> list[Setting]:
                   ("library pi ambiguity", LIB, {"pi_ambiguity": True})]
         for name, preset, ov in stress:
             out.append(Setting(name, "stress", preset, ov, _three("stress"), param=name))
-    return out
+    return out + home_settings(quick)
 
 
 # --------------------------------------------------------------------------- scoring
@@ -233,7 +288,7 @@ def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
         ranked = assign_ranks(est)
         r: dict[str, Any] = {"time_s": dt, "n_tags": len(tags), "unplaced": len(unplaced)}
         if setting.metric == "x" or setting.group in ("fig12", "fig17", "table3", "stress",
-                                                      "headline"):
+                                                      "headline", "home", "pi"):
             r["exact"], r["within1"], r["n"] = x_hits(ranked, bundle.truth)
         if setting.preset == CONV and setting.metric != "y":
             # belt frame, exact poses: order_key (path at the nadir / peak) estimates x
@@ -366,10 +421,12 @@ def dtw_kernel_timing(windows: tuple[int | None, ...] = (None, *WINDOWS), seeds:
 
 # --------------------------------------------------------------------------- run
 def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | None = None,
-        progress: bool = True) -> dict[str, Any]:
+        progress: bool = True, only: list[str] | None = None) -> dict[str, Any]:
     """Run the benchmark; write ``stpp.json`` and ``stpp.md`` to ``out_dir``.
 
-    ``quick``: 3 seeds and a handful of settings (for a test).
+    ``quick``: 3 seeds and a handful of settings (for a test). ``only``: run just these
+    groups (and no latency / kernel timing) and replace them in an existing ``stpp.json``;
+    the report lists the commands that produced it.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -377,6 +434,12 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         seeds = min(seeds, 3)
         workers = 1
     sets = settings(quick)
+    if only:
+        unknown = set(only) - {s.group for s in sets}
+        if unknown:
+            raise ValueError(f"unknown groups {sorted(unknown)}; groups: "
+                             f"{sorted({s.group for s in sets})}")
+        sets = [s for s in sets if s.group in only]
     jobs = [(s, seed) for s in sets for seed in range(seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
@@ -385,10 +448,15 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
                                              progress_every=100 if progress else 0),
                            strict=True):
         results[s.name].append(res)
-    lat = latency(n_tags=100, seeds=1 if quick else 5, repeats=2 if quick else 5)
-    kern = dtw_kernel_timing((None, 5) if quick else (None, *WINDOWS), seeds=1 if quick else 3)
+    lat = kern = None
+    if not only:
+        lat = latency(n_tags=100, seeds=1 if quick else 5, repeats=2 if quick else 5)
+        kern = dtw_kernel_timing((None, 5) if quick else (None, *WINDOWS),
+                                 seeds=1 if quick else 3)
+    command = (f"tagorder bench stpp --seeds {seeds}" + (" --quick" if quick else "")
+               + "".join(f" --only {g}" for g in only or []))
     report = {
-        "command": f"tagorder bench stpp --seeds {seeds}" + (" --quick" if quick else ""),
+        "command": command,
         "seeds_per_setting": seeds,
         "wall_s": round(time.perf_counter() - t0, 1),
         "python": platform.python_version(),
@@ -402,6 +470,16 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         "latency": lat,
         "fig12_kernel": kern,
     }
+    old = out_dir / "stpp.json"
+    if only and old.exists():
+        prev = json.loads(old.read_text())
+        fresh = {s["name"]: s for s in report["settings"]}
+        report["settings"] = [fresh.pop(s["name"], s) for s in prev["settings"]] + list(
+            fresh.values())
+        report["commands"] = prev.get("commands", [prev["command"]]) + [
+            f"{command} ({report['wall_s']} s wall)"]
+        for key in ("command", "wall_s", "latency", "fig12_kernel", "seeds_per_setting"):
+            report[key] = prev.get(key)
     (out_dir / "stpp.json").write_text(json.dumps(report, indent=1, default=str))
     (out_dir / "stpp.md").write_text(markdown(report))
     return report
@@ -502,7 +580,33 @@ def markdown(report: dict[str, Any]) -> str:
         rows = _find(report, grp)
         if rows:
             L += _method_table(rows, grp, title, P)
+    for grp, title in (("home", "STPP's home ground (issue 9)"),
+                       ("pi", "π flips on 30 % of reads: π handling on (auto) and off")):
+        rows = _find(report, grp)
+        if rows:
+            L += _variant_table(rows, title)
+    if "commands" in report:
+        L.append("Groups rerun since the full run: " + "; ".join(
+            f"`{c}`" for c in report["commands"][1:]) + "\n")
     return "\n".join(L) + "\n"
+
+
+def _variant_table(rows: list[dict[str, Any]], title: str) -> list[str]:
+    """Variants down, settings across: exact (±1) and the worst scene's exact, in %."""
+    names = list(dict.fromkeys(v for s in rows for v in s["results"]))
+    L = [f"## {title}\n", "Cells: exact (±1) / worst scene's exact, % of tags, "
+         f"{rows[0]['results'][names[0]]['scenes']} scenes per setting.\n",
+         "| variant | " + " | ".join(s["name"] for s in rows) + " |",
+         "|---|" + "---|" * len(rows)]
+    for v in names:
+        cells = []
+        for s in rows:
+            r = s["results"].get(v)
+            cells.append("–" if r is None else f"{_p(r['exact'])} ({_p(r['within1'])}) / "
+                         f"{_p(r['exact_scene_min'])}")
+        L.append(f"| {v} | " + " | ".join(cells) + " |")
+    L.append("")
+    return L
 
 
 def _method_table(rows: list[dict[str, Any]], grp: str, title: str,

@@ -222,7 +222,7 @@ def run(scene: Scene) -> Simulation:
     sigma = np.minimum(scene.phase_noise_rad * 10 ** (
         np.maximum(scene.rssi_ref_dbm - rssi_true, 0.0) / 20), scene.phase_noise_max_rad)
     noise = rng_for(seed, "noise").normal(0.0, 1.0, len(t)) * sigma
-    flip = rng_for(seed, "pi").random(len(t)) < 0.5
+    flip = rng_for(seed, "pi").random(len(t)) < scene.pi_flip_prob
     flip &= scene.pi_ambiguity
     chan_phase = np.mod(2 * np.angle(g), TWO_PI)
     phase = chan_phase + tag_off[tag] + ant_off[k] + ch_off[ch] + tc_off[tag, ch] + noise

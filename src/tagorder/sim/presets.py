@@ -54,6 +54,24 @@ def _stpp_library(rng: np.random.Generator) -> dict[str, Any]:
     )
 
 
+def _stpp_home(rng: np.random.Generator) -> dict[str, Any]:
+    """STPP's home ground on MobiTagbot's robot: 20 books 8-12 cm apart (STPP Fig. 14:
+    "accuracy remains high for tag-to-tag distances larger than 8 cm"), low multipath
+    (STPP §4.3's white board; MobiTagbot §6.3's open room), the antenna moving
+    continuously along the shelf 1 m away, two antennas at different heights (0.30 m below
+    the tags, 0.60 m above them), 16 hopping channels 920.625-924.375 MHz. The robot moves
+    at 5 cm/s with speed calibration (MobiTagbot §5.2); ``--set speed_m_s=0.3`` is STPP's
+    cart speed (§4.3). What differs from ``stpp-library``: two antennas at two heights, a
+    1 m range and a hopping reader."""
+    return dict(environment="low", spacing_min_m=0.08, spacing_max_m=0.12)
+
+
+def _stpp_home_pi(rng: np.random.Generator) -> dict[str, Any]:
+    """``stpp-home`` read by a reader that reports θ + π on 30 % of reads (Impinj's π
+    ambiguity, a minority of reads flipped)."""
+    return dict(_stpp_home(rng), pi_ambiguity=True, pi_flip_prob=0.3)
+
+
 def _stpp_conveyor(rng: np.random.Generator) -> dict[str, Any]:
     """STPP's tag-moving case (STPP §4.3, §5.2 baggage): 12 tags 10 cm apart on a belt moving
     at 0.3 m/s past one fixed antenna 0.3-0.5 m away and below the tags, one fixed channel.
@@ -123,6 +141,8 @@ _BUILDERS: dict[str, Callable[[np.random.Generator], dict[str, Any]]] = {
     "library-demo": _library_demo,
     "stpp-library": _stpp_library,
     "stpp-conveyor": _stpp_conveyor,
+    "stpp-home": _stpp_home,
+    "stpp-home-pi": _stpp_home_pi,
     "tagoram-linear": _tagoram_linear,
     "tagoram-circular": _tagoram_circular,
     "aisle": _aisle,
@@ -139,6 +159,9 @@ PRESETS: dict[str, str] = {
                     "antenna, one channel, speed +-20%",
     "stpp-conveyor": "STPP §4.3: 12 tags 10 cm apart on a belt at 0.3 m/s past one fixed "
                      "antenna 0.3-0.5 m away, one channel",
+    "stpp-home": "STPP's home ground: 20 books 8-12 cm apart at 1 m, robot with 2 antennas "
+                 "at 0.30/0.60 m moving continuously, 16 channels, low multipath",
+    "stpp-home-pi": "stpp-home with 30 % of reads flipped by pi",
     "tagoram-linear": "Tagoram §7.1: tags on a linear track at 0.176 m/s between two "
                       "antennas, 2D, 16 channels",
     "tagoram-circular": "Tagoram §7.1-7.2: tags on a 0.54 m circular track, four antennas "

@@ -166,7 +166,10 @@ class Scene:
     rssi_ref_dbm, phase_noise_max_rad : float
         Below ``rssi_ref_dbm`` the noise std grows as ``10**((rssi_ref - rssi) / 20)``, capped.
     pi_ambiguity : bool
-        Each read reports theta + pi with probability 0.5 (Impinj).
+        Each read reports theta + pi with probability ``pi_flip_prob`` (Impinj).
+    pi_flip_prob : float
+        Probability that a read is flipped by pi when ``pi_ambiguity`` is on (0.5 by
+        default: θ and θ + π equally likely; 0.3 is a reader that flips a minority).
     tag_offsets, antenna_phase_offsets, channel_offsets : bool
         Unknown phase offsets, uniform on [0, 2pi): per tag (Tagoram's diversity term), per
         antenna port, per channel (the reader's frequency response).
@@ -291,6 +294,7 @@ class Scene:
     rssi_ref_dbm: float = -55.0
     phase_noise_max_rad: float = 0.6
     pi_ambiguity: bool = False
+    pi_flip_prob: float = 0.5
     tag_offsets: bool = True
     antenna_phase_offsets: bool = True
     channel_offsets: bool = True
@@ -432,6 +436,8 @@ class Scene:
             raise bad("speed_variation", "must be in [0, 1)")
         if not 0 <= self.read_miss_prob < 1:
             raise bad("read_miss_prob", "must be in [0, 1)")
+        if not 0 <= self.pi_flip_prob <= 1:
+            raise bad("pi_flip_prob", "must be in [0, 1]")
         if self.n_stray_tags < 0:
             raise bad("n_stray_tags", "must be >= 0")
 

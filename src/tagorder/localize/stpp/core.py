@@ -64,6 +64,12 @@ from tagorder.localize.dtw import (
 )
 from tagorder.localize.stpp.channels import channel_offsets, pi_flip_fraction
 from tagorder.localize.stpp.profile import Fit, Profile, fit_many, phase_profiles
+from tagorder.localize.stpp.refine import (
+    core_windows,
+    reference_coherence,
+    reference_scan,
+    refine_offsets,
+)
 from tagorder.localize.stpp.yorder import y_order
 from tagorder.model import TagEstimate, TagReads
 
@@ -297,6 +303,10 @@ class STPP(Localizer):
     refine_below : float
         Segmented matches scoring below this fraction of their antenna's median score are
         matched again with plain DTW (coarse to fine); 0 turns it off.
+    refine_channels : int
+        Hopping readers: rounds of channel-offset refinement on the first pass's V-zones
+        (:mod:`tagorder.localize.stpp.refine`), each followed by a new pass; 0 keeps the
+        offsets from the channel changes alone.
 
     Notes
     -----
@@ -327,6 +337,9 @@ class STPP(Localizer):
         candidates: int = 8,
         curvature_weight: float = 2.0,
         refine_below: float = 0.5,
+        refine_channels: int = 1,
+        verify: float = 2.0,
+        scan: bool = True,
         **options: Any,
     ) -> None:
         super().__init__(**options)
@@ -367,6 +380,15 @@ class STPP(Localizer):
             raise ValueError(f"curvature_weight must be >= 0, got {curvature_weight}")
         self.seg_weight = seg_weight
         self.seg_distance = seg_distance
+        if refine_channels < 0:
+            raise ValueError(f"refine_channels must be >= 0, got {refine_channels}")
+        self.refine_channels = int(refine_channels)
+        if verify < 0:
+            raise ValueError(f"verify must be >= 0, got {verify}")
+        self.verify = float(verify)
+        self.scan = bool(scan)
+        self._scans = {}
+        self._moving = True
 
     # ------------------------------------------------------------------ geometry
     def _references(self, profiles: dict[str, list[Profile]], ctx: Context, *,
@@ -439,9 +461,11 @@ class STPP(Localizer):
         cands = vzone_candidates(profile, ref, weight=self.seg_weight,
                                  distance=self.seg_distance, circular=self.circular)
         cands = cands[: self.candidates]
+        scale = ref.phase_scale
+        if self.scan and len(profile) >= 4:
+            cands.append(self._scan_candidate(profile, ref, cands))
         if not cands:
             return None
-        scale = ref.phase_scale
         fits = fit_many(profile, np.array([v.lo for v in cands]),
                         np.array([v.hi for v in cands]), np.array([v.bottom for v in cands]),
                         degree=self.fit_degree)
@@ -454,6 +478,13 @@ class STPP(Localizer):
                                                                         1.0)))), 0.0)
         score = np.where(ok > 0, 1.0, 0.2) * np.exp(-rms / (0.5 * scale)) * plaus
         score *= np.exp(-cost / (0.5 * scale))
+        if self.verify > 0:
+            half = float(ref.time_s[-1]) * ref.speed_m_s
+            coh = reference_coherence(profile, t_min, distance_m=ref.distance_m,
+                                      speed_m_s=ref.speed_m_s,
+                                      wavelength_m=ref.wavelength_m, phase_scale=scale,
+                                      half_m=half, moving=self._moving)
+            score *= coh ** self.verify
         score = np.where(n_fit > 0, score, -1.0)
         i = int(np.argmax(score))
         if score[i] < 0:
@@ -461,6 +492,32 @@ class STPP(Localizer):
         fit = Fit(time_s=float(t_min[i]), rms_rad=float(rms[i]), n=int(n_fit[i]),
                   ok=bool(ok[i] > 0), t_ref=float(t_min[i]), curvature=float(curv[i]))
         return float(score[i]), cands[i], fit, i
+
+    def _scan_candidate(self, profile: Profile, ref: Reference, cands: list[VZone]) -> VZone:
+        """The V-zone where the reference laid along the path fits best
+        (:func:`~tagorder.localize.stpp.refine.reference_scan`), as a candidate: its core
+        is the reads within the reference core's half-width of that nadir; its cost is the
+        cheapest DTW match's (it has none of its own), so the fit and the coherence decide.
+        """
+        key = (id(profile), ref.distance_m, ref.speed_m_s, ref.phase_scale)
+        hit = self._scans.get(key)
+        if hit is None or hit[0] is not profile:
+            t_n, _ = reference_scan(profile, distance_m=ref.distance_m,
+                                    speed_m_s=ref.speed_m_s, wavelength_m=ref.wavelength_m,
+                                    phase_scale=ref.phase_scale,
+                                    half_m=float(ref.time_s[-1]) * ref.speed_m_s,
+                                    moving=self._moving)
+            self._scans[key] = (profile, t_n)
+        else:
+            t_n = hit[1]
+        t = profile.time_s
+        s = profile.path_m if self._moving else t * ref.speed_m_s
+        x = float(np.interp(t_n, t, s)) if self._moving else t_n * ref.speed_m_s
+        core = np.flatnonzero(np.abs(s - x) <= ref.half_path_m)
+        bottom = int(np.argmin(np.abs(t - t_n)))
+        lo, hi = (int(core[0]), int(core[-1])) if len(core) else (bottom, bottom)
+        cost = min((v.cost for v in cands), default=0.0)
+        return VZone(lo=lo, hi=hi, bottom=bottom, cost=cost, offset_index=-1)
 
     def _finish(self, profile: Profile, ref: Reference,
                 best: tuple[float, VZone, Fit, int], used: str,
@@ -519,21 +576,12 @@ class STPP(Localizer):
         return out
 
     # ------------------------------------------------------------------ all tags
-    def _locate_all(
-        self,
-        tags: list[TagReads],
-        ctx: Context,
-        progress: Callable[[int], None] | None,
-    ) -> tuple[list[TagEstimate], dict[str, str]]:
+    def _profiles(self, tags: list[TagReads], offsets: dict[int, dict[float, float]] | None
+                  ) -> tuple[dict[str, list[Profile]], dict[str, str]]:
+        """Each tag's phase profiles (channels stitched with ``offsets``), and why the
+        tags without one are unplaced."""
         unplaced: dict[str, str] = {}
         profiles: dict[str, list[Profile]] = {}
-        half = self.half_wave
-        if half == "auto":
-            half = pi_flip_fraction(tags) > 0.25
-        self._half = bool(half)
-        hopping = any(len(t) > 1 and t.reads.frequency_hz.min() != t.reads.frequency_hz.max()
-                      for t in tags)
-        offsets = channel_offsets(tags, half_wave=self._half) if hopping else None
         for t in tags:
             if len(t) < self.min_reads:
                 unplaced[t.epc] = f"only {len(t)} reads (need {self.min_reads})"
@@ -545,7 +593,25 @@ class STPP(Localizer):
                                    "channel")
                 continue
             profiles[t.epc] = plist
+        return profiles, unplaced
+
+    def _locate_all(
+        self,
+        tags: list[TagReads],
+        ctx: Context,
+        progress: Callable[[int], None] | None,
+    ) -> tuple[list[TagEstimate], dict[str, str]]:
+        half = self.half_wave
+        if half == "auto":
+            half = pi_flip_fraction(tags) > 0.25
+        self._half = bool(half)
+        hopping = any(len(t) > 1 and t.reads.frequency_hz.min() != t.reads.frequency_hz.max()
+                      for t in tags)
+        offsets = channel_offsets(tags, half_wave=self._half) if hopping else None
+        profiles, unplaced = self._profiles(tags, offsets)
         moving = _poses_move(profiles)
+        self._moving = moving
+        self._scans: dict[tuple, tuple[Profile, float]] = {}
         if profiles and not moving and _nothing_moves(ctx) and self.speed_m_s is None:
             why = "nothing moved (survey.json motion: still): STPP orders by relative motion"
             for epc in profiles:
@@ -554,8 +620,18 @@ class STPP(Localizer):
                 progress(len(tags))
             return [], unplaced
         refs = self._references(profiles, ctx) if profiles else {}
-        raw: dict[str, dict[str, Any]] = {}
         nadirs = self._nadirs(profiles, refs, ctx)
+        for _ in range(self.refine_channels if offsets else 0):
+            wins = core_windows(tags, nadirs, {a: r.half_path_m for a, r in refs.items()},
+                                {a: r.speed_m_s for a, r in refs.items()},
+                                half_wave=self._half, moving=moving)
+            offsets = {a: refine_offsets(wins[a], o, distance_m=refs[a].distance_m,
+                                         phase_scale=refs[a].phase_scale)[0]
+                       if a in wins and a in refs else o for a, o in offsets.items()}
+            profiles, unplaced = self._profiles(tags, offsets)
+            refs = self._references(profiles, ctx) if profiles else {}
+            nadirs = self._nadirs(profiles, refs, ctx)
+        raw: dict[str, dict[str, Any]] = {}
         need = max(5, self.fit_degree + 3)
         for t in tags:
             plist = profiles.get(t.epc)

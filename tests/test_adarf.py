@@ -42,19 +42,26 @@ HEADER = "\ufeffepc,antennaIndex,frequency,time,RSSI,phase,dopplerShift,velocity
 
 
 def write_experiment(folder: Path, tags: dict[str, tuple[float, float]], *, seed: int = 0,
-                     points: int = 50, reads: int = 3, stray: str | None = None) -> None:
-    """One experiment: ``points`` CSVs, free-space phases + offsets + 0.02 rad noise."""
+                     points: int = 50, reads: int = 3, stray: str | None = None,
+                     smooth_rad: float = 0.0) -> None:
+    """One experiment: ``points`` CSVs, free-space phases + offsets + 0.02 rad noise, plus
+    (``smooth_rad``) a smooth tag-specific error of that amplitude along the path, as the
+    real recordings show (two random sinusoids of 0.6-1.5 m period per tag)."""
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True)
     off = {e: rng.uniform(0, 2 * np.pi, len(FREQS)) for e in [*tags, stray or ""]}
+    wav = {e: (rng.uniform(0.6, 1.5, 2), rng.uniform(0, 2 * np.pi, 2)) for e in tags}
     for i in range(points):
         x_a = 0.02 * (i + 1) - 4e-6
         lines = []
         for e, (x, y) in tags.items():
             d = math.hypot(x - x_a, y)
+            period, phase0 = wav[e]
+            err = smooth_rad * float(np.sin(2 * np.pi * x_a / period + phase0).sum()) / 1.41
             for c, f in enumerate(FREQS):
                 for _ in range(reads):
-                    ph = (4 * np.pi * d * f / C + off[e][c] + rng.normal(0, 0.02)) % (2 * np.pi)
+                    ph = (4 * np.pi * d * f / C + off[e][c] + err + rng.normal(0, 0.02)
+                          ) % (2 * np.pi)
                     rssi = -50 - 20 * d
                     lines.append(f"{e},1,{f},0,{rssi:.1f},{float(ph)!r},0,0,{x_a},1.63,0,0\n")
         if stray is not None and i % 3 == 0:  # a tag elsewhere in the room, rarely read
@@ -183,3 +190,28 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
         assert a["exact"] == 1.0 and a["x_err_p90_m"] < 0.01
         assert a["false_alarms_per_run"] == 0
     assert "| default |" in (res_dir / "real.md").read_text()
+
+
+def test_differential_default_resists_a_smooth_tag_specific_error(checkout, tmp_path):
+    """The reason the default is differential: a smooth error along the path (0.8 rad, as
+    measured on the real recordings) biases a model with one offset per row (the former
+    default, tagorder-grouped) far more than the pair likelihood."""
+    import shutil
+
+    root = tmp_path / "smooth"
+    shutil.copytree(checkout / "codes", root / "codes")
+    (root / "dataset").mkdir()
+    shutil.copy(checkout / "dataset" / "config.txt", root / "dataset")
+    row = {e: (0.50 + 0.08 * (i - 3.5), 0.62) for i, e in enumerate(EPCS)}
+    err = {"default": [], "tagorder-grouped": []}
+    for j in (1, 2):
+        exp = root / "dataset/2/test" / f"190110-0{j}-50-8"
+        write_experiment(exp, row, seed=20 + j, reads=1, smooth_rad=0.8)
+        b = import_adarf_experiment(exp)
+        for m in err:
+            from tagorder.pipeline import locate_bundle
+            from tagorder.score import score_result
+
+            err[m] += score_result(locate_bundle(b, m).to_json(), b.truth).x_errors_m
+    med = {m: float(np.median(v)) for m, v in err.items()}
+    assert med["default"] < 0.85 * med["tagorder-grouped"], med

@@ -45,3 +45,22 @@ def test_order_only_methods_have_no_errors():
     assert s.exact == 1.0
     assert s.x_err_median_m is None
     assert s.misplaced_precision is None
+
+
+def test_reliability_table_and_tag_correctness():
+    import numpy as np
+
+    from tagorder.model import Truth
+    from tagorder.score import reliability, tag_correct
+
+    truth = Truth(np.array(["A", "B", "C"]), np.zeros((3, 3)), np.arange(3), [])
+    res = {"tags": [{"epc": "A", "rank": 0, "confidence": 0.99},
+                    {"epc": "C", "rank": 1, "confidence": 0.6},
+                    {"epc": "B", "rank": 2, "confidence": 0.3},
+                    {"epc": "Z", "rank": 3, "confidence": 1.0}]}  # a stray: not scored
+    got = tag_correct(res, truth)
+    assert got == {"A": (0.99, True), "C": (0.6, False), "B": (0.3, False)}
+    rows = reliability([*got.values(), (1.0, True), (0.97, True)])
+    assert [r["bin"] for r in rows] == ["[0, 0.5)", "[0.5, 0.8)", "[0.95, 0.99)", "[0.99, 1]"]
+    last = rows[-1]
+    assert last["n"] == 2 and last["observed"] == 1.0 and abs(last["stated"] - 0.995) < 1e-12

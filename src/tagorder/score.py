@@ -75,3 +75,33 @@ def score_result(result: dict[str, Any], truth: Truth) -> Score:
         rec = hit / len(real) if real else 1.0
     return Score(n, len(common), exact, within1, q(xe, 50), q(xe, 90), q(xye, 50), q(xye, 90),
                  prec, rec, xe)
+
+
+def tag_correct(result: dict[str, Any], truth: Truth) -> dict[str, tuple[float | None, bool]]:
+    """Per placed truth tag: (stated confidence, whether its rank among the truth tags the
+    result placed is exactly right)."""
+    rank = truth.rank_of()
+    placed = {t["epc"]: t for t in result.get("tags", []) if t["epc"] in rank}
+    order = sorted(placed, key=lambda e: placed[e]["rank"])
+    t_order = sorted(placed, key=lambda e: rank[e])
+    t_idx = {e: i for i, e in enumerate(t_order)}
+    return {e: (placed[e].get("confidence"), i == t_idx[e]) for i, e in enumerate(order)}
+
+
+CONFIDENCE_BINS = (0.0, 0.5, 0.8, 0.95, 0.99, 1.0)
+
+
+def reliability(pairs: list[tuple[float | None, bool]],
+                bins: tuple[float, ...] = CONFIDENCE_BINS) -> list[dict[str, Any]]:
+    """A reliability table: tags grouped by stated confidence (the last bin closed), with
+    their count, mean stated confidence and observed rate of correct placement."""
+    c = np.array([p[0] for p in pairs if p[0] is not None], dtype=float)
+    ok = np.array([p[1] for p in pairs if p[0] is not None], dtype=bool)
+    rows = []
+    for i, (lo, hi) in enumerate(zip(bins[:-1], bins[1:], strict=True)):
+        last = i == len(bins) - 2
+        m = (c >= lo) & ((c <= hi) if last else (c < hi))
+        if m.any():
+            rows.append({"bin": f"[{lo:g}, {hi:g}{']' if last else ')'}", "n": int(m.sum()),
+                         "stated": float(c[m].mean()), "observed": float(ok[m].mean())})
+    return rows

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from tagorder.bench._pool import run_scenes
+from tagorder.score import reliability
 
 METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "adarf-l1", "tagorder-grouped", "default"]
 EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
@@ -119,7 +120,7 @@ def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
     """One scene: simulate, run every method of the setting, score each."""
     from tagorder import sim
     from tagorder.pipeline import locate_bundle
-    from tagorder.score import score_result
+    from tagorder.score import score_result, tag_correct
 
     ov = dict(setting.overrides)
     if ov.get("n_misplaced") == -1:
@@ -137,7 +138,8 @@ def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
         real = set(bundle.truth.misplaced)
         out[m] = {"n": s.n_tags, "exact": s.exact * s.n_tags, "within1": s.within1 * s.n_tags,
                   "x_err": s.x_errors_m, "tp": len(found & real), "fp": len(found - real),
-                  "fn": len(real - found), "time_s": dt}
+                  "fn": len(real - found), "time_s": dt,
+                  "conf": list(tag_correct(js, bundle.truth).values())}
     return out
 
 
@@ -159,6 +161,7 @@ def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any
             "time_per_scene_s": float(np.median([r["time_s"] for r in rows])),
             "x_err_cdf_cm": [round(float(v), 3) for v in np.percentile(
                 100 * xe, np.arange(0, 101, 5))] if len(xe) else [],
+            "reliability": reliability([p for r in rows for p in r.get("conf", [])]),
         }
     return agg
 
@@ -251,6 +254,24 @@ def markdown(report: dict[str, Any]) -> str:
                 f"| {s['name']} | {m} | {_pct(r['exact'])} | {_pct(r['within1'])} | "
                 f"{_cm(r['x_err_median_cm'])} | {_cm(r['x_err_p90_cm'])} | "
                 f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} |")
+    lines += ["\n## Confidence reliability (every setting pooled)\n",
+              "Tags grouped by stated confidence; observed = share placed exactly right "
+              "(a calibrated method's observed rate matches its stated confidence).\n",
+              "| method | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+    pooled: dict[str, list] = {}
+    for s in report["settings"]:
+        for m, r in s["results"].items():
+            pooled.setdefault(m, []).append(r.get("reliability", []))
+    for m, tables in pooled.items():
+        merged: dict[str, list[float]] = {}
+        for t in tables:
+            for row in t:
+                acc = merged.setdefault(row["bin"], [0, 0.0, 0.0])
+                acc[0] += row["n"]
+                acc[1] += row["stated"] * row["n"]
+                acc[2] += row["observed"] * row["n"]
+        for b, (n, st, ob) in sorted(merged.items(), key=lambda kv: float(kv[0][1:].split(",")[0])):
+            lines.append(f"| {m} | {b} | {n} | {st / n:.3f} | {ob / n:.3f} |")
     return "\n".join(lines) + "\n"
 
 

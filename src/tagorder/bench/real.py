@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 
 from tagorder.bench._pool import run_scenes
+from tagorder.score import reliability
 
 METHODS = ["default", "tagorder-grouped", "adarf-l1", "adarf-l2", "mobitagbot-mf",
            "mobitagbot", "tagoram-dah", "tagoram-ah", "stpp", "grssi"]
-CONF_BINS = [0.0, 0.5, 0.8, 0.95, 0.99, 1.0001]
 
 
 def experiments(data: Path) -> dict[str, list[Path]]:
@@ -44,7 +44,7 @@ def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, A
     """Every method on one bundle (a module-level function: it runs in pool workers)."""
     from tagorder.io import load_bundle
     from tagorder.pipeline import locate_bundle
-    from tagorder.score import score_result
+    from tagorder.score import score_result, tag_correct
 
     path, methods, options = job
     b = load_bundle(path)
@@ -59,34 +59,14 @@ def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, A
             continue
         js = res.to_json()
         sc = score_result(js, b.truth)
-        # per-tag correctness for the reliability table
-        placed = {t["epc"]: t for t in js["tags"] if t["epc"] in truth_rank}
-        order = sorted(placed, key=lambda e: placed[e]["rank"])
-        t_order = sorted(placed, key=lambda e: truth_rank[e])
-        right = {e: order.index(e) == t_order.index(e) for e in placed}
         out["methods"][m] = {
             "exact": sc.exact, "within1": sc.within1, "x_errors_m": sc.x_errors_m,
             "all_exact": bool(sc.exact == 1.0),
             "false_alarms": len(js.get("misplaced", [])),
-            "conf": [(placed[e].get("confidence"), right[e]) for e in placed],
+            "conf": list(tag_correct(js, b.truth).values()),
             "seconds": time.perf_counter() - t0,
         }
     return out
-
-
-def reliability(pairs: list[tuple[float | None, bool]]) -> list[dict[str, Any]]:
-    """Tags grouped by stated confidence: count, mean stated, observed rate of correct
-    placement."""
-    rows = []
-    c = np.array([p[0] for p in pairs if p[0] is not None], dtype=float)
-    ok = np.array([p[1] for p in pairs if p[0] is not None], dtype=bool)
-    for lo, hi in zip(CONF_BINS[:-1], CONF_BINS[1:], strict=True):
-        m = (c >= lo) & (c < hi)
-        if m.any():
-            rows.append({"bin": f"[{lo:g}, {min(hi, 1):g}{']' if hi > 1 else ')'}",
-                         "n": int(m.sum()), "stated": float(c[m].mean()),
-                         "observed": float(ok[m].mean())})
-    return rows
 
 
 def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:

@@ -107,7 +107,9 @@ def image(problem: Problem, grid: Grid | np.ndarray, *, precision: str = "float6
     args = (pts, p.ant_xyz_m, p.k_rad_m, p.theta_rad, p.weight)
     if p.combine is Combine.PAIRS:
         q = p.pairs
-        return pairs.normalise(pairs.pair_kernel(pts, q, p.ant_xyz_m, p.k_rad_m), q)
+        return pairs.normalise(pairs.pair_kernel(
+            pts, q, p.ant_xyz_m, p.k_rad_m,
+            dtype=np.float32 if precision == "float32" else np.float64), q)
     if p.combine is Combine.GROUPED or p.combine is Combine.COHERENT:
         out = fast.fast_image(p, pts, dtype=np.float32 if precision == "float32"
                               else np.float64)

@@ -90,32 +90,43 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     """
     if gap_m <= 0:
         raise ValueError(f"gap_m must be positive, got {gap_m!r}")
-    a_all, b_all = [], []
-    for r in range(len(row_start) - 1):
-        lo, hi = int(row_start[r]), int(row_start[r + 1])
-        s = path_m[lo:hi]
-        reach = 2.0 * gap_m
-        if max_gap_m is not None and hi - lo > 1:
-            steps = np.diff(s)
-            steps = steps[steps > 0.5 * gap_m]
-            if len(steps):
-                reach = min(max(reach, 1.5 * float(np.median(steps))), max_gap_m)
-        j = np.searchsorted(s, s + gap_m - tolerance_m, side="left")
-        ok = j < len(s)
-        i = np.flatnonzero(ok)
-        j = j[ok]
-        keep = s[j] - s[i] <= reach
-        a_all.append(lo + i[keep])
-        b_all.append(lo + j[keep])
-    a = np.concatenate(a_all).astype(np.int64) if a_all else np.zeros(0, np.int64)
-    b = np.concatenate(b_all).astype(np.int64) if b_all else np.zeros(0, np.int64)
+    path = np.asarray(path_m, dtype=np.float64)
+    rs = np.asarray(row_start, dtype=np.int64)
+    n_rows = len(rs) - 1
+    row = np.repeat(np.arange(n_rows), np.diff(rs))
+    reach = np.full(n_rows, 2.0 * gap_m)
+    if max_gap_m is not None and len(path) > 1:
+        # each row's typical revisit distance: the median of its steps longer than gap / 2
+        step = np.diff(path)
+        ok = (row[1:] == row[:-1]) & (step > 0.5 * gap_m)
+        if ok.any():
+            r_ok, s_ok = row[1:][ok], step[ok]
+            order = np.lexsort((s_ok, r_ok))
+            r_ok, s_ok = r_ok[order], s_ok[order]
+            first = np.searchsorted(r_ok, np.arange(n_rows), side="left")
+            cnt = np.bincount(r_ok, minlength=n_rows)
+            have = cnt > 0
+            lo_i = first[have] + (cnt[have] - 1) // 2
+            hi_i = first[have] + cnt[have] // 2
+            med = 0.5 * (s_ok[lo_i] + s_ok[hi_i])
+            reach[have] = np.minimum(np.maximum(reach[have], 1.5 * med), max_gap_m)
+    # one search over (row, path) keys: rows sorted, paths sorted within a row
+    span = float(path.max() - path.min()) + 4.0 * gap_m + 1.0 if len(path) else 1.0
+    key = row * span + (path - (path.min() if len(path) else 0.0))
+    j = np.searchsorted(key, key + gap_m - tolerance_m, side="left")
+    i = np.arange(len(path))
+    ok = j < len(path)
+    i, j = i[ok], j[ok]
+    keep = (row[j] == row[i]) & (path[j] - path[i] <= reach[row[i]])
+    a = i[keep].astype(np.int64)
+    b = j[keep].astype(np.int64)
     d = np.angle(np.exp(1j * (theta_rad[b] - theta_rad[a])))
     w = np.ones(len(a)) if weight is None else weight[a] * weight[b]
     return PairSet(a, b, d, np.ascontiguousarray(w, dtype=np.float64), mode)
 
 
 @nb.njit(cache=True, fastmath=True)
-def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out):  # pragma: no cover
+def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, rr, out):  # pragma: no cover
     base = tile * TILE
     n_ant = a.shape[1]
     for i in range(n_ant):
@@ -128,7 +139,9 @@ def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out):  # pragma: 
             dy = g[1, base + j] - ay
             dz = g[2, base + j] - az
             t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
-            c, s = _sincos_reduced(t - np.floor(t + 0.5), q)
+            rr[j] = t - np.floor(t + 0.5)  # turns in [-0.5, 0.5), cast to the scratch dtype
+        for j in range(TILE):
+            c, s = _sincos_reduced(rr[j], q)
             re[i, j] = c
             im[i, j] = s
     acc = np.zeros(TILE)
@@ -149,13 +162,15 @@ def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out):  # pragma: 
 @nb.njit(parallel=True, cache=True, nogil=True)
 def _cosine_kernel(g, a, kk, pa, pb, cd, sd, w, q):  # pragma: no cover - compiled
     """Σ_p w_p cos r_p over tiles of grid points: ``g`` (3, N·TILE) and ``a`` (3, K)
-    float64, ``kk`` turns per metre; sin/cos by :mod:`.fast`'s vectorising polynomials."""
+    float64, ``kk`` turns per metre; sin/cos by :mod:`.fast`'s vectorising polynomials in
+    the precision of ``q`` (:func:`~.fast.poly_tables`), sums in float64."""
     out = np.empty(g.shape[1])
     n_ant = a.shape[1]
     for tile in nb.prange(g.shape[1] // TILE):
-        re = np.empty((n_ant, TILE))
-        im = np.empty((n_ant, TILE))
-        _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, out)
+        re = np.empty((n_ant, TILE), dtype=q.dtype)
+        im = np.empty((n_ant, TILE), dtype=q.dtype)
+        rr = np.empty(TILE, dtype=q.dtype)
+        _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, rr, out)
     return out
 
 
@@ -182,19 +197,20 @@ def _absolute_kernel(grid, ant, k, pa, pb, dtheta, w):  # pragma: no cover - com
     return out
 
 
-def pair_kernel(grid: np.ndarray, pairs: PairSet, ant: np.ndarray, k: np.ndarray
-                ) -> np.ndarray:
+def pair_kernel(grid: np.ndarray, pairs: PairSet, ant: np.ndarray, k: np.ndarray, *,
+                dtype: type = np.float64) -> np.ndarray:
     """Raw sums over ``grid`` (N, 3): Σ_p w_p·cos r_p for COSINE pairs (one polynomial
     sincos per virtual antenna and grid point, vectorised over a tile of points, then a
     complex product per pair: no trigonometry per pair), Σ_p w_p·|wrap r_p| for ABSOLUTE
-    ones; shape (N,)."""
+    ones; shape (N,). ``dtype`` float32 runs the COSINE polynomials in single precision
+    (twice the SIMD width; distances, phase reduction and sums stay float64)."""
     if pairs.mode == COSINE:
         center = grid.mean(axis=0) if len(grid) else np.zeros(3)
         g, n = _grid_soa(grid, center)
         a = np.ascontiguousarray((ant - center).T)
         out = _cosine_kernel(g, a, np.ascontiguousarray(k / TWO_PI), pairs.a, pairs.b,
                              np.cos(pairs.dtheta_rad), np.sin(pairs.dtheta_rad),
-                             pairs.weight, poly_tables(np.float64))
+                             pairs.weight, poly_tables(dtype))
         return out[:n]
     return _absolute_kernel(grid, ant, k, pairs.a, pairs.b, pairs.dtheta_rad, pairs.weight)
 

@@ -200,17 +200,18 @@ def test_serial_and_parallel_drivers_agree():
     prob = stop_and_go_problem(rng)
     pts = Grid.regular(np.array([[0.0, 1.2], [0.8, 1.2], [0.45, 0.45]]), 0.01).points()
     old = fast.SERIAL_EVALUATIONS
-    try:
-        fast.SERIAL_EVALUATIONS = 0
-        par = fast.fast_image(prob, pts)
-        fast.SERIAL_EVALUATIONS = 10**15
-        ser = fast.fast_image(prob, pts)
-    finally:
-        fast.SERIAL_EVALUATIONS = old
-    # the same tile code in both drivers; LLVM may vectorise the two call sites
-    # differently (one unreproduced failure of bit equality right after a recompile), so
-    # agreement to rounding, which a race between tiles could not give
-    np.testing.assert_allclose(par, ser, rtol=1e-12, atol=0)
+    # the same tile code in both drivers; LLVM may vectorise the two call sites differently
+    # (seen: float32 images 2e-7 apart after a recompile), so agreement to each precision's
+    # rounding, which a race between tiles (wrong or missing tiles) could not give
+    for dtype, rtol in ((np.float64, 1e-12), (np.float32, 1e-5)):
+        try:
+            fast.SERIAL_EVALUATIONS = 0
+            par = fast.fast_image(prob, pts, dtype=dtype)
+            fast.SERIAL_EVALUATIONS = 10**15
+            ser = fast.fast_image(prob, pts, dtype=dtype)
+        finally:
+            fast.SERIAL_EVALUATIONS = old
+        np.testing.assert_allclose(par, ser, rtol=rtol, atol=0)
 
 
 def test_cached_path_decision_does_not_stop_a_layout_being_built():

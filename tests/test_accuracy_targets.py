@@ -81,6 +81,8 @@ def test_bench_accuracy_quick_writes_results(tmp_path):
     rep = run(tmp_path, seeds=1, quick=True, workers=1, progress=False)
     js = json.loads((tmp_path / "accuracy.json").read_text())
     assert js["settings"][0]["results"]["default"]["scenes"] == 1
-    assert {s["name"] for s in rep["settings"]} == {"prevalent 1-3 cm", "low 1-3 cm"}
+    assert {s["name"] for s in rep["settings"]} == {"matched 1-3 cm", "prevalent 1-3 cm",
+                                                    "low 1-3 cm"}
+    assert rep["settings"][0]["overrides"]["environment"] == "matched"  # the default room
     assert "| prevalent 1-3 cm | default |" in (tmp_path / "accuracy.md").read_text()
     assert (tmp_path / "accuracy_cdf.png").stat().st_size > 0

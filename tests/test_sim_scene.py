@@ -30,11 +30,14 @@ PRESET_CASES = [(name, {"n_tags": 200} if name == "aisle" else {}) for name in P
 def test_presets_are_the_documented_set() -> None:
     assert set(PRESETS) == {
         "mobitagbot-low", "mobitagbot-prevalent", "library-demo", "stpp-library",
-        "stpp-conveyor", "tagoram-linear", "tagoram-circular", "aisle"}
+        "stpp-conveyor", "tagoram-linear", "tagoram-circular", "aisle",
+        "adarf-d2"}
     for name, desc in PRESETS.items():
         assert desc, name
         doc = preset_builder(name).__doc__
-        assert "§" in doc, f"{name}'s docstring must cite the paper section it mirrors"
+        # a paper's setup cites its section; a real recording's geometry names its importer
+        assert "§" in doc or "tagorder.io." in doc, (
+            f"{name}'s docstring must cite the paper section (or recording) it mirrors")
 
 
 def test_unknown_override_is_a_type_error_naming_it() -> None:

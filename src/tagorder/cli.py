@@ -277,12 +277,14 @@ def bench_accuracy(
     quick: Annotated[bool, typer.Option(help="A small run (few seeds and settings).")] = False,
     only: Annotated[list[str] | None, typer.Option(
         help="Rerun just this group (repeatable) and merge it into accuracy.json.")] = None,
+    environment: Annotated[str, typer.Option(
+        help="Room of the 'matched' group and the sweeps.")] = "matched",
 ) -> None:
     """MobiTagbot's evaluation reproduced on the simulator, for every hologram method."""
     from tagorder.bench.accuracy import run
 
     try:
-        run(out, seeds=seeds, quick=quick, only=only)
+        run(out, seeds=seeds, quick=quick, only=only, environment=environment)
     except ValueError as exc:
         _fail(exc)
 
@@ -351,6 +353,11 @@ def bench_load(
     from tagorder.bench.load import run
 
     console.print_json(json.dumps(run(out, n_reads=n_reads, repeats=repeats)))
+
+
+from tagorder.bench.realism_cli import register as _register_realism  # noqa: E402
+
+_register_realism(bench_app, console, _fail)
 
 
 if __name__ == "__main__":  # pragma: no cover

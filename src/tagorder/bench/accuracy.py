@@ -22,10 +22,15 @@ import numpy as np
 from tagorder.bench._pool import run_scenes
 
 METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "default"]
+DEFAULT_ENVIRONMENT = "matched"
+"""The room of the ``matched`` group and of every sweep: the one whose phase-error
+statistics match the real recordings (``tagorder bench realism``, tagorder.sim.room)."""
 EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
          "tagoram-dah-first": ("tagoram-dah", {"reference": "first"})}
 
 PAPER = {
+    "matched": "the room matched to the real recordings (bench/results/realism.md); paper "
+               "rooms for comparison: MobiTagbot Table 2/3 exact 84–88 % (prevalent)",
     "prevalent-1m": "MobiTagbot Table 2/3 (prevalent, 1 m): exact MobiTagbot 84–88 %, Tagoram "
                     "66–74 %, STPP 38–52 %; ±1 MobiTagbot 98–100 %, Tagoram 88–92 %; Fig. 12 "
                     "error median/p90 MobiTagbot 3.4/4.8 cm, Tagoram 5.6/6.8, STPP 8.6/11.2",
@@ -52,10 +57,19 @@ class Setting:
     """Sweeps (the figures) run half the seeds of the headline settings (the tables)."""
 
 
-def settings(quick: bool = False) -> list[Setting]:
-    """Every setting of the benchmark (``quick``: the two headline ones)."""
+def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> list[Setting]:
+    """Every setting of the benchmark (``quick``: the headline ones).
+
+    ``environment`` is the room of the ``matched`` group and of every sweep (the table
+    settings named after MobiTagbot's rooms keep those rooms).
+    """
     prev, low = "mobitagbot-prevalent", "mobitagbot-low"
+    env = {"environment": environment}
     main = [
+        Setting(f"{environment} 1-3 cm", "matched", prev,
+                dict(env, spacing_min_m=0.01, spacing_max_m=0.03)),
+        Setting(f"{environment} 3-6 cm", "matched", prev,
+                dict(env, spacing_min_m=0.03, spacing_max_m=0.06)),
         Setting("prevalent 1-3 cm", "prevalent-1m", prev,
                 {"spacing_min_m": 0.01, "spacing_max_m": 0.03}, METHODS + list(EXTRA)),
         Setting("prevalent 3-6 cm", "prevalent-1m", prev,
@@ -71,34 +85,36 @@ def settings(quick: bool = False) -> list[Setting]:
         for s in main:
             s.methods.append("stpp")
     if quick:
-        return main[:1] + main[2:3]
+        return main[:1] + main[2:3] + main[4:5]
     out = main + [
-        Setting("prevalent misplaced 1-3", "misplaced", prev, {"n_misplaced": -1}),
+        Setting(f"{environment} misplaced 1-3", "misplaced", prev,
+                dict(env, n_misplaced=-1)),
         Setting("suppression 3 cm", "suppression", prev,
-                {"spacing_min_m": 0.03, "spacing_max_m": 0.03},
+                dict(env, spacing_min_m=0.03, spacing_max_m=0.03),
                 ["mobitagbot-mf", "mobitagbot", "mobitagbot-weight", "default"]),
     ]
     sweeps_from = len(out)
     for d in (0.4, 0.6, 0.8, 1.0, 1.2):
-        out.append(Setting(f"distance {d:.1f} m", "distance", prev, {"shelf_distance_m": d}))
+        out.append(Setting(f"distance {d:.1f} m", "distance", prev, dict(env, shelf_distance_m=d)))
     for keep in (1.0, 0.5, 0.25, 0.1):
         out.append(Setting(f"read rate x{keep:g}", "read-rate", prev,
-                           {"read_miss_prob": 1.0 - 0.98 * keep}))
+                           dict(env, read_miss_prob=1.0 - 0.98 * keep)))
     for n in (4, 8, 12, 16):
-        out.append(Setting(f"channels {n}", "channels", prev, {"n_channels": n}))
+        out.append(Setting(f"channels {n}", "channels", prev, dict(env, n_channels=n)))
     for step in (0.02, 0.05, 0.1, 0.2):
         out.append(Setting(f"stop-and-go step {100 * step:g} cm", "locations", prev,
-                           {"motion": "stop-and-go", "stop_step_m": step}))
+                           dict(env, motion="stop-and-go", stop_step_m=step)))
     for s in (0.005, 0.01, 0.02, 0.03, 0.05):
         out.append(Setting(f"spacing {100 * s:g} cm", "spacing", prev,
-                           {"spacing_min_m": s, "spacing_max_m": s}))
+                           dict(env, spacing_min_m=s, spacing_max_m=s)))
     out += [
-        Setting("continuous", "motion", prev, {"motion": "continuous"}),
-        Setting("stop-and-go", "motion", prev, {"motion": "stop-and-go"}),
-        Setting("drift 5% calibrated", "drift", prev, {"speed_drift": 0.05, "calibration": True}),
+        Setting("continuous", "motion", prev, dict(env, motion="continuous")),
+        Setting("stop-and-go", "motion", prev, dict(env, motion="stop-and-go")),
+        Setting("drift 5% calibrated", "drift", prev,
+                dict(env, speed_drift=0.05, calibration=True)),
         Setting("drift 5% uncalibrated", "drift", prev,
-                {"speed_drift": 0.05, "calibration": False}),
-        Setting("pi ambiguity", "pi", prev, {"pi_ambiguity": True}),
+                dict(env, speed_drift=0.05, calibration=False)),
+        Setting("pi ambiguity", "pi", prev, dict(env, pi_ambiguity=True)),
     ]
     for s in out[sweeps_from:]:
         s.sweep = True
@@ -164,7 +180,8 @@ def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any
 
 
 def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | None = None,
-        progress: bool = True, only: list[str] | None = None) -> dict[str, Any]:
+        progress: bool = True, only: list[str] | None = None,
+        environment: str = DEFAULT_ENVIRONMENT) -> dict[str, Any]:
     """Run the benchmark; write ``accuracy.json``, ``accuracy.md`` and plots to ``out_dir``.
 
     ``only``: run just these groups and replace them in an existing ``accuracy.json``
@@ -172,7 +189,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sets = settings(quick)
+    sets = settings(quick, environment)
     if only:
         unknown = set(only) - {s.group for s in sets}
         if unknown:
@@ -189,6 +206,8 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
                            strict=True):
         results[s.name].append(res)
     command = (f"tagorder bench accuracy --seeds {seeds}" + (" --quick" if quick else "")
+               + (f" --environment {environment}" if environment != DEFAULT_ENVIRONMENT
+                  else "")
                + "".join(f" --only {g}" for g in only or []))
     report = {
         "command": command,

@@ -38,6 +38,7 @@ from tagorder.sim.inventory import (
 from tagorder.sim.layout import Layout, build_layout
 from tagorder.sim.motion import Kinematics, build_kinematics
 from tagorder.sim.propagation import Environment, build_environment, one_way_channel
+from tagorder.sim.room import tag_phase_pattern
 from tagorder.sim.scene import Scene, rng_for
 
 TWO_PI = 2 * np.pi
@@ -226,6 +227,8 @@ def run(scene: Scene) -> Simulation:
     flip &= scene.pi_ambiguity
     chan_phase = np.mod(2 * np.angle(g), TWO_PI)
     phase = chan_phase + tag_off[tag] + ant_off[k] + ch_off[ch] + tc_off[tag, ch] + noise
+    if scene.tag_pattern_phase_rad > 0:
+        phase += tag_phase_pattern(scene, A - T, tag, n_t, rng_for(seed, "tag-pattern"))
     phase = np.mod(phase + np.pi * flip, TWO_PI)
     if scene.phase_bits > 0:
         levels = 1 << scene.phase_bits

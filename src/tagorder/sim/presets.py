@@ -187,3 +187,40 @@ def scene_for(preset: str, seed: int = 0, **overrides: Any) -> Scene:
     fields = builder(rng_for(seed, "preset"))
     fields.update(overrides)
     return Scene(preset=preset, seed=int(seed), **fields)
+
+
+# ---------------------------------------------------------------------------------------
+# The AdaRF recordings' geometry (issue 9, item 3: a simulator as hard as the real rooms).
+# Kept in its own block so that other presets can be added above without conflicts.
+
+ADARF_CHANNELS_HZ = tuple((920.625 + 0.5 * k) * 1e6 for k in range(8))
+"""The 8 channels of AdaRF's D2 test recordings (920.625-924.125 MHz, 0.5 MHz apart)."""
+
+
+def _adarf_d2(rng: np.random.Generator) -> dict[str, Any]:
+    """AdaRF's dataset 2 (the real recordings of ``tagorder import --format adarf``, see
+    :mod:`tagorder.io.adarf`): one antenna stopping at 51 points 2 cm apart along a 1 m
+    rail (boresight +y), 8 tags 8 cm apart on a line 0.45-0.85 m away at the antenna's
+    height, 8 channels 920.625-924.125 MHz, an Impinj-like reader (phase noise 0.015 rad,
+    at most 0.05 rad), exact positions (a rail: no drift, no wobble), in the ``matched``
+    room (:mod:`tagorder.sim.room`). The recordings are 2-D, so the search region's z is
+    the tags' height."""
+    h = 0.8
+    return dict(
+        environment="matched", n_tags=8, spacing_min_m=0.08, spacing_max_m=0.08,
+        shelf_distance_m=float(np.round(rng.uniform(0.45, 0.85), 3)), tag_y_jitter_m=0.002,
+        tag_height_m=h, tag_height_jitter_m=0.0, shadowing=False,
+        path_margin_m=float(np.round(rng.uniform(0.20, 0.24), 3)),
+        antenna_ports=(1,), antenna_offsets_m=((0.0, 0.0, h),),
+        antenna_boresights=((0.0, 1.0, 0.0),), frequencies_hz=ADARF_CHANNELS_HZ,
+        channel_dwell_s=0.1, motion="stop-and-go", stop_step_m=0.02, stop_dwell_s=0.8,
+        speed_m_s=0.2, speed_drift_range=(0.0, 0.0), calibration=False, wobble_y_m=0.0,
+        wobble_heading_rad=0.0, phase_noise_rad=0.015, phase_noise_max_rad=0.05,
+        rssi_ref_dbm=-65.0, search_z_m=(h, h),
+    )
+
+
+_BUILDERS["adarf-d2"] = _adarf_d2
+PRESETS["adarf-d2"] = ("AdaRF dataset 2 (real recordings' geometry): one antenna stopping "
+                       "every 2 cm over 1 m, 8 tags 8 cm apart at 0.45-0.85 m, 8 channels, "
+                       "Impinj-like noise, the matched room")

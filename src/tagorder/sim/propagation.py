@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tagorder import C_M_S
+from tagorder.sim.room import shelf_reflectors
 from tagorder.sim.scene import Scene
 
 CHUNK = 1 << 15
@@ -182,6 +183,10 @@ def build_environment(scene: Scene, kin, tag_xyz_m: np.ndarray,
         cx, crho = _shelf_clutter(scene, tag_xyz_m, rng)
         xyz = np.vstack([xyz, cx])
         rho = np.concatenate([rho, crho])
+    if scene.shelf_reflectors_per_m > 0 and kin.is_robot:
+        rx, rrho = shelf_reflectors(scene, tag_xyz_m, rng)
+        xyz = np.vstack([xyz, rx])
+        rho = np.concatenate([rho, rrho])
     return Environment(planes, xyz, rho, person, vel, p_t,
                        complex(scene.person_strength_m), exp_, floor_amp)
 

@@ -29,22 +29,36 @@ CHANNEL_PLANS: dict[str, tuple[float, ...]] = {
 ENVIRONMENT_FIELDS = (
     "floor_reflection", "back_reflection", "side_reflection", "rear_reflection",
     "n_scatterers_range", "scatterer_strength_m", "dynamic_multipath",
-    "shelf_clutter_per_m",
+    "shelf_clutter_per_m", "shelf_reflectors_per_m", "shelf_reflector_rho_m",
+    "shelf_reflector_min_distance_m", "tag_pattern_phase_rad",
 )
+
+NO_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=0.0,
+                                           shelf_reflector_rho_m=(0.0, 0.0),
+                                           shelf_reflector_min_distance_m=0.1,
+                                           tag_pattern_phase_rad=0.0)
+"""The shelf reflectors and tag phase patterns switched off (all rooms but ``matched``)."""
+
+MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
+                                                shelf_reflector_rho_m=(0.045, 0.09),
+                                                shelf_reflector_min_distance_m=0.1,
+                                                tag_pattern_phase_rad=0.8)
+"""The shelf reflectors and tag phase patterns of the ``matched`` room (the fit:
+``tagorder.bench.realism.fit_room``, recorded in ``bench/results/realism.md``)."""
 
 ENVIRONMENTS: dict[str, dict[str, Any]] = {
     # No reflections at all: the direct path only.
     "free": dict(floor_reflection=0.0, back_reflection=0.0, side_reflection=0.0,
                  rear_reflection=0.0, n_scatterers_range=(0, 0),
                  scatterer_strength_m=(0.0, 0.0), dynamic_multipath=False,
-                 shelf_clutter_per_m=0.0),
+                 shelf_clutter_per_m=0.0, **NO_SHELF_REFLECTORS),
     # MobiTagbot §6.3 "relatively open space where only walls and tables generate a low
     # amount of multipath": a wooden floor, a wooden shelf back, weak walls, 0-2 weak
     # objects. Strongest reflection <= ~0.15 of the direct path.
     "low": dict(floor_reflection=0.22, back_reflection=0.10, side_reflection=0.25,
                 rear_reflection=0.3, n_scatterers_range=(0, 2),
                 scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False,
-                shelf_clutter_per_m=2.0),
+                shelf_clutter_per_m=2.0, **NO_SHELF_REFLECTORS),
     # MobiTagbot §6.2 "multiple objects are placed around RFID tagged objects": a metal
     # shelf back (its coefficient includes the two passes through the books), a tiled
     # floor, a metal cabinet at the shelf's end, 8-15 strong objects near the shelf and
@@ -52,14 +66,23 @@ ENVIRONMENTS: dict[str, dict[str, Any]] = {
     "prevalent": dict(floor_reflection=0.35, back_reflection=0.55, side_reflection=0.6,
                       rear_reflection=0.4, n_scatterers_range=(8, 15),
                       scatterer_strength_m=(0.02, 0.06), dynamic_multipath=True,
-                      shelf_clutter_per_m=8.0),
+                      shelf_clutter_per_m=8.0, **NO_SHELF_REFLECTORS),
     # Heavier than MobiTagbot's room, for robustness checks: a strongly reflecting metal
     # back, a reflective floor and 20-30 strong objects (metal bookends, carts, cabinets).
     # Strongest reflection ~0.5-0.9 of the direct path.
     "cluttered": dict(floor_reflection=0.5, back_reflection=0.85, side_reflection=0.7,
                       rear_reflection=0.5, n_scatterers_range=(20, 30),
                       scatterer_strength_m=(0.05, 0.12), dynamic_multipath=True,
-                      shelf_clutter_per_m=15.0),
+                      shelf_clutter_per_m=15.0, **NO_SHELF_REFLECTORS),
+    # The room matched to the real AdaRF recordings (bench/results/realism.md; the fit is
+    # tagorder.bench.realism.fit_room): MobiTagbot's low-multipath room plus strong
+    # reflectors in the shelf around the tag row (book ends, uprights, the books' far
+    # sides, the shelf back), which make each tag's phase error a smooth function of the
+    # reader position of its own (tagorder.sim.room).
+    "matched": dict(floor_reflection=0.22, back_reflection=0.10, side_reflection=0.25,
+                    rear_reflection=0.3, n_scatterers_range=(0, 2),
+                    scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False,
+                    shelf_clutter_per_m=2.0, **MATCHED_SHELF_REFLECTORS),
 }
 """Multipath environments, name -> values of the environment-specific Scene fields."""
 
@@ -67,7 +90,7 @@ MOTIONS = ("continuous", "stop-and-go", "still", "conveyor", "turntable")
 
 STREAMS = {"scene": 1, "layout": 2, "motion": 3, "environment": 4, "offsets": 5,
            "hop": 6, "inventory": 7, "noise": 8, "pi": 9, "rssi": 10, "calibration": 11,
-           "preset": 12}
+           "preset": 12, "tag-pattern": 13}
 """Independent random streams (so switching one effect off leaves the others' draws alone)."""
 
 
@@ -202,6 +225,21 @@ class Scene:
         multipath differs from its neighbours' (tag-specific errors, unlike the room's).
     shelf_clutter_rho_m : (float, float)
         Their scattering lengths, metres; kept at least 2 cm from every tag.
+    shelf_reflectors_per_m : float, resolved
+        Strong reflectors in the shelf around the tag row (book ends, uprights, the
+        books' far sides), per metre of row (:mod:`tagorder.sim.room`): from the row's
+        depth to ``shelf_reflector_depth_m`` behind it, ``shelf_reflector_margin_m``
+        beyond its ends, +-0.1 m about its height, never nearer than
+        ``shelf_reflector_min_distance_m`` to a tag, nor between the reader and the row.
+    shelf_reflector_rho_m : (float, float), resolved
+        Their scattering lengths (m, drawn uniformly; a random phase each).
+    shelf_reflector_min_distance_m : float, resolved
+    shelf_reflector_depth_m, shelf_reflector_margin_m : float
+    tag_pattern_phase_rad : float, resolved
+        RMS of each tag's own angle-dependent phase response (its antenna and what it is
+        stuck on, :func:`tagorder.sim.room.tag_phase_pattern`), rad; 0 = none.
+    tag_pattern_cycles : (float, float)
+        Range of its spatial frequencies, cycles per unit of the sine of the angle.
     person_strength_m, person_y_m, person_z_m, person_speed_m_s : float
         The person's scattering length, lane (y), torso height and walking speed along +x.
     person_start_s : float or None
@@ -314,6 +352,13 @@ class Scene:
     dynamic_multipath: bool | None = None
     shelf_clutter_per_m: float | None = None
     shelf_clutter_rho_m: tuple[float, float] = (0.002, 0.006)
+    shelf_reflectors_per_m: float | None = None
+    shelf_reflector_rho_m: tuple[float, float] | None = None
+    shelf_reflector_min_distance_m: float | None = None
+    shelf_reflector_depth_m: float = 0.4
+    shelf_reflector_margin_m: float = 0.4
+    tag_pattern_phase_rad: float | None = None
+    tag_pattern_cycles: tuple[float, float] = (1.0, 2.0)
     person_strength_m: float = 0.3
     person_y_m: float = -0.4
     person_z_m: float = 1.0
@@ -363,7 +408,7 @@ class Scene:
         # tuples, not lists, so the scene stays hashable and comparable
         for name in ("shelf_levels_z_m", "antenna_ports", "speed_drift_range",
                      "track_centre_m", "n_scatterers_range", "scatterer_strength_m",
-                     "shelf_clutter_rho_m"):
+                     "shelf_clutter_rho_m", "shelf_reflector_rho_m", "tag_pattern_cycles"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         object.__setattr__(self, "antenna_offsets_m",
                            tuple(tuple(float(v) for v in o) for o in self.antenna_offsets_m))

@@ -1,0 +1,501 @@
+"""``tagorder bench realism``: is the simulator as hard as the real rooms?
+
+Statistics of the phase error that any bundle with ``truth.json`` shows, computed the same
+way for a real recording and a simulated one, so the two can be printed side by side.
+
+The reads are grouped by *reader location*: the antenna's x (survey frame) binned at
+``step_m`` (the AdaRF recordings stop every 2 cm), per antenna port. For each truth tag and
+each *row* (antenna port, channel):
+
+``spread``
+    within one location, the rms of the wrapped deviations of the repeated reads from
+    their circular mean (locations with >= 2 reads); the median over (tag, row, location)
+    groups is reported (rad).
+``residual``
+    per location, the circular mean phase minus the direct-path phase ``4 pi f d / c`` at
+    the *true* tag position, minus one best offset per row (the circular mean of the
+    differences over the row's locations), wrapped; its rms over the tag's locations and
+    rows (rad, one value per tag).
+``step``
+    the rms of the wrapped change of that residual between adjacent locations (bins one
+    ``step_m`` apart; rad, one value per tag).
+``corr_adjacent``, ``corr_two``, ``corr_four``
+    Pearson correlation of the residual curves (over the locations both tags have, per
+    row, averaged over rows) of tags 1, 2 and 4 places apart in the true order.
+``corr_shifted``
+    tag i's curve against tag i+1's shifted by their true spacing (rounded to bins), i.e.
+    the two compared at the same reader position *relative to the tag*: a pattern shared
+    by all tags (an antenna pattern, a common reflector geometry) makes this large.
+
+Residual curves are wrapped to (-pi, pi] about their row offset; where the residual rms
+is near 1 rad some samples wrap and the correlations are slightly underestimated for
+real and simulated data alike.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tagorder import C_M_S
+from tagorder.model import Bundle
+
+MIN_COMMON = 8
+"""Fewest common locations for a correlation of two residual curves."""
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * x))
+
+
+@dataclass
+class TagCurves:
+    """One bundle's residual curves at the true positions.
+
+    Attributes
+    ----------
+    x_m : ndarray, shape (n_tags,)
+        True along-shelf position of each truth tag, in true order.
+    rows : list of tuple
+        (antenna port, frequency in Hz) of each row.
+    residual_rad : ndarray, shape (n_tags, n_rows, n_loc)
+        Residual phase per location (NaN where the tag has no read there).
+    spreads_rad : ndarray, shape (n_groups,)
+        Within-location rms spread of each (tag, row, location) group with >= 2 reads.
+    """
+
+    x_m: np.ndarray
+    rows: list[tuple[int, float]]
+    residual_rad: np.ndarray
+    spreads_rad: np.ndarray
+
+
+def residual_curves(bundle: Bundle, *, step_m: float = 0.02) -> TagCurves:
+    """Residual phase curves of every truth tag of ``bundle`` (see the module docstring).
+
+    Parameters
+    ----------
+    bundle : Bundle
+        With ``truth``; antenna positions are resolved from the poses when missing.
+    step_m : float
+        Location bin along x (m).
+
+    Raises
+    ------
+    ValueError
+        The bundle has no truth, or none of the truth tags was read.
+    """
+    if bundle.truth is None:
+        raise ValueError("realism statistics need a bundle with truth.json")
+    reads = bundle.reads
+    if reads.antenna_xyz_m is None:
+        from tagorder.model.geometry import resolve_antenna_positions
+
+        reads = resolve_antenna_positions(reads, bundle.poses, bundle.survey)
+    truth = bundle.truth
+    order = np.argsort(truth.rank)
+    epcs = [str(e).upper() for e in np.asarray(truth.epc)[order]]
+    tag_xyz = np.asarray(truth.xyz_m, dtype=float)[order]
+    index_of = {str(e): i for i, e in enumerate(reads.epcs)}
+    ant = reads.antenna_xyz_m
+    loc = np.round(ant[:, 0] / step_m).astype(np.int64)
+    lo, hi = int(loc.min()), int(loc.max())
+    n_loc = hi - lo + 1
+    rows = sorted({(int(a), float(f)) for a, f in zip(reads.antenna, reads.frequency_hz,
+                                                      strict=True)})
+    row_of = {r: i for i, r in enumerate(rows)}
+    row_idx = np.array([row_of[(int(a), float(f))] for a, f in
+                        zip(reads.antenna, reads.frequency_hz, strict=True)])
+    n_rows = len(rows)
+    res = np.full((len(epcs), n_rows, n_loc), np.nan)
+    spreads: list[np.ndarray] = []
+    any_read = False
+    for t, epc in enumerate(epcs):
+        if epc not in index_of:
+            continue
+        m = np.flatnonzero(reads.epc_index == index_of[epc])
+        if len(m) == 0:
+            continue
+        any_read = True
+        key = row_idx[m] * n_loc + (loc[m] - lo)
+        uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        z = np.bincount(inv, np.cos(reads.phase_rad[m]), len(uniq)) + 1j * np.bincount(
+            inv, np.sin(reads.phase_rad[m]), len(uniq))
+        dev = _wrap(reads.phase_rad[m] - np.angle(z)[inv])
+        sq = np.bincount(inv, dev**2, len(uniq))
+        many = cnt >= 2
+        spreads.append(np.sqrt(sq[many] / cnt[many]))
+        # mean antenna position and frequency per group -> direct-path phase
+        pos = np.stack([np.bincount(inv, ant[m, k], len(uniq)) / cnt for k in range(3)], 1)
+        f = np.bincount(inv, reads.frequency_hz[m], len(uniq)) / cnt
+        d = np.linalg.norm(pos - tag_xyz[t], axis=1)
+        r = np.angle(z * np.exp(-1j * 4 * np.pi * f * d / C_M_S))
+        g_row, g_loc = uniq // n_loc, uniq % n_loc
+        for k in np.unique(g_row):
+            sel = g_row == k
+            off = np.angle(np.exp(1j * r[sel]).sum())
+            res[t, k, g_loc[sel]] = _wrap(r[sel] - off)
+    if not any_read:
+        raise ValueError("none of the truth tags was read")
+    sp = np.concatenate(spreads) if spreads else np.zeros(0)
+    return TagCurves(x_m=tag_xyz[:, 0], rows=rows, residual_rad=res, spreads_rad=sp)
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean over rows of the Pearson correlation of two (n_rows, n_loc) curves."""
+    vals = []
+    for ra, rb in zip(a, b, strict=True):
+        ok = np.isfinite(ra) & np.isfinite(rb)
+        if ok.sum() < MIN_COMMON:
+            continue
+        x, y = ra[ok] - ra[ok].mean(), rb[ok] - rb[ok].mean()
+        den = np.sqrt((x * x).sum() * (y * y).sum())
+        if den > 0:
+            vals.append(float((x * y).sum() / den))
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def _shift(curve: np.ndarray, s: int) -> np.ndarray:
+    """``out[..., l] = curve[..., l + s]`` (NaN outside)."""
+    out = np.full_like(curve, np.nan)
+    n = curve.shape[-1]
+    if s >= 0:
+        out[..., : n - s] = curve[..., s:]
+    else:
+        out[..., -s:] = curve[..., : n + s]
+    return out
+
+
+def curve_stats(c: TagCurves, *, step_m: float = 0.02) -> dict[str, list[float]]:
+    """Per-tag and per-pair values of one bundle's curves (lists, to pool over bundles)."""
+    out: dict[str, list[float]] = {"residual": [], "step": [], "corr_adjacent": [],
+                                   "corr_two": [], "corr_four": [], "corr_shifted": []}
+    for t in range(len(c.x_m)):
+        r = c.residual_rad[t]
+        if np.isfinite(r).sum() < MIN_COMMON:
+            continue
+        out["residual"].append(float(np.sqrt(np.nanmean(r**2))))
+        dr = _wrap(np.diff(r, axis=1))
+        if np.isfinite(dr).any():
+            out["step"].append(float(np.sqrt(np.nanmean(dr**2))))
+    n = len(c.x_m)
+    for gap, name in ((1, "corr_adjacent"), (2, "corr_two"), (4, "corr_four")):
+        for t in range(n - gap):
+            v = _corr(c.residual_rad[t], c.residual_rad[t + gap])
+            if np.isfinite(v):
+                out[name].append(v)
+    for t in range(n - 1):
+        s = int(round((c.x_m[t + 1] - c.x_m[t]) / step_m))
+        v = _corr(c.residual_rad[t], _shift(c.residual_rad[t + 1], s))
+        if np.isfinite(v):
+            out["corr_shifted"].append(v)
+    return out
+
+
+@dataclass
+class RealismStats:
+    """Statistics pooled over bundles (rad; correlations dimensionless).
+
+    ``*_q`` are the 25th and 75th percentiles over tags (or tag pairs).
+    """
+
+    bundles: int
+    tags: int
+    spread_rad: float
+    residual_rad: float
+    residual_q: tuple[float, float]
+    step_rad: float
+    step_q: tuple[float, float]
+    corr_adjacent: float
+    corr_two: float
+    corr_four: float
+    corr_shifted: float
+    corr_adjacent_q: tuple[float, float]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def pooled_stats(bundles: list[Bundle], *, step_m: float = 0.02) -> RealismStats:
+    """:class:`RealismStats` over ``bundles`` (median per-tag residual and step, mean
+    correlations over tag pairs, median within-location spread)."""
+    acc: dict[str, list[float]] = {}
+    spreads = []
+    for b in bundles:
+        c = residual_curves(b, step_m=step_m)
+        spreads.append(c.spreads_rad)
+        for k, v in curve_stats(c, step_m=step_m).items():
+            acc.setdefault(k, []).extend(v)
+
+    def med(k: str) -> float:
+        return float(np.median(acc[k])) if acc.get(k) else float("nan")
+
+    def mean(k: str) -> float:
+        return float(np.mean(acc[k])) if acc.get(k) else float("nan")
+
+    def q(k: str) -> tuple[float, float]:
+        if not acc.get(k):
+            return (float("nan"), float("nan"))
+        return (float(np.percentile(acc[k], 25)), float(np.percentile(acc[k], 75)))
+
+    sp = np.concatenate(spreads) if spreads else np.zeros(0)
+    return RealismStats(
+        bundles=len(bundles), tags=len(acc.get("residual", [])),
+        spread_rad=float(np.median(sp)) if len(sp) else float("nan"),
+        residual_rad=med("residual"), residual_q=q("residual"),
+        step_rad=med("step"), step_q=q("step"),
+        corr_adjacent=mean("corr_adjacent"), corr_two=mean("corr_two"),
+        corr_four=mean("corr_four"), corr_shifted=mean("corr_shifted"),
+        corr_adjacent_q=q("corr_adjacent"))
+
+
+STAT_ROWS = [
+    ("within-location spread (rad, median)", "spread_rad"),
+    ("residual rms at true position (rad, median tag)", "residual_rad"),
+    ("change between adjacent locations (rad rms, median tag)", "step_rad"),
+    ("correlation, adjacent tags", "corr_adjacent"),
+    ("correlation, tags two apart", "corr_two"),
+    ("correlation, tags four apart", "corr_four"),
+    ("correlation, tag i vs i+1 shifted by the spacing", "corr_shifted"),
+]
+
+
+def load_set(data: Path, name: str) -> list[Bundle]:
+    """Every bundle with a truth.json under ``data/name``."""
+    from tagorder.io import load_bundle
+
+    folder = Path(data) / name
+    if not folder.is_dir():
+        raise ValueError(f"no set {name!r} under {data}")
+    runs = sorted(p for p in folder.iterdir() if (p / "truth.json").is_file())
+    if not runs:
+        raise ValueError(f"no bundles with truth.json under {folder}")
+    return [load_bundle(p) for p in runs]
+
+
+def simulated(preset: str, seeds: int, **overrides: Any) -> list[Bundle]:
+    """``seeds`` simulated bundles of ``preset`` (seeds 0 ... seeds-1)."""
+    from tagorder import sim
+
+    return [sim.simulate(preset, seed=s, **overrides) for s in range(seeds)]
+
+
+def _f(v: float) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.3f}"
+
+
+def markdown(rep: dict[str, Any]) -> str:
+    cols = list(rep["stats"])
+    lines = ["# Realism: real recordings beside the simulator", "",
+             f"Command: `{rep['command']}` ({rep['seconds']:.0f} s).", "",
+             "Statistics of the phase error at the true tag positions (definitions: "
+             "`src/tagorder/bench/realism.py`). Real: converted AdaRF recordings "
+             "(aggregates only). Simulated: preset `adarf-d2` (the D2 geometry), seeds "
+             f"0–{rep['sim_seeds'] - 1}, per environment.", "",
+             "| statistic | " + " | ".join(cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for label, key in STAT_ROWS:
+        lines.append(f"| {label} | " + " | ".join(_f(rep["stats"][c][key]) for c in cols)
+                     + " |")
+    lines.append("| residual rms, tags' 25–75 % | " + " | ".join(
+        f"{_f(rep['stats'][c]['residual_q'][0])}–{_f(rep['stats'][c]['residual_q'][1])}"
+        for c in cols) + " |")
+    lines.append("| tags / bundles | " + " | ".join(
+        f"{rep['stats'][c]['tags']} / {rep['stats'][c]['bundles']}" for c in cols) + " |")
+    if rep.get("accuracy"):
+        acc = rep["accuracy"]
+        lines += ["", "## Exact-order accuracy, real vs simulated D2 geometry", "",
+                  f"Real: `{acc['real_set']}` ({acc['real_runs']} runs, every method on "
+                  f"every run). Simulated: `adarf-d2`, environment `{acc['environment']}`, "
+                  f"{acc['sim_seeds']} seeds. Exact / ±1 order accuracy pooled over tags.",
+                  "", "| method | real exact | sim exact | difference | real ±1 | sim ±1 |",
+                  "|---|---|---|---|---|---|"]
+        for m, r in acc["methods"].items():
+            d = (r["sim_exact"] - r["real_exact"]
+                 if r["sim_exact"] is not None and r["real_exact"] is not None else None)
+            lines.append(f"| {m} | {_f(r['real_exact'])} | {_f(r['sim_exact'])} | "
+                         f"{'–' if d is None else f'{d:+.3f}'} | {_f(r['real_within1'])} | "
+                         f"{_f(r['sim_within1'])} |")
+    for i, fit in enumerate(rep.get("fits", [])):
+        lines += ["", f"## Fit of the matched room, round {i + 1} (on {fit['set']})", "",
+                  f"`{fit.get('command', 'tagorder bench realism --fit')}`; seeds "
+                  f"{fit['seeds'][0]}–{fit['seeds'][-1]}; loss = sum(((sim − real) / "
+                  "scale)²) over " + ", ".join(f"{k} (scale {v})" for k, v in
+                                              fit["targets"].items()) + ".", "",
+                  "| parameters | loss | " + " | ".join(fit["targets"]) + " |",
+                  "|---|---|" + "---|" * len(fit["targets"]),
+                  f"| **real {fit['set']}** | – | " + " | ".join(
+                      _f(fit["real"][k]) for k in fit["targets"]) + " |"]
+        for r in fit["rows"]:
+            par = ", ".join(f"{k}={v}" for k, v in r["params"].items())
+            lines.append(f"| {par} | {r['loss']:.1f} | " + " | ".join(
+                _f(r[k]) for k in fit["targets"]) + " |")
+    if rep.get("notes"):
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in rep["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> dict:
+    from tagorder import sim
+    from tagorder.pipeline import locate_bundle
+    from tagorder.score import score_result
+
+    preset, methods, overrides = job
+    b = sim.simulate(preset, seed=seed, **overrides)
+    out = {}
+    for m in methods:
+        sc = score_result(locate_bundle(b, m).to_json(), b.truth)
+        out[m] = (sc.exact * sc.n_tags, sc.within1 * sc.n_tags, sc.n_tags)
+    return out
+
+
+ACCURACY_METHODS = ["default", "adarf-l1", "mobitagbot-mf", "mobitagbot", "tagoram-dah", "stpp"]
+
+
+def accuracy(data: Path, real_set: str, sim_seeds: int, environment: str, *,
+             methods: list[str] | None = None, workers: int = 2,
+             real_json: Path | None = None) -> dict[str, Any]:
+    """Each method's exact / ±1 accuracy on the real set and on ``sim_seeds`` simulated
+    scenes of ``adarf-d2`` in ``environment``.
+
+    ``real_json``: take the real numbers from this ``tagorder bench real`` output (it must
+    hold ``real_set`` and every method) instead of running the methods on the set again.
+    """
+    from tagorder.bench import real
+    from tagorder.bench._pool import run_scenes
+    from tagorder.localize import available_methods
+
+    methods = [m for m in (methods or ACCURACY_METHODS) if m in available_methods()]
+    if real_json is not None:
+        rr = json.loads(Path(real_json).read_text(encoding="utf-8"))
+        missing = [m for m in methods if m not in rr.get("sets", {}).get(real_set, {})]
+        if missing:
+            raise ValueError(f"{real_json}: no {real_set} results for {missing} (run "
+                             f"tagorder bench real --set {real_set})")
+    else:
+        rr = real.run(Path("."), Path(data), methods=methods, sets=[real_set],
+                      workers=workers, write=False)
+    agg = rr["sets"][real_set]
+    jobs = [(("adarf-d2", methods, {"environment": environment}), s)
+            for s in range(sim_seeds)]
+    rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
+    out: dict[str, Any] = {}
+    for m in methods:
+        ex = sum(r[m][0] for r in rows)
+        w1 = sum(r[m][1] for r in rows)
+        n = sum(r[m][2] for r in rows)
+        out[m] = {"real_exact": agg[m]["exact"], "real_within1": agg[m]["within1"],
+                  "sim_exact": ex / n if n else None, "sim_within1": w1 / n if n else None}
+    return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_seeds": sim_seeds,
+            "environment": environment, "methods": out}
+
+
+def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
+        environments: list[str] | None = None, with_accuracy: bool = False,
+        accuracy_seeds: int = 20, workers: int = 2, real_json: Path | None = None,
+        with_fit: bool = False, write: bool = True) -> dict[str, Any]:
+    """Real sets beside simulated ``adarf-d2`` scenes; write realism.md / realism.json.
+
+    Parameters
+    ----------
+    sets : list of str
+        Real sets under ``data`` (the last one is the accuracy comparison's).
+    sim_seeds : int
+        Simulated scenes per environment (seeds 0 ... sim_seeds - 1).
+    environments : list of str
+        Environments of the simulated columns; the first is the accuracy comparison's.
+    with_accuracy, accuracy_seeds, real_json
+        Also compare each method's accuracy (:func:`accuracy`).
+    with_fit : bool
+        Also run the room's grid search (:func:`fit_room`) and record it.
+    """
+    t0 = time.time()
+    envs = environments or ["matched", "prevalent", "cluttered"]
+    stats: dict[str, dict[str, Any]] = {}
+    for s in sets:
+        stats[f"real {s}"] = pooled_stats(load_set(data, s)).as_dict()
+    for env in envs:
+        stats[f"sim {env}"] = pooled_stats(simulated("adarf-d2", sim_seeds,
+                                                     environment=env)).as_dict()
+    cmd = ("tagorder bench realism --data DATA" + "".join(f" --set {s}" for s in sets)
+           + f" --sim-seeds {sim_seeds}" + "".join(f" --environment {e}" for e in envs)
+           + (f" --accuracy --accuracy-seeds {accuracy_seeds}" if with_accuracy else "")
+           + (" --real-json REAL_JSON" if with_accuracy and real_json else "")
+           + (" --fit" if with_fit else ""))
+    rep: dict[str, Any] = {"command": cmd, "sim_seeds": sim_seeds, "stats": stats}
+    if with_fit:
+        rep["fits"] = [fit_room(data)]
+    if with_accuracy:
+        rep["accuracy"] = accuracy(data, sets[-1], accuracy_seeds, envs[0], workers=workers,
+                                   real_json=real_json)
+    rep["seconds"] = time.time() - t0
+    if write:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "realism.json").write_text(json.dumps(rep, indent=1) + "\n", encoding="utf-8")
+        (out / "realism.md").write_text(markdown(rep), encoding="utf-8")
+    return rep
+
+
+# ------------------------------------------------------------------------------- fitting
+FIT_SET = "D2-train"
+"""The development set the room is matched on (D2-test is left for the comparison)."""
+FIT_TARGETS = {"residual_rad": 0.05, "step_rad": 0.02, "corr_adjacent": 0.05,
+               "corr_shifted": 0.05}
+"""Statistic -> scale of its mismatch in the fit's loss ``sum(((sim - real) / scale)**2)``."""
+FIT_DWELL_S = 0.25
+"""Stop dwell of the fit's scenes (s): fewer reads per location than the preset's 0.8 s
+(the statistics use per-location means, and the noise is ~0.015 rad), 3x faster."""
+FIT_SEEDS = range(1000, 1008)
+"""Seeds of the fit's simulated scenes (never the seeds the comparison reports)."""
+FIT_GRID = {"shelf_reflector_rho_max_m": (0.09,), "tag_pattern_phase_rad": (0.7, 0.8),
+            "tag_pattern_cycles": ((0.5, 1.5), (1.0, 2.0))}
+"""The grid searched (scattering lengths are drawn from [max / 2, max])."""
+
+
+def _fit_geometry(bundles: list[Bundle]) -> dict[str, Any]:
+    """Overrides making ``adarf-d2`` look like the fitted set: its tag count and channels."""
+    b = bundles[0]
+    return {"n_tags": len(b.truth.epc),
+            "frequencies_hz": tuple(float(f) for f in b.survey.frequencies_hz),
+            "stop_dwell_s": FIT_DWELL_S}
+
+
+def fit_room(data: Path, *, grid: dict[str, tuple] | None = None,
+             seeds: range = FIT_SEEDS, progress: bool = True) -> dict[str, Any]:
+    """Grid search of the ``matched`` room's near-field terms against ``FIT_SET``.
+
+    Every grid point simulates ``adarf-d2`` (with the fitted set's tag count and channels)
+    for ``seeds`` and scores ``sum(((sim - real) / scale)**2)`` over ``FIT_TARGETS``.
+    Returns the real statistics, every grid point's statistics and loss, and the best.
+    """
+    import itertools
+
+    from tagorder import sim
+
+    grid = grid or FIT_GRID
+    real_b = load_set(data, FIT_SET)
+    real = pooled_stats(real_b).as_dict()
+    geo = _fit_geometry(real_b)
+    keys = list(grid)
+    rows = []
+    for values in itertools.product(*(grid[k] for k in keys)):
+        p = dict(zip(keys, values, strict=True))
+        rmax = p.pop("shelf_reflector_rho_max_m")
+        ov = dict(geo, environment="matched", shelf_reflector_rho_m=(rmax / 2, rmax), **p)
+        st = pooled_stats([sim.simulate("adarf-d2", seed=s, **ov) for s in seeds]).as_dict()
+        loss = sum(((st[k] - real[k]) / sc) ** 2 for k, sc in FIT_TARGETS.items())
+        row = {"params": dict(p, shelf_reflector_rho_max_m=rmax), "loss": float(loss),
+               **{k: st[k] for k in FIT_TARGETS}}
+        rows.append(row)
+        if progress:
+            print(f"  fit {row}", flush=True)
+    rows.sort(key=lambda r: r["loss"])
+    return {"set": FIT_SET, "real": {k: real[k] for k in FIT_TARGETS}, "seeds": list(seeds),
+            "targets": FIT_TARGETS, "grid": {k: list(v) for k, v in grid.items()},
+            "rows": rows, "best": rows[0]}

@@ -1,0 +1,122 @@
+"""Strong reflectors in the shelf around the tag row: what makes a tag's phase error its own.
+
+Measured on the real AdaRF recordings (issue 9, ``tagorder bench realism``): at the true
+tag position the residual phase (one offset per antenna and channel removed) is ~0.85 rad
+rms, yet it changes only ~0.17-0.19 rad rms between reader locations 2 cm apart;
+adjacent tags' residual curves correlate ~0.25, tags further apart not (or slightly
+negatively), and tag i's curve does not match tag i+1's shifted by the spacing, so no
+pattern shared by all tags relative to their position (an antenna pattern) explains it.
+The repository's rooms of planes and distant scatterers give errors that are small
+(``low``: 0.08 rad), or shared by neighbours and a function of the position relative to
+the tag (``prevalent``: 0.34 rad, adjacent 0.82, shifted 0.61).
+
+What reproduces the measurements is a set of strong reflectors *in the shelf around the
+row*, a shelf-length density of them (book ends, uprights, the far sides of books, the
+shelf back and its edges): each tag sees the few nearest at 15-50 cm, at different angles
+from its neighbours', so its error is its own smooth function of the reader position.
+They are point scatterers (bistatic radar equation, :mod:`tagorder.sim.propagation`):
+
+- ``shelf_reflectors_per_m`` of them per metre of row, uniform in x over the row
+  extended by ``shelf_reflector_margin_m`` at each end, in y from the row's depth to
+  ``shelf_reflector_depth_m`` behind it (never between the reader and the row), in z
+  within +-0.1 m of the row's height;
+- never nearer than ``shelf_reflector_min_distance_m`` to a tag (rejection sampling): a
+  reflector a few cm from a tag changes slowly with the reader position, and a per-row
+  offset absorbs it; the smoothness measured (a correlation length of ~10 cm in reader
+  position) asks for reflectors tens of cm from the tags;
+- scattering length ``rho`` uniform in ``shelf_reflector_rho_m`` (m), a random phase each.
+
+Their number per metre (not per tag) keeps the room the same whatever the tag spacing.
+The values are fitted to the development set D2-train by a grid search
+(:func:`tagorder.bench.realism.fit_room`, recorded in ``bench/results/realism.md``),
+never to the seeds the comparison reports.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tagorder.sim.scene import Scene
+
+Z_HALF_M = 0.1
+"""Half-height of the band the reflectors are placed in, about the row's height (m)."""
+
+
+def shelf_reflectors(scene: Scene, tag_xyz_m: np.ndarray, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The shelf reflectors of ``scene`` around the tags.
+
+    Parameters
+    ----------
+    scene : Scene
+        ``shelf_reflectors_per_m``, ``shelf_reflector_rho_m``,
+        ``shelf_reflector_min_distance_m``, ``shelf_reflector_depth_m``,
+        ``shelf_reflector_margin_m``, ``shelf_distance_m``.
+    tag_xyz_m : ndarray, shape (n, 3)
+        Shelf tags (survey frame: +y from the reader toward the shelf).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    xyz_m : ndarray, shape (m, 3)
+    rho_m : ndarray, shape (m,), complex
+        Scattering lengths (m) with each reflector's own phase.
+    """
+    tags = np.asarray(tag_xyz_m, dtype=float)
+    margin = scene.shelf_reflector_margin_m
+    x0, x1 = float(tags[:, 0].min()) - margin, float(tags[:, 0].max()) + margin
+    n = int(round(scene.shelf_reflectors_per_m * (x1 - x0)))
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros(0, complex)
+    y0 = float(tags[:, 1].min())
+    zc = float(tags[:, 2].mean())
+    d_min = scene.shelf_reflector_min_distance_m
+    kept = np.zeros((0, 3))
+    for _ in range(20):  # rejection sampling, in batches
+        m = 4 * n
+        cand = np.column_stack([rng.uniform(x0, x1, m),
+                                y0 + rng.uniform(0.0, scene.shelf_reflector_depth_m, m),
+                                zc + rng.uniform(-Z_HALF_M, Z_HALF_M, m)])
+        d = np.linalg.norm(cand[:, None, :] - tags[None, :, :], axis=2).min(axis=1)
+        kept = np.vstack([kept, cand[d >= d_min]])
+        if len(kept) >= n:
+            break
+    kept = kept[:n]
+    lo, hi = scene.shelf_reflector_rho_m
+    rho = rng.uniform(lo, hi, len(kept)) * np.exp(1j * rng.uniform(0, 2 * np.pi, len(kept)))
+    return kept, rho
+
+
+def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray,
+                      n_tags: int, rng: np.random.Generator) -> np.ndarray:
+    """Each tag's own angle-dependent phase response, per read (rad).
+
+    A tag antenna's phase response depends on the direction it is read from, and more so
+    when it is stuck on a book (its dielectric and foil) beside other tags: a smooth
+    function of the direction, different for each tag. Modelled per tag as a sum of three
+    cosines of ``u``, the sine of the angle between the reader's direction (seen from the
+    tag) and the shelf normal in the horizontal plane::
+
+        psi_t(u) = sigma * sqrt(2 / 3) * sum_j cos(2 pi f_tj u + phi_tj)
+
+    with ``f_tj`` uniform in ``tag_pattern_cycles`` (cycles per unit of ``u``),
+    ``phi_tj`` uniform, so that ``psi_t`` has rms ``sigma = tag_pattern_phase_rad``.
+    (``u`` changes by ~0.03 per 2 cm of reader travel at 0.65 m, so one cycle per unit
+    of ``u`` makes the error's correlation length ~10 cm of reader travel.)
+
+    Parameters
+    ----------
+    tag_to_reader_m : ndarray, shape (n_reads, 3)
+        Reader antenna minus tag position at each read (m).
+    tag : ndarray, shape (n_reads,), int
+        Tag (layout row) of each read.
+    n_tags : int
+        Tags in the layout.
+    """
+    v = np.asarray(tag_to_reader_m, dtype=float)
+    u = v[:, 0] / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
+    lo, hi = scene.tag_pattern_cycles
+    f = rng.uniform(lo, hi, (n_tags, 3))
+    phi = rng.uniform(0, 2 * np.pi, (n_tags, 3))
+    arg = 2 * np.pi * f[tag] * u[:, None] + phi[tag]
+    return scene.tag_pattern_phase_rad * np.sqrt(2.0 / 3.0) * np.cos(arg).sum(axis=1)

@@ -342,11 +342,37 @@ def _md(res: dict, command: str) -> str:
         lines.append(f"| {k} | {m['per_read_ms']['median']} | {m['per_read_ms']['p90']} | "
                      f"{m['grid_cells']} | {m['time_to_1cm_s']['median']} | "
                      f"{m['time_to_1cm_s']['max']} | {m['time_to_1cm_s']['never']} |")
+    for rr in res.get("reruns", []):
+        lines += ["", f"Rerun since: `{rr['command']}` ({rr['wall_s']:.0f} s wall, load "
+                  f"average {rr['load_average_1min']})."]
     lines += ["", "## Targets (issue 12)", "", "| target | value | ok |", "|---|---|---|"]
     for k, v in res["targets"].items():
         lines.append(f"| {k} | {v['value']} | {v['ok']} |")
     lines += ["", "![CDFs](tracking_cdf.png)", ""]
     return "\n".join(lines)
+
+
+def rerun(out: Path | str, only: str, *, seeds: int) -> dict:
+    """Rerun one case (``trackpoint`` or ``realtime``) into an existing tracking.json and
+    rewrite tracking.md (tracking_cdf.png, whose curves are not in the JSON, is kept);
+    the rerun's command is listed under ``reruns``."""
+    out = Path(out)
+    res = json.loads((out / "tracking.json").read_text())
+    t_start = time.perf_counter()
+    if only == "trackpoint":
+        res["trackpoint"] = trackpoint_case(seeds)
+    elif only == "realtime":
+        res["realtime"] = realtime_case()
+    else:
+        raise ValueError(f"--only must be 'trackpoint' or 'realtime', got {only!r}")
+    res.setdefault("reruns", []).append(
+        {"command": f"tagorder bench tracking --only {only} --seeds {seeds}",
+         "wall_s": round(time.perf_counter() - t_start, 1),
+         "load_average_1min": round(os.getloadavg()[0], 2)})
+    res["targets"] = targets(res)
+    (out / "tracking.json").write_text(json.dumps(_strip(res), indent=1) + "\n")
+    (out / "tracking.md").write_text(_md(res, res["command"]))
+    return res
 
 
 def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:

@@ -109,8 +109,10 @@ def _tagoram_trackpoint(rng: np.random.Generator) -> dict[str, Any]:
     """A TrackPoint (Tagoram §8, Fig. 18c-d): three antennas across a 1.3 m belt at x = 0,
     two at the belt's sides 0.65 m from its centre line and one 0.8 m above it; 10 bags
     10-20 cm apart (peak hours) whose tags lie anywhere across the middle of the belt, at
-    0.3 m/s, 16 channels. Written in the world frame (fixed antennas, tags moving:
-    ``known_track=False``); track it with ``tagorder track --track linear --speed 0.3``."""
+    0.3 m/s, 16 channels; the bags start 2.2 m down the belt, outside the read zone (the
+    overhead antenna reads to ~1.9 m), and the search region spans ±2 m. Written in the
+    world frame (fixed antennas, tags moving: ``known_track=False``); track it with
+    ``tagorder track --track linear --speed 0.3``."""
     return dict(
         environment="low", motion="conveyor", known_track=False, n_tags=10,
         spacing_min_m=0.10, spacing_max_m=0.20, shelf_distance_m=0.65, tag_y_jitter_m=0.08,
@@ -119,7 +121,7 @@ def _tagoram_trackpoint(rng: np.random.Generator) -> dict[str, Any]:
         antenna_boresights=((0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)),
         back_reflection=0.0, speed_m_s=0.3, speed_drift_range=(0.0, 0.0),
         calibration=False, wobble_y_m=0.0, wobble_heading_rad=0.0,
-        search_z_m=(0.25, 0.25), path_margin_m=0.8,
+        search_z_m=(0.25, 0.25), path_margin_m=2.2, track_reach_m=2.0,
     )
 
 

@@ -29,14 +29,20 @@ def register(app: typer.Typer, fail, console, bench_app: typer.Typer | None = No
         def bench_tracking(
             out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
             seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 10,
+            only: Annotated[str | None, typer.Option(
+                help="Rerun one case (trackpoint, realtime) into tracking.json.")] = None,
         ) -> None:
             """Tagoram's tracking evaluation on the simulator: known and unknown tracks,
             TrackPoint order, real time; writes tracking.json/.md."""
             import json
 
-            from tagorder.bench.tracking import run
+            from tagorder.bench.tracking import rerun, run
 
-            console.print_json(json.dumps(run(out, seeds=seeds)["targets"]))
+            try:
+                res = run(out, seeds=seeds) if only is None else rerun(out, only, seeds=seeds)
+            except (ValueError, FileNotFoundError) as exc:
+                fail(exc)
+            console.print_json(json.dumps(res["targets"]))
 
     @app.command()
     def track(

@@ -73,3 +73,25 @@ def test_unknown_track_fit_beats_the_papers_chain(scene):
         assert np.all(np.isfinite(t.sigma_m))
     assert errs["fit"] <= 0.08  # issue 12's target (paper: 12.3 cm)
     assert errs["fit"] < errs["paper"]
+
+
+def test_cli_track_unknown(scene, tmp_path):
+    from typer.testing import CliRunner
+
+    from tagorder.cli import app
+    from tagorder.io import write_bundle
+    from tagorder.track.tracksio import read_tracks
+
+    sim, _ = scene
+    b = write_bundle(sim.bundle, tmp_path / "b")
+    out = tmp_path / "t.json"
+    r = CliRunner().invoke(app, ["track", str(b), "--track", "unknown", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    tr = read_tracks(out)
+    assert tr.method == "tagorder-fit" and tr.track == {"kind": "unknown"}
+    t = tr.tags[0]
+    e = np.hypot(*(t.xyz_m - sim.truth_xyz(t.epc, t.time_s))[:, :2].T)
+    assert np.median(e) <= 0.08
+    r = CliRunner().invoke(app, ["track", str(b), "--track", "unknown", "--unknown-method",
+                                 "magic", "--out", str(out)])
+    assert r.exit_code == 2 and "magic" in r.output

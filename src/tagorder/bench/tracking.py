@@ -195,7 +195,8 @@ def realtime_case(seed: int = 0, methods: tuple[str, ...] = ("dah", "grouped")) 
                                   "max": round(float(la.max()), 3)},
                   "grid_cells": int(cells),
                   "time_to_1cm_s": {"median": round(float(np.median(tt)), 2),
-                                    "max": round(float(np.max(tt)), 2),
+                                    "max": (round(float(np.max(tt)), 2)
+                                            if np.all(np.isfinite(tt)) else None),
                                     "never": int(np.sum(~np.isfinite(tt)))},
                   "tags": len(tt)}
     return {"preset": "tagoram-linear", "seed": seed, "methods": out}

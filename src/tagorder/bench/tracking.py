@@ -91,6 +91,17 @@ def known_case(preset: str, seeds: int, methods: dict[str, str], **over) -> dict
             "_raw": raw}
 
 
+CHANNEL_SWEEP_HZ = (920.625e6, 921.875e6, 923.125e6, 924.375e6)
+
+
+def channel_case(seeds: int) -> dict:
+    """Fig. 11: DAH and own on the linear track with the reader fixed on one channel."""
+    two = {"DAH": METHODS["DAH"], "own": METHODS["own"]}
+    return {f"{f / 1e6:.3f} MHz": _strip(known_case("tagoram-linear", seeds, two,
+                                                    frequencies_hz=(f,)))
+            for f in CHANNEL_SWEEP_HZ}
+
+
 def trackpoint_case(seeds: int) -> dict:
     out = {}
     for k in ("DAH", "own"):
@@ -308,11 +319,13 @@ def _md(res: dict, command: str) -> str:
                          f"{m['combined'].get('p90_mm')} | {m['within_2sigma']} | "
                          f"{m['unplaced']} |")
         lines.append("")
-    for key, title in (("speed", "Accuracy against belt speed (linear, combined median mm)"),
+    for key, title in (("channel", "Accuracy against channel (linear, one fixed channel; "
+                                   "Fig. 11, combined median mm)"),
+                       ("speed", "Accuracy against belt speed (linear, combined median mm)"),
                        ("distance", "Accuracy against antenna distance (circular, one "
                                     "antenna; Fig. 13, combined median mm)")):
         lines += [f"## {title}", "", "| setting | DAH | own | tags |", "|---|---|---|---|"]
-        for s, c in res[key].items():
+        for s, c in res.get(key, {}).items():
             m = c["methods"]
             lines.append(f"| {s} | {m['DAH']['combined'].get('median_mm')} | "
                          f"{m['own']['combined'].get('median_mm')} | "
@@ -364,8 +377,11 @@ def rerun(out: Path | str, only: str, *, seeds: int) -> dict:
         res["trackpoint"] = trackpoint_case(seeds)
     elif only == "realtime":
         res["realtime"] = realtime_case()
+    elif only == "channel":
+        res["channel"] = channel_case(seeds)
     else:
-        raise ValueError(f"--only must be 'trackpoint' or 'realtime', got {only!r}")
+        raise ValueError(f"--only must be 'trackpoint', 'realtime' or 'channel', got "
+                         f"{only!r}")
     res.setdefault("reruns", []).append(
         {"command": f"tagorder bench tracking --only {only} --seeds {seeds}",
          "wall_s": round(time.perf_counter() - t_start, 1),
@@ -400,6 +416,8 @@ def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
         res["distance"][f"{d} m"] = _strip(known_case(
             "tagoram-circular", few, two, antenna_ports=(1,),
             antenna_offsets_m=((0.0, -d, 0.25),), antenna_boresights=((0.0, 1.0, 0.0),)))
+    note("channels")
+    res["channel"] = channel_case(few)
     note("trackpoint")
     res["trackpoint"] = trackpoint_case(seeds)
     note("unknown track")

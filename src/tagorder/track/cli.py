@@ -30,7 +30,8 @@ def register(app: typer.Typer, fail, console, bench_app: typer.Typer | None = No
             out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
             seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 10,
             only: Annotated[str | None, typer.Option(
-                help="Rerun one case (trackpoint, realtime) into tracking.json.")] = None,
+                help="Rerun one case (trackpoint, realtime, channel) into "
+                     "tracking.json.")] = None,
         ) -> None:
             """Tagoram's tracking evaluation on the simulator: known and unknown tracks,
             TrackPoint order, real time; writes tracking.json/.md."""

@@ -91,6 +91,17 @@ def known_case(preset: str, seeds: int, methods: dict[str, str], **over) -> dict
             "_raw": raw}
 
 
+CHANNEL_SWEEP_HZ = (920.625e6, 921.875e6, 923.125e6, 924.375e6)
+
+
+def channel_case(seeds: int) -> dict:
+    """Fig. 11: DAH and own on the linear track with the reader fixed on one channel."""
+    two = {"DAH": METHODS["DAH"], "own": METHODS["own"]}
+    return {f"{f / 1e6:.3f} MHz": _strip(known_case("tagoram-linear", seeds, two,
+                                                    frequencies_hz=(f,)))
+            for f in CHANNEL_SWEEP_HZ}
+
+
 def trackpoint_case(seeds: int) -> dict:
     out = {}
     for k in ("DAH", "own"):
@@ -195,7 +206,8 @@ def realtime_case(seed: int = 0, methods: tuple[str, ...] = ("dah", "grouped")) 
                                   "max": round(float(la.max()), 3)},
                   "grid_cells": int(cells),
                   "time_to_1cm_s": {"median": round(float(np.median(tt)), 2),
-                                    "max": round(float(np.max(tt)), 2),
+                                    "max": (round(float(np.max(tt)), 2)
+                                            if np.all(np.isfinite(tt)) else None),
                                     "never": int(np.sum(~np.isfinite(tt)))},
                   "tags": len(tt)}
     return {"preset": "tagoram-linear", "seed": seed, "methods": out}
@@ -307,11 +319,13 @@ def _md(res: dict, command: str) -> str:
                          f"{m['combined'].get('p90_mm')} | {m['within_2sigma']} | "
                          f"{m['unplaced']} |")
         lines.append("")
-    for key, title in (("speed", "Accuracy against belt speed (linear, combined median mm)"),
+    for key, title in (("channel", "Accuracy against channel (linear, one fixed channel; "
+                                   "Fig. 11, combined median mm)"),
+                       ("speed", "Accuracy against belt speed (linear, combined median mm)"),
                        ("distance", "Accuracy against antenna distance (circular, one "
                                     "antenna; Fig. 13, combined median mm)")):
         lines += [f"## {title}", "", "| setting | DAH | own | tags |", "|---|---|---|---|"]
-        for s, c in res[key].items():
+        for s, c in res.get(key, {}).items():
             m = c["methods"]
             lines.append(f"| {s} | {m['DAH']['combined'].get('median_mm')} | "
                          f"{m['own']['combined'].get('median_mm')} | "
@@ -342,11 +356,40 @@ def _md(res: dict, command: str) -> str:
         lines.append(f"| {k} | {m['per_read_ms']['median']} | {m['per_read_ms']['p90']} | "
                      f"{m['grid_cells']} | {m['time_to_1cm_s']['median']} | "
                      f"{m['time_to_1cm_s']['max']} | {m['time_to_1cm_s']['never']} |")
+    for rr in res.get("reruns", []):
+        lines += ["", f"Rerun since: `{rr['command']}` ({rr['wall_s']:.0f} s wall, load "
+                  f"average {rr['load_average_1min']})."]
     lines += ["", "## Targets (issue 12)", "", "| target | value | ok |", "|---|---|---|"]
     for k, v in res["targets"].items():
         lines.append(f"| {k} | {v['value']} | {v['ok']} |")
     lines += ["", "![CDFs](tracking_cdf.png)", ""]
     return "\n".join(lines)
+
+
+def rerun(out: Path | str, only: str, *, seeds: int) -> dict:
+    """Rerun one case (``trackpoint`` or ``realtime``) into an existing tracking.json and
+    rewrite tracking.md (tracking_cdf.png, whose curves are not in the JSON, is kept);
+    the rerun's command is listed under ``reruns``."""
+    out = Path(out)
+    res = json.loads((out / "tracking.json").read_text())
+    t_start = time.perf_counter()
+    if only == "trackpoint":
+        res["trackpoint"] = trackpoint_case(seeds)
+    elif only == "realtime":
+        res["realtime"] = realtime_case()
+    elif only == "channel":
+        res["channel"] = channel_case(seeds)
+    else:
+        raise ValueError(f"--only must be 'trackpoint', 'realtime' or 'channel', got "
+                         f"{only!r}")
+    res.setdefault("reruns", []).append(
+        {"command": f"tagorder bench tracking --only {only} --seeds {seeds}",
+         "wall_s": round(time.perf_counter() - t_start, 1),
+         "load_average_1min": round(os.getloadavg()[0], 2)})
+    res["targets"] = targets(res)
+    (out / "tracking.json").write_text(json.dumps(_strip(res), indent=1) + "\n")
+    (out / "tracking.md").write_text(_md(res, res["command"]))
+    return res
 
 
 def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
@@ -373,6 +416,8 @@ def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
         res["distance"][f"{d} m"] = _strip(known_case(
             "tagoram-circular", few, two, antenna_ports=(1,),
             antenna_offsets_m=((0.0, -d, 0.25),), antenna_boresights=((0.0, 1.0, 0.0),)))
+    note("channels")
+    res["channel"] = channel_case(few)
     note("trackpoint")
     res["trackpoint"] = trackpoint_case(seeds)
     note("unknown track")

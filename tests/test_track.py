@@ -82,7 +82,7 @@ def test_known_linear_track_dah_reaches_the_papers_accuracy(linear_sims):
 def test_known_trajectory_follows_the_truth_and_nh_is_worse(linear_sims):
     sim = linear_sims[0]
     tr = make_track("linear", speed_m_s=sim.scene.speed_m_s)
-    own = track_known(sim.bundle, tr, method="default", step_s=0.5)
+    own = track_known(sim.bundle, tr, method="tagorder-grouped", step_s=0.5)
     nh = track_known(sim.bundle, tr, method="tagoram-nh")
     for t in own.tags:
         truth = sim.truth_xyz(t.epc, t.time_s)
@@ -112,7 +112,7 @@ def test_baggage_pass_order_at_a_trackpoint():
     gaps_err = []
     for seed in (0, 1):
         sim = run(scene_for("tagoram-trackpoint", seed=seed))
-        res = track_known(sim.bundle, make_track("linear", speed_m_s=0.3), method="default")
+        res = track_known(sim.bundle, make_track("linear", speed_m_s=0.3), method="tagorder-grouped")
         po = pass_order(res)
         x = sim.bundle.truth.xyz_m[:, 0]
         true = np.array(sim.bundle.truth.epc)[np.argsort(x)]  # smallest x passes first
@@ -128,7 +128,7 @@ def test_baggage_pass_order_at_a_trackpoint():
 
 def test_tracks_file_round_trip_and_errors_name_the_key(linear_sims, tmp_path):
     sim = linear_sims[1]
-    res = track_known(sim.bundle, make_track("linear", speed_m_s=0.176), method="default")
+    res = track_known(sim.bundle, make_track("linear", speed_m_s=0.176), method="tagorder-grouped")
     p = write_tracks(res, tmp_path / "tracks.json")
     back = read_tracks(p)
     assert [t.epc for t in back.tags] == [t.epc for t in res.tags]
@@ -158,7 +158,7 @@ def test_cli_track_and_its_errors(tmp_path):
     assert r.exit_code == 0, r.output
     out, png = tmp_path / "tracks.json", tmp_path / "tracks.png"
     r = runner.invoke(app, ["track", str(b), "--track", "linear", "--speed", "0.3",
-                            "--method", "default", "--out", str(out), "--plot", str(png)])
+                            "--method", "tagorder-grouped", "--out", str(out), "--plot", str(png)])
     assert r.exit_code == 0, r.output
     assert "10 tags tracked" in r.output
     assert len(read_tracks(out).tags) == 10 and png.stat().st_size > 5000
@@ -204,7 +204,7 @@ def test_known_track_is_exact_without_noise_and_multipath(preset):
     tr = (make_track("linear", speed_m_s=sc.speed_m_s) if preset.endswith("linear") else
           make_track("circular", speed_m_s=sc.speed_m_s, centre_m=sc.track_centre_m,
                      radius_m=sc.track_radius_m))
-    e = _start_errors(sim, track_known(sim.bundle, tr, method="default"))
+    e = _start_errors(sim, track_known(sim.bundle, tr, method="tagorder-grouped"))
     assert len(e) == 3 and np.max(np.hypot(e[:, 0], e[:, 1])) < 1e-4
 
 

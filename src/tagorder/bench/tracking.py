@@ -1,5 +1,8 @@
 """Tracking benchmark (Tagoram §7–8 on the simulator): known linear and circular tracks
-with NH, AH, DAH and tagorder's own (``default``) initial positions; accuracy against
+with NH, AH, DAH and tagorder's own (``tagorder-grouped``: the absolute multi-frequency
+model with joint refinement of neighbours, which places a conveyor tag to millimetres; the
+shelf default's differential model gives up that precision for robustness to a real
+room's smooth phase error) initial positions; accuracy against
 speed and antenna distance; baggage pass order at a TrackPoint; the unknown track (the
 paper's chain against tagorder's RTS smoother); real-time per-read latency and the time
 from a tag's first read to a position within 1 cm.
@@ -35,7 +38,8 @@ from tagorder.track.realtime import RealtimeTracker
 from tagorder.track.unknown import smooth, track_unknown_tag
 
 COMMAND = "tagorder bench tracking --seeds {seeds}"
-METHODS = {"NH": "tagoram-nh", "AH": "tagoram-ah", "DAH": "tagoram-dah", "own": "default"}
+METHODS = {"NH": "tagoram-nh", "AH": "tagoram-ah", "DAH": "tagoram-dah",
+           "own": "tagorder-grouped"}
 
 
 def _q(a: np.ndarray) -> dict[str, float | int]:

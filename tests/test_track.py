@@ -112,7 +112,8 @@ def test_baggage_pass_order_at_a_trackpoint():
     gaps_err = []
     for seed in (0, 1):
         sim = run(scene_for("tagoram-trackpoint", seed=seed))
-        res = track_known(sim.bundle, make_track("linear", speed_m_s=0.3), method="tagorder-grouped")
+        res = track_known(sim.bundle, make_track("linear", speed_m_s=0.3),
+                          method="tagorder-grouped")
         po = pass_order(res)
         x = sim.bundle.truth.xyz_m[:, 0]
         true = np.array(sim.bundle.truth.epc)[np.argsort(x)]  # smallest x passes first

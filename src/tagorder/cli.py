@@ -148,6 +148,8 @@ def locate(
         help="Run the per-tag work on a Dask cluster, e.g. tcp://HOST:8786.")] = None,
     workers: Annotated[int | None, typer.Option(
         min=1, help="Without --stream: start a local Dask cluster with N workers.")] = None,
+    all_: Annotated[bool, typer.Option(
+        "--all", help="Print every row, also for long aisles (over 60 items).")] = False,
 ) -> None:
     """Locate and order the tags of a bundle; list misplaced items if it has a catalogue."""
     from tagorder.io import load_bundle
@@ -191,7 +193,7 @@ def locate(
         _fail(exc)
     for note in notes:
         console.print(f"[yellow]note:[/] {note}")
-    print_result(console, result, catalog)
+    print_result(console, result, catalog, show_all=all_)
     if out is not None:
         write_result(result, out)
         console.print(f"wrote {out}")

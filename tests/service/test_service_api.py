@@ -200,3 +200,38 @@ def test_json_roundtrip_of_result(tmp_path, shelves):
         up = make_token(c.app, "upload")
         j = wait_status(c.get, upload(c, archive(shelves[4]), up).json()["id"])
     assert j["result"] == json.loads(json.dumps(direct))
+
+
+def test_interrupted_too_often_is_failed_not_retried(db_url, tmp_path):
+    """A running survey whose worker went silent is claimed again, until max_attempts."""
+    import datetime as dt
+
+    from tagorder.service.db import Database, upgrade
+    from tagorder.service.models import Survey
+    from tagorder.service.worker import Workers
+
+    db = Database(db_url)
+    upgrade(db.engine)
+    old = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=120)
+    fresh = dt.datetime.now(dt.UTC)
+    try:
+        with db.session() as s:
+            s.add_all([
+                Survey(digest="a" * 64, status="running", attempts=3, heartbeat_at=old,
+                       worker="dead"),
+                Survey(digest="b" * 64, status="running", attempts=1, heartbeat_at=fresh,
+                       worker="alive"),
+                Survey(digest="c" * 64, status="running", attempts=1, heartbeat_at=old,
+                       worker="dead"),
+            ])
+        w = Workers(db, Settings(db_url=db_url, data_dir=tmp_path, lease_s=60,
+                                 max_attempts=3))
+        got = w.claim()
+        with db.session() as s:
+            rows = {r.digest[0]: r for r in s.query(Survey).all()}
+        assert rows["a"].status == "failed" and "interrupted 3 times" in rows["a"].error
+        assert rows["b"].status == "running" and rows["b"].worker == "alive"
+        assert got == rows["c"].id and rows["c"].attempts == 2 and rows["c"].worker == w.name
+        assert w.claim() is None  # nothing else to take
+    finally:
+        db.dispose()

@@ -203,15 +203,21 @@ def post_survey(request: Request,
                 _tok: Annotated[Token, Depends(require("upload"))]) -> Any:
     """Idempotent by content: the same bundle again answers 200 with the first survey's
     id and current status."""
+    return accept_survey(request, file.file, file.filename or "")
+
+
+def accept_survey(request: Request, data: Any, filename: str) -> Any:
+    """Store an uploaded archive (a binary file object) and queue it, or answer with the
+    survey of the same content (200)."""
     from tagorder.service.storage import store
 
     settings = request.app.state.settings
     db: Database = request.app.state.db
-    stored, notes = store(file.file, Path(settings.data_dir),
+    stored, notes = store(data, Path(settings.data_dir),
                           max_upload_bytes=settings.max_upload_bytes)
     try:
         with db.session() as session:
-            s = Survey(digest=stored.digest, status="queued", filename=file.filename or "",
+            s = Survey(digest=stored.digest, status="queued", filename=filename,
                        size_bytes=stored.size_bytes, method=settings.method,
                        notes_json=json.dumps(notes), created_at=now())
             session.add(s)

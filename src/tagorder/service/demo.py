@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 from tagorder.service.settings import Settings
@@ -34,14 +36,13 @@ def load_demo(settings: Settings, *, seed: int = 7) -> str:
         archive = Path(d) / "shelf.tar.gz"
         with tarfile.open(archive, "w:gz") as t:
             t.add(root, arcname="shelf")
-        with TestClient(create_app(settings)) as client:
+        loader = dataclasses.replace(settings, workers=max(1, settings.workers))
+        with TestClient(create_app(loader)) as client:
             with open(archive, "rb") as f:
                 r = client.post("/api/surveys", files={"file": ("shelf.tar.gz", f)},
                                 headers={"Authorization": f"Bearer {upload}"})
             r.raise_for_status()
             sid = r.json()["id"]
-            import time
-
             deadline = time.monotonic() + 300
             while time.monotonic() < deadline:
                 status = client.get(f"/api/surveys/{sid}").json()["status"]

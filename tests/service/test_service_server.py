@@ -26,11 +26,14 @@ def token_cli(db_url: str, scope: str, name: str = "cli") -> str:
 
 
 def test_token_cli_rejects_a_bad_scope(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "tagorder.cli", "token", "create", "--db",
-                        f"sqlite:///{tmp_path / 'db'}", "--scope", "root", "--name", "x"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    assert "scope must be one of upload, staff, admin" in r.stderr
+    from typer.testing import CliRunner
+
+    from tagorder.cli import app
+
+    r = CliRunner().invoke(app, ["token", "create", "--db", f"sqlite:///{tmp_path / 'db'}",
+                                 "--scope", "root", "--name", "x"])
+    assert r.exit_code == 2
+    assert "scope must be one of upload, staff, admin" in r.output
 
 
 def post(url: str, data: bytes, token: str, name: str = "s.tar.gz") -> httpx.Response:
@@ -56,26 +59,25 @@ def run_threads(fn, args_list) -> list:
 
 def test_concurrent_uploads(db_url, shelves, server_factory):
     """8 different surveys and 2 more copies of one of them, all at once: 8 surveys,
-    none lost or duplicated, all processed; then the same survey again at once: one."""
+    none lost or duplicated; then the same survey again at once: one. (No workers: the
+    test is about the upload path; processing is tested elsewhere.)"""
     token = token_cli(db_url, "upload")
-    srv = server_factory(db_url, "--workers", "2")
+    srv = server_factory(db_url, "--workers", "0")
     datas = [archive(p) for p in shelves]
     rs = run_threads(post, [(srv.url, d, token) for d in datas + [datas[0], datas[0]]])
     codes = [r.status_code for r in rs]
-    assert sorted(codes) == [200] * 2 + [202] * 8 or sorted(codes) == [202] * 8 + [200] * 2, \
-        [r.text for r in rs]
+    assert sorted(codes) == [200] * 2 + [202] * 8, [r.text for r in rs]
     ids = [r.json()["id"] for r in rs]
     assert len(set(ids[:8])) == 8 and ids[8] == ids[9] == ids[0]
     assert sorted(codes[i] for i in (0, 8, 9)) == [200, 200, 202]
     listed = srv.get("/api/surveys").json()
     assert sorted(s["id"] for s in listed) == sorted(ids[:8])
-    for sid in ids[:8]:
-        j = wait_status(srv.get, sid, timeout_s=300)
-        assert j["status"] == "done", j["error"]
-    names = sorted(s["name"] for s in srv.get("/api/shelves").json())
-    assert names == [f"S{i}" for i in range(8)]
-    for s in srv.get("/api/shelves").json():
-        assert len(srv.get(f"/api/shelves/{s['id']}").json()["history"]) == 1
+    assert all(s["status"] == "queued" for s in listed)
+    import hashlib
+
+    stored = sorted(p.name for p in (srv.data_dir / "surveys").iterdir())
+    assert len(stored) == 8 and len(set(stored)) == 8
+    assert all(len(n) == len(hashlib.sha256().hexdigest()) for n in stored)
     rs = run_threads(post, [(srv.url, datas[3], token)] * 3)
     assert [r.status_code for r in rs] == [200] * 3
     assert {r.json()["id"] for r in rs} == {ids[3]}

@@ -70,7 +70,7 @@ def test_plain_sllurp_client_lists_every_tag(live):
     try:
         time.sleep(35 / SCALE)  # the whole scripted pass
     finally:
-        reader.disconnect()
+        reader.disconnect(timeout=60)  # DELETE_ROSPEC: all reports sent before it arrive
         emu.close()
     shelf = {str(e) for e in live.truth().epc}
     assert shelf <= set(seen)
@@ -144,3 +144,26 @@ def test_second_client_refused_then_takeover_when_free(live):
     finally:
         first.close()
         emu.close()
+
+
+def test_fixed_channel_list_only_where_the_region_allows_it():
+    hopping = LiveScene(scene_for("mobitagbot-low", 2, n_tags=6))
+    emu = _emulator(hopping)
+    try:
+        with pytest.raises(ReaderError, match="fixed channel list is not allowed"):
+            ReaderClient("127.0.0.1", emu.port, channels=[1, 2]).connect(timeout_s=5)
+    finally:
+        emu.close()
+    etsi = LiveScene(scene_for("mobitagbot-low", 2, n_tags=6, channel_plan="etsi"))
+    emu = _emulator(etsi)
+    rc = ReaderClient("127.0.0.1", emu.port, channels=[2, 4], tx_power_dbm=25.0)
+    try:
+        rc.connect(timeout_s=5)
+        time.sleep(0.5)
+    finally:
+        rc.close()
+        emu.close()
+    got = np.concatenate([b.frequency_hz for _, b in rc.drain()])
+    assert len(got) > 20
+    allowed = rc.hop_hz[[1, 3]]
+    assert set(np.unique(got)) <= set(allowed)

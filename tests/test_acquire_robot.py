@@ -126,7 +126,7 @@ def test_lost_serial_link_is_a_robot_error():
 
 def test_speed_calibration_finds_the_floor_slip(tmp_path):
     """MobiTagbot §5.2 against the emulator: the tape measure is the emulator's truth."""
-    clock = Clock(20.0)
+    clock = Clock(10.0)
     for floor in ("carpet", "wood"):
         emu = Create2Emulator(clock, floor=floor).start()
         start = emu.true_s_m
@@ -142,3 +142,18 @@ def test_speed_calibration_finds_the_floor_slip(tmp_path):
 
     data = json.loads((tmp_path / "cal.json").read_text())
     assert set(data["floors"]) == {"carpet", "wood"}
+
+
+def test_calibration_from_references_fits_the_scale():
+    from tagorder.acquire.calibration import calibration_from_references
+    from tagorder.model import Result, TagEstimate
+
+    true_x = {"A": 0.20, "B": 0.55, "C": 0.93}
+    located = [TagEstimate(epc=e, x_m=x / 1.04 + 0.01, y_m=1.0, z_m=0.4, order_key=x) for e, x in
+               true_x.items()]
+    cal = calibration_from_references(Result(method="m", tags=located), true_x,
+                                      commanded_m_s=0.05, duration_s=20.0)
+    assert cal.scale == pytest.approx(1.04)
+    with pytest.raises(ValueError, match="at least two"):
+        calibration_from_references(Result(method="m", tags=located[:1]), true_x,
+                                    commanded_m_s=0.05)

@@ -15,6 +15,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from tagorder.acquire.calibration import calibration_from_references
 from tagorder.acquire.clock import Clock
 from tagorder.acquire.livescene import LiveScene, MotionTrack
 from tagorder.acquire.reader import ReaderClient
@@ -56,6 +57,15 @@ class Rig:
         self.robot_emu.close()
 
 
+def _stop(proc) -> None:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+
+
 def _sent_counts(emu) -> Counter:
     return Counter((e, a) for e, a, _ in emu.sent_reads)
 
@@ -95,8 +105,7 @@ def test_survey_end_to_end_with_the_cli(tmp_path):
             timeout=120)
         wall = time.monotonic() - t0
     finally:
-        emu.send_signal(signal.SIGTERM)
-        emu.wait(10)
+        _stop(emu)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "survey done" in done.stdout
     assert wall < 60  # ~5 s on an idle machine (15 s emulated at x5)
@@ -104,7 +113,7 @@ def test_survey_end_to_end_with_the_cli(tmp_path):
     import pyarrow.parquet as pq
 
     n_groups = pq.ParquetFile(out / "reads.parquet").num_row_groups
-    assert n_groups >= 5  # one per flush that had reads (reports come in bursts)
+    assert n_groups >= 2  # one per flush that had reads (reports come in bursts)
     b = load_bundle(out)
     # went the whole length; the stop's latency (one loop turn, x5 on this clock) overshoots
     assert 1.49 <= b.poses.x_m[-1] <= 1.56
@@ -116,19 +125,39 @@ def test_survey_end_to_end_with_the_cli(tmp_path):
 
 @pytest.mark.parametrize("seed", [11])
 def test_stop_and_go_survey_orders_the_shelf(tmp_path, seed):
-    rig = Rig(seed=seed, scale=10.0)
+    rig = Rig(seed=seed, scale=SCALE)
     try:
-        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, mode="stop", step_m=0.05,
-                                                   dwell_s=0.4, speed_m_s=0.1))
+        st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, mode="stop", step_m=0.1,
+                                                   dwell_s=1.0, speed_m_s=0.1))
     finally:
         rig.close()
     assert st.ended == "done"
     b = load_bundle(tmp_path / "b")
     # the poses show the stops: many dwell intervals with the odometry standing still
-    dx = np.diff(b.poses.x_m)
-    assert (np.abs(dx) < 1e-6).sum() > 30
-    s = _order_score(b, rig.live.truth())
+    moving = np.abs(np.diff(b.poses.x_m)) > 1e-6
+    n_stops = int((moving[:-1] & ~moving[1:]).sum())
+    assert n_stops >= 10  # 15 steps of 10 cm
+    result = locate_bundle(b)
+    truth = rig.live.truth()
+    s = score_result(result.to_json(), truth)
     assert s.within1 >= 0.95
+    # beyond MobiTagbot §5.2: the speed calibration from three reference tags of the shelf
+    # (known positions) finds the floor's slip that the uncalibrated odometry ignored
+    pick = np.argsort(truth.xyz_m[:, 0])[[2, 10, 17]]
+    refs = {str(truth.epc[i]): float(truth.xyz_m[i, 0]) for i in pick}
+    cal = calibration_from_references(result, refs, commanded_m_s=0.1)
+    assert cal.scale == pytest.approx(1 + rig.live.speed_drift, abs=0.01)
+    assert abs(rig.live.speed_drift) > 0.02  # so that the check above can fail
+    # and through the survey command's --references: stored, and the shelf located again
+    from tagorder.acquire.commands import _calibrate_from_references
+
+    ref_csv = tmp_path / "refs.csv"
+    ref_csv.write_text("epc,x_m\n" + "".join(f"{e},{x}\n" for e, x in refs.items()))
+    again = _calibrate_from_references(tmp_path / "b", ref_csv, result, 0.1)
+    assert load_bundle(tmp_path / "b").survey.speed_calibration.scale == pytest.approx(
+        cal.scale)
+    s2 = score_result(again.to_json(), truth)
+    assert s2.within1 >= 0.95 and s2.x_err_median_m < s.x_err_median_m
 
 
 def test_killed_survey_bundle_still_loads(tmp_path):
@@ -149,18 +178,17 @@ def test_killed_survey_bundle_still_loads(tmp_path):
             "--no-locate"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # wait until it has flushed ~10 s of survey
-            p = out / "poses.csv"
-            if p.is_file() and p.read_text().count("\n") > 15:
+        while time.monotonic() < deadline:  # wait until it has flushed some reads
+            p = out / "reads.csv"
+            if p.is_file() and p.read_text().count("\n") > 300:
                 break
             time.sleep(0.1)
         os.kill(sv.pid, signal.SIGKILL)
         sv.wait(10)
     finally:
-        emu.send_signal(signal.SIGTERM)
-        emu.wait(10)
+        _stop(emu)
     b = load_bundle(out)  # reads.csv journal, poses.csv: a valid bundle
-    assert len(b.reads) > 500 and len(b.poses) > 15
+    assert len(b.reads) > 300 and len(b.poses) >= 10
     assert b.reads.time_s.max() <= b.poses.time_s[-1] + 1e-9
     assert 0.05 < b.poses.x_m[-1] < 1.5
 

@@ -176,6 +176,15 @@ def survey(
                                                       "bundle (misplaced items).")] = None,
     antennas: Annotated[str, typer.Option(help="Antenna ports to use, comma-separated.")]
     = "1,2",
+    tx_power: Annotated[float | None, typer.Option(
+        help="Transmit power, dBm (the closest level the reader has; default its "
+             "maximum).")] = None,
+    channels: Annotated[str | None, typer.Option(
+        help="A fixed channel list (1-based ChannelIndex, comma-separated), only where the "
+             "region allows one; default: hop over the reader's table.")] = None,
+    search_mode: Annotated[str, typer.Option(
+        help="Impinj search mode: reader-selected, single-target, dual-target, "
+             "single-target-suppression.")] = "dual-target",
     shelf_distance: Annotated[float | None, typer.Option(
         help="Nominal distance from the path to the shelf face, m.")] = None,
     shelf_z: Annotated[str | None, typer.Option(
@@ -187,6 +196,9 @@ def survey(
     = Path("speed-calibration.json"),
     takeover: Annotated[bool, typer.Option(help="If another client holds the reader, wait "
                                                 "for it to let go.")] = False,
+    references: Annotated[Path | None, typer.Option(
+        help="Reference tags of known position (CSV epc,x_m): calibrate the speed from "
+             "them and store it in the bundle.")] = None,
     time_scale: TimeScale = 1.0,
     locate: Annotated[bool, typer.Option(help="Order the shelf when done.")] = True,
 ) -> None:
@@ -204,6 +216,9 @@ def survey(
         plan = SurveyPlan(length_m=length, mode=mode, speed_m_s=speed, step_m=step,
                           dwell_s=dwell)
         ports = [int(p) for p in antennas.split(",")]
+        chans = [int(c) for c in channels.split(",")] if channels else None
+        rc = ReaderClient(reader, antennas=ports, tx_power_dbm=tx_power, channels=chans,
+                          search_mode=search_mode)
         z_rng = tuple(float(v) for v in shelf_z.split(",")) if shelf_z else None
         if z_rng is not None and (len(z_rng) != 2 or z_rng[0] > z_rng[1]):
             raise ValueError(f"--shelf-z wants MIN,MAX, got {shelf_z!r}")
@@ -218,7 +233,6 @@ def survey(
             _fail(str(exc))
     clock = Clock(time_scale)
     ant_geom = {p: DEFAULT_ANTENNAS.get(p, ((0.0, 0.0, 0.3), (0.0, 1.0, 0.0))) for p in ports}
-    rc = ReaderClient(reader, antennas=ports)
     try:
         bot = Robot(robot, settle_s=min(0.5, 0.5 / time_scale))
     except RobotError as exc:
@@ -259,11 +273,36 @@ def survey(
 
         try:
             b = load_bundle(out)
-            print_result(console, locate_bundle(b), b.catalog)
-        except TagorderError as exc:
+            result = locate_bundle(b)
+            if references is not None:
+                result = _calibrate_from_references(out, references, result, speed)
+                b = load_bundle(out)
+            print_result(console, result, b.catalog)
+        except (TagorderError, ValueError) as exc:
             _fail(str(exc))
     if st.ended != "done":
         raise typer.Exit(code=1)
+
+
+def _calibrate_from_references(out: Path, references: Path, result, speed: float):
+    """Speed calibration from reference tags: into survey.json, then locate again."""
+    import csv
+    from dataclasses import replace
+
+    from tagorder.acquire.calibration import calibration_from_references
+    from tagorder.io import load_bundle
+    from tagorder.io._meta import survey_to_json
+    from tagorder.pipeline import locate_bundle
+
+    with open(references, newline="") as f:
+        refs = {row["epc"].strip().upper(): float(row["x_m"]) for row in csv.DictReader(f)}
+    cal = calibration_from_references(result, refs, commanded_m_s=speed)
+    b = load_bundle(out)
+    survey = replace(b.survey, speed_calibration=cal)
+    (out / "survey.json").write_text(json.dumps(survey_to_json(survey), indent=2) + "\n")
+    console.print(f"speed calibration from {len(refs)} reference tags: true/commanded "
+                  f"{cal.scale:.4f} (stored in {out / 'survey.json'})")
+    return locate_bundle(load_bundle(out))
 
 
 def calibrate_speed(

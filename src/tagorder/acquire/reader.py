@@ -164,8 +164,9 @@ class ReaderTimeMap:
     """Reader clock (µs) → survey time (s).
 
     The offset is ``min(host receipt time − newest read time in the report)`` over the
-    reports seen while calibrating (the least-delayed report bounds it best), then
-    frozen so that reads already written never move. A reader clock before 2001 means
+    reports of the first ``calibrate_s`` seconds (the least-delayed report bounds it
+    best), then frozen; the survey holds its reads until then, so that no read is ever
+    written with another offset than the rest. A reader clock before 2001 means
     it was never set: mapped the same way onto the host clock, with a note.
     """
 
@@ -244,6 +245,9 @@ class ReaderClient:
         self._inventorying = threading.Event()
         self._lost = threading.Event()
         self._error: str | None = None
+        self._error_kind = ""
+        self.clock_marks: list[tuple[float, int]] = []
+        """(host monotonic receipt time, reader UTC µs) of each reader event."""
 
     # ------------------------------------------------------------------ sllurp side
     def _config(self):
@@ -289,7 +293,12 @@ class ReaderClient:
         name = lmsg.getName()
         md = lmsg.msgdict.get(name, {})
         if name == "READER_EVENT_NOTIFICATION":
-            ev = md.get("ReaderEventNotificationData", {}).get("ConnectionAttemptEvent")
+            data = md.get("ReaderEventNotificationData", {})
+            ts = data.get("UTCTimestamp", {})
+            if isinstance(ts, dict) and "Microseconds" in ts:
+                # the reader stamps events with its own clock: a clock sync point
+                self.clock_marks.append((time.monotonic(), int(ts["Microseconds"])))
+            ev = data.get("ConnectionAttemptEvent")
             if ev and ev.get("Status") != "Success":
                 status = str(ev.get("Status"))
                 if "already exists" in status:
@@ -306,6 +315,11 @@ class ReaderClient:
                                "LLRP extensions (IMPINJ_ENABLE_EXTENSIONS refused): phase "
                                "reporting (ImpinjRFPhaseAngle) needs them")
                 self._error_kind = "no-impinj"
+        elif name == "ADD_ROSPEC_RESPONSE" and not lmsg.isSuccess():
+            why = md.get("LLRPStatus", {}).get("ErrorDescription", b"")
+            why = why.decode(errors="replace") if isinstance(why, bytes) else str(why)
+            self._error = (f"reader {self.host}:{self.port} refused the inventory settings "
+                           f"(ADD_ROSPEC): {why}")
         elif name == "GET_READER_CAPABILITIES_RESPONSE":
             self.capabilities = md
             try:
@@ -359,7 +373,7 @@ class ReaderClient:
         client = LLRPReaderClient(self.host, self.port, self._config(), timeout=timeout_s)
         client.add_tag_report_callback(self._on_reports)
         client.add_disconnected_callback(self._on_disconnected)
-        for name in ("READER_EVENT_NOTIFICATION", "ERROR_MESSAGE",
+        for name in ("READER_EVENT_NOTIFICATION", "ERROR_MESSAGE", "ADD_ROSPEC_RESPONSE",
                      "IMPINJ_ENABLE_EXTENSIONS_RESPONSE", "GET_READER_CAPABILITIES_RESPONSE"):
             client.add_message_callback(name, self._on_message)
         client.add_state_callback(LLRPReaderState.STATE_INVENTORYING, self._on_state)

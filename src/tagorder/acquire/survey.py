@@ -57,6 +57,7 @@ class SurveyPlan:
     reconnect_every_s: float = 0.5
     reconnect_timeout_s: float = 30.0
     catch_up_wall_s: float = 5.0
+    clock_calibration_s: float = 1.5
 
     def __post_init__(self) -> None:
         if self.mode not in ("continuous", "stop"):
@@ -189,7 +190,7 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
                          length_m=plan.length_m, calibration=calibration, hop_hz=reader.hop_hz)
     writer = LiveBundleWriter(out, survey, catalog)
     wlock = threading.Lock()
-    tmap = ReaderTimeMap(calibrate_s=min(plan.settle_s, 1.0))
+    tmap = ReaderTimeMap(calibrate_s=plan.clock_calibration_s)
     seen: set[tuple[str, int, int]] = set()
     pending: list = []  # converted batches waiting for the time map
     mp = _Plan(plan)
@@ -252,13 +253,16 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
         finally:
             state["done"] = True
 
-    def take_reads() -> None:
+    def take_reads(final: bool = False) -> None:
+        while reader.clock_marks:  # reader events (connection): stamped, sent at once
+            mono, us = reader.clock_marks.pop(0)
+            tmap.observe(host_s(mono), us)
         for mono, conv in reader.drain():
             tmap.observe(host_s(mono), int(conv.time_us.max()))
             pending.append(conv)
-        if tmap.offset_s is None:
-            return
-        while pending:
+        if not tmap.frozen and not final:
+            return  # reads wait (in memory) until the clock offset is settled
+        while pending and tmap.offset_s is not None:
             conv = pending.pop(0)
             keys = list(zip(conv.epc.tolist(), conv.antenna.tolist(), conv.time_us.tolist(),
                             strict=True))
@@ -346,7 +350,7 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
         stop_all.set()
         driver.join(5.0)
         reader.close()  # DELETE_ROSPEC: the reports sent before its response are all in
-        take_reads()
+        take_reads(final=True)
         # the robot stands still now (or its link is gone): close the poses' span over
         # the last reads with its last known pose
         x_, y_, h_ = state["pose"]

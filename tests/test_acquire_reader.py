@@ -29,6 +29,13 @@ def _emulator(live, **kw):
     return ReaderEmulator(live, track, Clock(SCALE), port=0, **kw).start()
 
 
+def _wait_for_reads(emu, n: int, timeout_s: float = 60.0) -> None:
+    """Until the emulator has sent ``n`` reads (a loaded machine is slow to)."""
+    end = time.monotonic() + timeout_s
+    while len(emu.sent_reads) < n and time.monotonic() < end:
+        time.sleep(0.05)
+
+
 def test_convert_reports_exact():
     hop = np.array([915.25e6, 903.0e6, 926.75e6])
     reps = [{"EPC": b"e200aabb", "AntennaID": 2, "ChannelIndex": 3,
@@ -87,10 +94,9 @@ def test_reader_client_converts_what_the_reader_sent(live):
     rc = ReaderClient("127.0.0.1", emu.port, antennas=(1, 2))
     rc.connect()
     try:
-        time.sleep(0.6)
+        _wait_for_reads(emu, 300)
     finally:
-        rc.close()
-        time.sleep(0.1)
+        rc.close()  # DELETE_ROSPEC first: every report sent before it is received
         emu.close()
     batches = rc.drain()
     got = [b for _, b in batches]
@@ -159,7 +165,7 @@ def test_fixed_channel_list_only_where_the_region_allows_it():
     rc = ReaderClient("127.0.0.1", emu.port, channels=[2, 4], tx_power_dbm=25.0)
     try:
         rc.connect(timeout_s=5)
-        time.sleep(0.5)
+        _wait_for_reads(emu, 50)
     finally:
         rc.close()
         emu.close()

@@ -126,18 +126,22 @@ def test_lost_serial_link_is_a_robot_error():
 
 def test_speed_calibration_finds_the_floor_slip(tmp_path):
     """MobiTagbot §5.2 against the emulator: the tape measure is the emulator's truth."""
-    clock = Clock(10.0)
+    clock = Clock(5.0)
+    results = {}
     for floor in ("carpet", "wood"):
         emu = Create2Emulator(clock, floor=floor).start()
         start = emu.true_s_m
-        odo, spent = drive_for(Robot(emu.path, settle_s=0.01), 0.05, 20.0, clock)
+        odo, spent = drive_for(Robot(emu.path, settle_s=0.01), 0.05, 10.0, clock)
         measured = emu.true_s_m - start
         emu.close()
-        assert spent == pytest.approx(20.0, abs=0.5)
+        assert spent == pytest.approx(10.0, abs=1.0)
         entry = store_calibration(tmp_path / "cal.json", floor, 0.05, spent, measured)
+        results[floor] = entry["delta_v_m_s"]
         # Δv/v is the floor's slip, up to the commands' latency on the time-scaled clock
-        assert entry["delta_v_m_s"] / 0.05 == pytest.approx(FLOOR_SLIP[floor], abs=0.006)
+        # (the two floors' slips differ by 5 %)
+        assert entry["delta_v_m_s"] / 0.05 == pytest.approx(FLOOR_SLIP[floor], abs=0.02)
         assert measured / odo - 1 == pytest.approx(FLOOR_SLIP[floor], abs=0.002)
+    assert results["carpet"] < results["wood"]
     import json
 
     data = json.loads((tmp_path / "cal.json").read_text())

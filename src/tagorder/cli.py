@@ -297,7 +297,7 @@ def bench_load(
 
 from tagorder.acquire.commands import register as _register_acquire  # noqa: E402
 
-_register_acquire(app)  # survey, emulate-reader, emulate-robot, emulate, calibrate-speed
+_register_acquire(app, bench_app)  # survey, emulate-reader, emulate-robot, emulate, calibrate-speed
 
 if __name__ == "__main__":  # pragma: no cover
     app()

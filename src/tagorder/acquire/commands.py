@@ -335,8 +335,24 @@ def calibrate_speed(
                   f"(true/commanded {entry['scale']:.4f}) -> {store}")
 
 
-def register(app: typer.Typer) -> None:
-    """Add the acquisition commands to ``app``."""
+def bench_survey(
+    out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+    seeds: Annotated[int, typer.Option(help="Seeded scenes per mode.")] = 10,
+    time_scale: TimeScale = 5.0,
+    preset: Annotated[str, typer.Option(help="Scene preset.")] = "mobitagbot-prevalent",
+) -> None:
+    """Live surveys against both emulators (continuous and stop-and-go), many seeds:
+    order accuracy and localization error; writes survey.json and survey.md."""
+    from tagorder.bench.survey import run
+
+    console.print_json(json.dumps(run(out, seeds=seeds, scale=time_scale,
+                                      preset=preset)["summary"]))
+
+
+def register(app: typer.Typer, bench_app: typer.Typer | None = None) -> None:
+    """Add the acquisition commands to ``app`` (and ``bench survey`` to ``bench_app``)."""
+    if bench_app is not None:
+        bench_app.command("survey")(bench_survey)
     app.command("survey")(survey)
     app.command("emulate-reader")(emulate_reader)
     app.command("emulate-robot")(emulate_robot)

@@ -421,14 +421,17 @@ class ReaderClient:
             if reps:
                 out.append((t, convert_reports(reps, self.hop_hz)))
 
-    def close(self, *, polite: bool = True) -> None:
-        """Stop inventory (DELETE_ROSPEC etc.) and disconnect."""
+    def close(self, *, polite: bool = True, timeout_s: float = 10.0) -> None:
+        """Stop inventory (DELETE_ROSPEC etc.) and disconnect. Politely, this waits (up to
+        ``timeout_s``) for sllurp's thread to end, so that every report the reader sent
+        before stopping is in the queue when it returns."""
         c, self._client = self._client, None
         if c is None:
             return
         try:
             if polite and c.is_alive():
-                c.disconnect(timeout=2)
+                c.disconnect(timeout=timeout_s)
+                c.join(timeout_s)
             else:
                 c.hard_disconnect()
         except Exception:  # noqa: BLE001 - closing a dead link

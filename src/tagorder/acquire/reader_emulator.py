@@ -18,7 +18,12 @@ Reads: :class:`tagorder.acquire.livescene.LiveScene` at the robot's true positio
 path). Faults for tests: :meth:`ReaderEmulator.drop_connection`, ``impinj=False`` (no
 Impinj extensions: ERROR_MESSAGE UnsupportedMessage), ``clock_unset=True`` (timestamps
 from 2000-01-01), a second client refused with "a Client initiated connection already
-exists" (or, with ``allow_takeover``, the newcomer takes over as an Impinj reader allows).
+exists" (or, with ``allow_takeover``, the newcomer takes over and the first is closed).
+
+Not modelled: the ROSpec's transmit power (the scene's ``tx_power_dbm`` sets the link
+budget whatever the client asks), the RF mode table (one mode is advertised), access
+specs (DELETE_ACCESSSPEC is acknowledged, ADD_ACCESSSPEC refused), held reports across a
+reconnection (the ROSpec ends with the connection).
 """
 
 from __future__ import annotations

@@ -366,7 +366,7 @@ def bench_load(
 
 from tagorder.acquire.commands import register as _register_acquire  # noqa: E402
 
-_register_acquire(app)  # survey, emulate-reader, emulate-robot, emulate, calibrate-speed
+_register_acquire(app, bench_app)  # survey, emulate*, calibrate-speed, bench survey
 from tagorder.service.cli import register as _register_service  # noqa: E402
 
 _register_service(app)

@@ -30,7 +30,8 @@ PRESET_CASES = [(name, {"n_tags": 200} if name == "aisle" else {}) for name in P
 def test_presets_are_the_documented_set() -> None:
     assert set(PRESETS) == {
         "mobitagbot-low", "mobitagbot-prevalent", "library-demo", "stpp-library",
-        "stpp-conveyor", "tagoram-linear", "tagoram-circular", "aisle"}
+        "stpp-conveyor", "stpp-home", "stpp-home-pi", "tagoram-linear", "tagoram-circular",
+        "aisle"}
     for name, desc in PRESETS.items():
         assert desc, name
         doc = preset_builder(name).__doc__

@@ -67,8 +67,8 @@ def _stpp_home(rng: np.random.Generator) -> dict[str, Any]:
 
 
 def _stpp_home_pi(rng: np.random.Generator) -> dict[str, Any]:
-    """``stpp-home`` read by a reader that reports θ + π on 30 % of reads (Impinj's π
-    ambiguity, a minority of reads flipped)."""
+    """``stpp-home`` read by a reader that reports θ + π on 30 % of reads: the π ambiguity
+    of Impinj readers such as STPP's R420 (STPP §4.1), with a minority of reads flipped."""
     return dict(_stpp_home(rng), pi_ambiguity=True, pi_flip_prob=0.3)
 
 

@@ -66,6 +66,7 @@ from tagorder.localize.stpp.channels import channel_offsets, pi_flip_fraction
 from tagorder.localize.stpp.profile import Fit, Profile, fit_many, phase_profiles
 from tagorder.localize.stpp.refine import (
     core_windows,
+    path_coherence,
     reference_coherence,
     reference_scan,
     refine_offsets,
@@ -519,6 +520,38 @@ class STPP(Localizer):
         cost = min((v.cost for v in cands), default=0.0)
         return VZone(lo=lo, hi=hi, bottom=bottom, cost=cost, offset_index=-1)
 
+    def _agree(self, per_ant: list[tuple[Profile, dict[str, Any]]],
+               refs: dict[int, Reference], moving: bool
+               ) -> list[tuple[Profile, dict[str, Any]]]:
+        """Antennas that disagree about a tag's nadir: each antenna's estimate is checked
+        against every antenna's reads (:func:`~tagorder.localize.stpp.refine.
+        path_coherence`, weighted by reads) and its confidence scaled by its share of the
+        best such coherence, to the power ``verify``, so that :func:`_combine` keeps the
+        estimate all the reads agree with, not the one antenna's most confident."""
+        key = "path_m" if moving else "time_s"
+        xs = np.array([r[key] * (1.0 if moving else refs[p.antenna].speed_m_s)
+                       for p, r in per_ant])
+        if np.ptp(xs) <= 0.02:
+            return per_ant
+        joint = np.zeros(len(xs))
+        total = 0.0
+        for p, _ in per_ant:
+            ref = refs[p.antenna]
+            joint += len(p) * path_coherence(
+                p, xs, distance_m=ref.distance_m, speed_m_s=ref.speed_m_s,
+                wavelength_m=ref.wavelength_m, phase_scale=ref.phase_scale,
+                half_m=float(ref.time_s[-1]) * ref.speed_m_s, moving=moving)
+            total += len(p)
+        joint /= max(total, 1.0)
+        share = joint / max(float(joint.max()), 1e-12)
+        out = []
+        for (p, r), sh in zip(per_ant, share, strict=True):
+            r = dict(r)
+            r["conf"] = float(r["conf"] * sh ** self.verify)
+            r["joint_coherence"] = float(joint[len(out)])
+            out.append((p, r))
+        return out
+
     def _finish(self, profile: Profile, ref: Reference,
                 best: tuple[float, VZone, Fit, int], used: str,
                 typical: float) -> dict[str, Any]:
@@ -640,6 +673,8 @@ class STPP(Localizer):
                     progress(1)
                 continue
             per_ant = nadirs.get(t.epc, [])
+            if self.verify > 0 and len(per_ant) > 1:
+                per_ant = self._agree(per_ant, refs, moving)
             if not per_ant:
                 unplaced[t.epc] = f"no V-zone found (no DTW match holds {need} reads)"
             else:

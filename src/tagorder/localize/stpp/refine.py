@@ -171,11 +171,25 @@ def reference_coherence(
     matched to the reference but that does not have the reference's shape around it.
     """
     t = np.asarray(profile.time_s, dtype=np.float64)
+    s_all = np.asarray(profile.path_m, dtype=np.float64) if moving else t * speed_m_s
+    tn = np.atleast_1d(np.asarray(t_nadir_s, dtype=np.float64))
+    x = np.interp(tn, t, s_all) if moving else tn * speed_m_s
+    return path_coherence(profile, x, distance_m=distance_m, speed_m_s=speed_m_s,
+                          wavelength_m=wavelength_m, phase_scale=phase_scale, half_m=half_m,
+                          moving=moving)
+
+
+def path_coherence(
+    profile: object, x_m: np.ndarray, *, distance_m: float, speed_m_s: float,
+    wavelength_m: float, phase_scale: float, half_m: float, moving: bool,
+) -> np.ndarray:
+    """:func:`reference_coherence` for nadirs given as path coordinates ``x_m`` (m; for an
+    antenna that does not move, ``time · speed``)."""
+    t = np.asarray(profile.time_s, dtype=np.float64)
     th = np.asarray(profile.phase_rad, dtype=np.float64)
     s_all = np.asarray(profile.path_m, dtype=np.float64) if moving else t * speed_m_s
     k = 2.0 * TWO_PI * phase_scale / wavelength_m
-    tn = np.atleast_1d(np.asarray(t_nadir_s, dtype=np.float64))
-    x = np.interp(tn, t, s_all) if moving else tn * speed_m_s
+    x = np.atleast_1d(np.asarray(x_m, dtype=np.float64))
     order = np.argsort(s_all, kind="stable")
     return _coherence_nb(np.ascontiguousarray(s_all[order]), np.ascontiguousarray(th[order]),
                          np.ascontiguousarray(x), float(k), float(distance_m), float(half_m))

@@ -18,12 +18,15 @@ Settings (each ``seeds`` seeded scenes; all methods of a setting see the same sc
 - **Stress** rows (not in the paper): the 'prevalent' multipath environment, 16 hopping
   channels, the π ambiguity.
 - **Home ground** (issue 9): ``stpp-home`` (20 books 8–12 cm apart at 1 m, two antennas at
-  0.30 / 0.60 m, 16 channels, continuous motion, low multipath) at the robot's 5 cm/s and
-  STPP's cart speed 0.3 m/s, at the simulator's read rate and at 0.3 of it; STPP beside the
-  hologram methods, and STPP without the reference-profile steps and paper-literal.
-- **π flips** (issue 9): ``stpp-home-pi`` (30 % of reads flipped by π) and MobiTagbot's
-  prevalent room at 1–3 cm with 30 % flips, every method with its π handling on (auto) and
-  off, so that "π handling never does worse than none" can be read off one table.
+  0.30 / 0.60 m, 16 channels, continuous motion, low multipath) at STPP's cart speed
+  0.3 m/s, at the simulator's read rate and at 0.3 of it (``read_miss_prob`` 0.7); STPP
+  beside ``mobitagbot-mf``, and STPP without the reference-profile steps and
+  paper-literal (``default`` and ``tagoram-dah`` are left out to keep the run within
+  minutes on a shared 2-core machine). The robot's 5 cm/s is the slow test
+  ``test_stpp_home_ground_20_seeds``.
+- **π flips** (issue 9): ``stpp-home-pi`` (30 % of reads flipped by π) at both read rates,
+  STPP and ``mobitagbot-mf`` with their π handling on (auto) and off, so that
+  "π handling never does worse than none" can be read off one table.
 
 Ordering accuracy is STPP's eq. 2: the fraction of tags whose rank is exactly right (±1
 also given); tags a method could not place count as wrong. Y accuracy: the tags sorted by
@@ -107,14 +110,14 @@ def _home_variants() -> dict[str, tuple[str, dict[str, Any]]]:
                                         "refine_below": 0.0, "scan": False, "verify": 0.0,
                                         "refine_channels": 0}),
     }
-    v.update({m: (m, {}) for m in HOLOGRAMS})
+    v.update({m: (m, {}) for m in HOLOGRAMS[:1]})
     return v
 
 
 def _pi_variants() -> dict[str, tuple[str, dict[str, Any]]]:
     v: dict[str, tuple[str, dict[str, Any]]] = {
         "stpp": ("stpp", {}), "stpp π off": ("stpp", {"half_wave": False})}
-    for m in HOLOGRAMS:
+    for m in HOLOGRAMS[:1]:
         v[m] = (m, {})
         v[f"{m} π off"] = (m, {"pi_ambiguity": False})
     return v
@@ -127,17 +130,13 @@ def home_settings(quick: bool = False) -> list[Setting]:
         return [Setting("home 0.3 m/s, read rate x0.3", "home", HOME, sparse,
                         {"stpp": ("stpp", {})}, param="sparse")]
     return [
-        Setting("home: robot 5 cm/s", "home", HOME, {}, _home_variants(), param="robot"),
         Setting("home: cart 0.3 m/s", "home", HOME, fast, _home_variants(), param="cart"),
         Setting("home: cart 0.3 m/s, read rate x0.3", "home", HOME, sparse, _home_variants(),
                 param="sparse"),
-        Setting("home π 30 %: robot 5 cm/s", "pi", HOME_PI, {}, _pi_variants(),
+        Setting("home π 30 %: cart 0.3 m/s", "pi", HOME_PI, fast, _pi_variants(),
                 param="home-pi"),
         Setting("home π 30 %: cart 0.3 m/s, read rate x0.3", "pi", HOME_PI, sparse,
                 _pi_variants(), param="home-pi-sparse"),
-        Setting("prevalent 1-3 cm, π 30 %", "pi", "mobitagbot-prevalent",
-                {"pi_ambiguity": True, "pi_flip_prob": 0.3, **_spacing(0.01, 0.03)},
-                _pi_variants(), param="prevalent-pi"),
     ]
 
 
@@ -163,16 +162,20 @@ def settings(quick: bool = False) -> list[Setting]:
                                     "shelf_levels_z_m": ROWS_Z[preset]}, metric="y",
                                    param=(case, "Y", n)))
     wins = (3, 5) if quick else WINDOWS
-    variants = {f"w={w}": ("stpp", {"window": w, "refine_below": 0.0}) for w in wins}
+    # the window sweep measures DTW itself: the reference-profile steps (issue 9) are off
+    # in every row but the default's
+    dtw = {"scan": False, "verify": 0.0, "refine_channels": 0}
+    variants = {f"w={w}": ("stpp", {"window": w, "refine_below": 0.0, **dtw}) for w in wins}
     variants["w=5 (default: refinement on)"] = ("stpp", {})
     if not quick:
-        variants["plain DTW"] = ("stpp", {"window": None})
+        variants["plain DTW"] = ("stpp", {"window": None, **dtw})
         variants["w=5 paper-literal"] = ("stpp", {"seg_weight": "min", "seg_distance": "gap",
                                                   "circular": False, "candidates": 1,
-                                                  "refine_below": 0.0})
+                                                  "refine_below": 0.0, **dtw})
         variants["w=5 one candidate, no refinement"] = ("stpp", {"candidates": 1,
-                                                                  "refine_below": 0.0})
-        variants["w=5 no refinement"] = ("stpp", {"refine_below": 0.0})
+                                                                  "refine_below": 0.0, **dtw})
+        variants["w=5 no refinement"] = ("stpp", {"refine_below": 0.0, **dtw})
+        variants["w=5 DTW refinement, no reference steps"] = ("stpp", dtw)
     for case, preset in (CASES.items() if not quick else [("antenna-moving", LIB)]):
         ov = {} if preset == LIB else {"n_tags": 20, **_spacing(0.02, 0.10)}
         out.append(Setting(f"{case} window sweep", "fig12", preset, ov, dict(variants),

@@ -43,25 +43,42 @@ Readings and departures, each measured on the simulator (``bench/results/stpp.md
 * **Hopping and the π ambiguity** (STPP reads one channel): channel offsets are removed
   first (:mod:`tagorder.localize.stpp.channels`), and ``2θ`` is used when the reader flips
   θ by π at random.
+
+Sparse profiles (issue 9: STPP's home ground, 8–12 cm apart at 1 m, two antennas, 16
+hopping channels, 0.37 exact at STPP's cart speed 0.3 m/s with a third of the simulator's
+read rate, where every hologram method is exact). There a tag is read ~25 times per antenna
+over 1.5 m of path: one read per channel dwell, and phase steps of 1–3 rad between reads on
+the sides of the V-zone, so the profile no longer shows its V shape. Measured with the true
+channel offsets given, DTW's matches missed the V-zone on a quarter of the profiles, while
+the reference laid along the path fitted the reads at the true nadir with a resultant of
+0.98–1.00. Three steps use that reference (§2.2) with the poses as the time warping
+(:mod:`tagorder.localize.stpp.refine`); ``scan=False, verify=0, refine_channels=0`` turns
+them off:
+
+* **verify**: each DTW candidate's score is multiplied by the reference coherence at its
+  fitted nadir (``|mean e^{j(θ − k·sqrt(D² + (s − x)²))}|``) to the power ``verify``;
+* **scan**: two more candidates: the nadir where that coherence peaks along the path,
+  fitted with the same quadratic (§3.1.2), and that peak itself (its residual the reads'
+  circular spread about the reference), for profiles too sparse to unwrap (2θ at a fast
+  cart); they compete with DTW's;
+* **refine_channels**: the channel offsets are re-estimated on the first pass's V-zones
+  (an angular synchronisation of tags and channels against the reference) and STPP runs
+  again on the re-stitched profiles;
+* antennas that disagree about a tag are settled by the coherence of each antenna's
+  estimate with every antenna's reads (:meth:`STPP._agree`).
+
+Where a fit wins, the nadir is the minimum of STPP's quadratic, and X order is by it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
 from tagorder import C_M_S
 from tagorder.localize.base import Context, Localizer
-from tagorder.localize.dtw import (
-    PackedSegments,
-    Segments,
-    match_many_plain,
-    match_many_segmented,
-    segment_profile,
-)
 from tagorder.localize.stpp.channels import channel_offsets, pi_flip_fraction
 from tagorder.localize.stpp.profile import Fit, Profile, fit_many, phase_profiles
 from tagorder.localize.stpp.refine import (
@@ -71,190 +88,21 @@ from tagorder.localize.stpp.refine import (
     reference_scan,
     refine_offsets,
 )
+from tagorder.localize.stpp.vzone import (
+    MAX_CELLS,
+    MAX_REF_HALF,
+    Reference,
+    VZone,
+    build_reference,
+    detect_vzone,
+    vzone_candidates,
+)
 from tagorder.localize.stpp.yorder import y_order
 from tagorder.model import TagEstimate, TagReads
 
 TWO_PI = 2.0 * np.pi
-MAX_REF_HALF = 1500
-"""Reference samples on each side of the bottom, at most."""
-MAX_CELLS = 8_000_000
-"""DTW cells per trial offset, at most: longer measured profiles are decimated for the
-match (every k-th read; the fit still uses all of them)."""
-
-
-@dataclass(frozen=True)
-class Reference:
-    """A reference phase profile (§2.2) at constant speed, for each trial offset.
-
-    Attributes
-    ----------
-    time_s : ndarray, shape (n,)
-        Sample times, 0 at the perpendicular point.
-    phases : ndarray, shape (n_offsets, n)
-        ``(4π·sqrt(D² + (v·t)²)/λ + μ_k) mod 2π`` for offsets ``μ_k = 2πk/n_offsets``.
-    segments : list of Segments or None
-        The segmented form of each row (segmented DTW only).
-    core : (int, int)
-        Inclusive sample span around the bottom where the phase has risen by at most
-        ``fit_rise_rad``: the window mapped onto the measured profile for the fit.
-    half_path_m : float
-        Half-width of the core along the path (used for the Y comparison window).
-    """
-
-    time_s: np.ndarray
-    phases: np.ndarray
-    segments: list[Segments] | None
-    core: tuple[int, int]
-    half_path_m: float
-    distance_m: float
-    speed_m_s: float
-    wavelength_m: float
-    window: int | None
-    phase_scale: float = 1.0
-    packed: PackedSegments | None = None
-    ranges: np.ndarray | None = None
-    """Per offset, the inclusive index ranges (samples, or segments when segmented) of the
-    core and of the bottom, shape (n_offsets, 2, 2)."""
-
-    @property
-    def durations(self) -> np.ndarray:
-        """Total time interval of each offset's segments (segmented references only)."""
-        assert self.packed is not None
-        d = self.__dict__.get("_durations")
-        if d is None:
-            d = np.add.reduceat(self.packed.dur_s, self.packed.start[:-1])
-            object.__setattr__(self, "_durations", d)
-        return d
-
-    @property
-    def curvature(self) -> float:
-        """Half the second time derivative of the phase at the bottom, ``k·v²/(2D)`` with
-        ``k = 4π·phase_scale/λ`` (rad/s²): what a fitted ``a`` should be near."""
-        k = 2.0 * TWO_PI * self.phase_scale / self.wavelength_m
-        return k * self.speed_m_s ** 2 / (2.0 * self.distance_m)
-
-
-def build_reference(
-    *, distance_m: float, speed_m_s: float, wavelength_m: float, dt_s: float,
-    periods: float, n_offsets: int, window: int | None, fit_rise_rad: float,
-    phase_scale: float = 1.0,
-) -> Reference:
-    """The reference profile for one antenna (§2.2, §4.2).
-
-    It spans the part of the pass where the round-trip phase rises by ``periods/2`` turns
-    (2π each) on each side of the bottom, so ``periods`` is the total phase travel of the
-    reference in turns (4 by default, §4.2: "a 4-period reference phase profile"). The
-    unknown offset μ of eq. 1 is not known in advance, so ``n_offsets`` shifted copies are
-    built, each matched in turn. ``phase_scale`` 2 builds the profile of ``2θ`` (half-wave
-    mode); ``periods`` and ``fit_rise_rad`` keep their meaning in θ. At most
-    ``2·MAX_REF_HALF + 1`` samples: a slow pass is sampled more coarsely than ``dt_s``.
-    """
-    k = 2.0 * TWO_PI * phase_scale / wavelength_m  # phase per metre of range
-    # the same stretch of path whatever the phase scale: periods and rise are in turns of θ
-    rise_side = np.pi * periods * phase_scale  # periods/2 turns on each side
-    fit_rise_rad = fit_rise_rad * phase_scale
-    half_x = np.sqrt((distance_m + rise_side / k) ** 2 - distance_m ** 2)
-    half_t = half_x / speed_m_s
-    dt_s = max(dt_s, half_t / MAX_REF_HALF)
-    n_half = max(int(np.ceil(half_t / dt_s)), 2)
-    t = np.arange(-n_half, n_half + 1) * dt_s
-    rng = np.sqrt(distance_m ** 2 + (speed_m_s * t) ** 2)
-    phi = k * rng
-    rise = phi - phi[n_half]
-    core_idx = np.flatnonzero(rise <= fit_rise_rad)
-    core = (int(core_idx[0]), int(core_idx[-1]))
-    half_path = float(np.sqrt((distance_m + fit_rise_rad / k) ** 2 - distance_m ** 2))
-    mus = TWO_PI * np.arange(n_offsets) / n_offsets
-    phases = np.mod(phi[None, :] + mus[:, None], TWO_PI)
-    segs = None
-    mid = n_half
-    if window is not None:
-        segs = [segment_profile(t, row, window) for row in phases]
-        ranges = np.array([[[_segment_of(sg, core[0]), _segment_of(sg, core[1])],
-                            [_segment_of(sg, mid), _segment_of(sg, mid)]] for sg in segs])
-        packed = PackedSegments.pack(segs)
-    else:
-        ranges = np.array([[[core[0], core[1]], [mid, mid]]] * n_offsets)
-        packed = None
-    return Reference(time_s=t, phases=phases, segments=segs, core=core,
-                     half_path_m=half_path, distance_m=float(distance_m),
-                     speed_m_s=float(speed_m_s), wavelength_m=float(wavelength_m),
-                     window=window, phase_scale=float(phase_scale), packed=packed,
-                     ranges=ranges.astype(np.int64))
-
-
-@dataclass
-class VZone:
-    """Where the reference's core landed in a measured profile."""
-
-    lo: int
-    hi: int
-    bottom: int
-    cost: float
-    offset_index: int
-
-
-def vzone_candidates(profile: Profile, ref: Reference, *, weight: str = "reference",
-                     distance: str = "bounds", circular: bool = True) -> list[VZone]:
-    """Match the reference inside the measured profile (subsequence DTW, open begin and
-    end) for every trial offset and map the reference's core and bottom onto measured
-    samples through each warping path (§3.1.1). Cheapest first.
-
-    ``cost`` is normalised: per reference second (segmented DTW, whose local costs are
-    time-weighted) or per reference sample (plain DTW), so it reads as radians.
-    """
-    assert ref.ranges is not None
-    n_ref = len(ref.time_s) if ref.packed is None else int(ref.packed.start[1])
-    per_q = 1 if ref.packed is None else max(int(ref.window or 1), 1)
-    step = int(np.ceil(n_ref * len(profile) / per_q / MAX_CELLS))
-    if step > 1:
-        out = vzone_candidates(
-            Profile(antenna=profile.antenna, time_s=profile.time_s[::step],
-                    phase_rad=profile.phase_rad[::step], path_m=profile.path_m[::step],
-                    yz_m=profile.yz_m[::step], freq_hz=profile.freq_hz,
-                    n_channels=profile.n_channels),
-            ref, weight=weight, distance=distance, circular=circular)
-        last = len(profile) - 1
-        return [VZone(lo=v.lo * step, hi=min(v.hi * step + step - 1, last),
-                      bottom=min(v.bottom * step, last), cost=v.cost,
-                      offset_index=v.offset_index) for v in out]
-    out: list[VZone] = []
-    if ref.packed is not None:
-        qsegs = segment_profile(profile.time_s, profile.phase_rad, int(ref.window or 1))
-        cost, spans = match_many_segmented(ref.packed, qsegs, ref.ranges, weight=weight,
-                                           distance=distance, circular=circular)
-        durs = ref.durations
-        bounds = qsegs.bounds
-        for k in range(len(cost)):
-            (q_lo, q_hi), (b_lo, b_hi) = spans[k]
-            if q_lo < 0 or b_lo < 0:
-                continue
-            out.append(VZone(lo=int(bounds[q_lo]), hi=int(bounds[q_hi + 1] - 1),
-                             bottom=int((bounds[b_lo] + bounds[b_hi + 1] - 1) // 2),
-                             cost=float(cost[k] / max(durs[k], 1e-9)), offset_index=k))
-    else:
-        cost, spans = match_many_plain(ref.phases, profile.phase_rad, ref.ranges,
-                                       circular=circular)
-        n_ref = len(ref.time_s)
-        for k in range(len(cost)):
-            (lo, hi), (b_lo, b_hi) = spans[k]
-            if lo < 0 or b_lo < 0:
-                continue
-            out.append(VZone(lo=int(lo), hi=int(hi), bottom=int((b_lo + b_hi) // 2),
-                             cost=float(cost[k] / n_ref), offset_index=k))
-    out.sort(key=lambda v: v.cost)
-    return out
-
-
-def detect_vzone(profile: Profile, ref: Reference, *, weight: str = "reference",
-                 distance: str = "bounds", circular: bool = True) -> VZone:
-    """The cheapest V-zone match (see :func:`vzone_candidates`)."""
-    return vzone_candidates(profile, ref, weight=weight, distance=distance,
-                            circular=circular)[0]
-
-
-def _segment_of(segs: Segments, sample: int) -> int:
-    return int(np.searchsorted(segs.bounds, sample, side="right") - 1)
+__all__ = ["MAX_CELLS", "MAX_REF_HALF", "STPP", "Reference", "VZone", "build_reference",
+           "detect_vzone", "vzone_candidates"]
 
 
 class STPP(Localizer):
@@ -471,6 +319,15 @@ class STPP(Localizer):
                         np.array([v.hi for v in cands]), np.array([v.bottom for v in cands]),
                         degree=self.fit_degree)
         cost = np.array([v.cost for v in cands])
+        if self.scan and len(profile) >= 4:
+            # the scan's own nadir as one more candidate, for profiles too sparse for the
+            # quadratic (unwrapping across steps near π): its residual is the circular
+            # spread of the reads about the reference, its curvature the reference's
+            t_n, r_n, n_core = self._scan_last
+            fits = np.vstack([fits, [t_n, np.sqrt(-2.0 * np.log(max(r_n, 1e-6))),
+                                     n_core if n_core >= 5 else -1.0, 1.0, ref.curvature]])
+            cost = np.append(cost, cost[-1])
+            cands.append(cands[-1])
         t_min, rms, n_fit, ok, curv = fits.T
         ratio = np.where(curv > 0, curv / ref.curvature, 0.0)
         with np.errstate(divide="ignore"):
@@ -503,14 +360,15 @@ class STPP(Localizer):
         key = (id(profile), ref.distance_m, ref.speed_m_s, ref.phase_scale)
         hit = self._scans.get(key)
         if hit is None or hit[0] is not profile:
-            t_n, _ = reference_scan(profile, distance_m=ref.distance_m,
-                                    speed_m_s=ref.speed_m_s, wavelength_m=ref.wavelength_m,
-                                    phase_scale=ref.phase_scale,
-                                    half_m=float(ref.time_s[-1]) * ref.speed_m_s,
-                                    moving=self._moving)
-            self._scans[key] = (profile, t_n)
+            t_n, r_n = reference_scan(profile, distance_m=ref.distance_m,
+                                      speed_m_s=ref.speed_m_s,
+                                      wavelength_m=ref.wavelength_m,
+                                      phase_scale=ref.phase_scale,
+                                      half_m=float(ref.time_s[-1]) * ref.speed_m_s,
+                                      moving=self._moving)
+            self._scans[key] = (profile, t_n, r_n)
         else:
-            t_n = hit[1]
+            t_n, r_n = hit[1], hit[2]
         t = profile.time_s
         s = profile.path_m if self._moving else t * ref.speed_m_s
         x = float(np.interp(t_n, t, s)) if self._moving else t_n * ref.speed_m_s
@@ -518,6 +376,7 @@ class STPP(Localizer):
         bottom = int(np.argmin(np.abs(t - t_n)))
         lo, hi = (int(core[0]), int(core[-1])) if len(core) else (bottom, bottom)
         cost = min((v.cost for v in cands), default=0.0)
+        self._scan_last = (t_n, r_n, float(len(core)))
         return VZone(lo=lo, hi=hi, bottom=bottom, cost=cost, offset_index=-1)
 
     def _agree(self, per_ant: list[tuple[Profile, dict[str, Any]]],
@@ -644,7 +503,7 @@ class STPP(Localizer):
         profiles, unplaced = self._profiles(tags, offsets)
         moving = _poses_move(profiles)
         self._moving = moving
-        self._scans: dict[tuple, tuple[Profile, float]] = {}
+        self._scans: dict[tuple, tuple[Profile, float, float]] = {}
         if profiles and not moving and _nothing_moves(ctx) and self.speed_m_s is None:
             why = "nothing moved (survey.json motion: still): STPP orders by relative motion"
             for epc in profiles:

@@ -26,3 +26,24 @@ def test_full_settings_cover_the_paper() -> None:
     assert {"table1", "fig12", "fig13", "fig14", "fig17", "table2", "table3"} <= groups
     t1 = [s for s in full if s.group == "table1"]
     assert {s.param[2] for s in t1} == {5, 10, 15, 20, 25, 30}
+
+
+def test_only_reruns_a_group_and_merges(tmp_path) -> None:
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown groups"):
+        run(tmp_path, quick=True, only=["bogus"])
+    old = {"command": "tagorder bench stpp --seeds 20", "wall_s": 1.0, "latency": None,
+           "fig12_kernel": None, "seeds_per_setting": 20, "python": "3", "machine": "m",
+           "paper": {}, "settings": [{"name": "kept", "group": "other", "preset": "x",
+                                      "overrides": {}, "metric": "x", "param": None,
+                                      "results": {}}]}
+    (tmp_path / "stpp.json").write_text(json.dumps(old))
+    run(tmp_path, quick=True, only=["home"], progress=False)
+    data = json.loads((tmp_path / "stpp.json").read_text())
+    names = [s["name"] for s in data["settings"]]
+    assert names[0] == "kept" and any(s["group"] == "home" for s in data["settings"])
+    assert data["command"] == old["command"] and len(data["commands"]) == 2
+    assert "--only home" in data["commands"][1]
+    home = next(s for s in data["settings"] if s["group"] == "home")
+    assert home["results"]["stpp"]["scenes"] == 3

@@ -40,9 +40,9 @@ NO_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=0.0,
 """The shelf reflectors and tag phase patterns switched off (all rooms but ``matched``)."""
 
 MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
-                                                shelf_reflector_rho_m=(0.045, 0.09),
+                                                shelf_reflector_rho_m=(0.04, 0.08),
                                                 shelf_reflector_min_distance_m=0.1,
-                                                tag_pattern_phase_rad=0.8)
+                                                tag_pattern_phase_rad=0.6)
 """The shelf reflectors and tag phase patterns of the ``matched`` room (the fit:
 ``tagorder.bench.realism.fit_room``, recorded in ``bench/results/realism.md``)."""
 

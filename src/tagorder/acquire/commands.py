@@ -201,8 +201,14 @@ def survey(
              "them and store it in the bundle.")] = None,
     time_scale: TimeScale = 1.0,
     locate: Annotated[bool, typer.Option(help="Order the shelf when done.")] = True,
+    upload: Annotated[str | None, typer.Option(
+        help="A tagorder service's URL: send the finished bundle there (resumable chunked "
+             "upload), e.g. http://host:8000.")] = None,
+    token: Annotated[str | None, typer.Option(help="The service's upload-scope token.")]
+    = None,
 ) -> None:
-    """Drive the robot along the shelf, read, write the bundle as it goes, then order it."""
+    """Drive the robot along the shelf, read, write the bundle as it goes, then order it
+    (and, with --upload, send it to the service)."""
     from rich.live import Live
 
     from tagorder.acquire.clock import Clock
@@ -212,6 +218,8 @@ def survey(
     from tagorder.errors import TagorderError
     from tagorder.io import load_catalog
 
+    if (upload is None) != (token is None):
+        _fail("--upload and --token go together")
     try:
         plan = SurveyPlan(length_m=length, mode=mode, speed_m_s=speed, step_m=step,
                           dwell_s=dwell)
@@ -280,6 +288,16 @@ def survey(
             print_result(console, result, b.catalog)
         except (TagorderError, ValueError) as exc:
             _fail(str(exc))
+    if upload is not None and st.reads:
+        import httpx
+
+        from tagorder.acquire.upload import upload_bundle
+
+        try:
+            ans = upload_bundle(out, upload, token)
+        except (httpx.HTTPError, OSError) as exc:
+            _fail(f"upload to {upload} failed (the bundle is kept in {out}): {exc}")
+        console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']})")
     if st.ended != "done":
         raise typer.Exit(code=1)
 

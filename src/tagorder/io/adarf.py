@@ -231,6 +231,8 @@ def _read_point(path: Path) -> pa.Table:
 def _numeric(t: pa.Table, name: str, path: Path) -> np.ndarray:
     """A numeric column as float64; a cell that is not a number names its row."""
     col = t.column(name)
+    if pa.types.is_null(col.type):  # every cell blank: NaN (the checks name row 2)
+        return np.full(len(col), np.nan)
     if pa.types.is_integer(col.type) or pa.types.is_floating(col.type):
         return col.to_numpy(zero_copy_only=False).astype(np.float64)
     for i, v in enumerate(col.to_pylist()):
@@ -377,10 +379,12 @@ def import_adarf_experiment(folder: str | Path, checkout: AdarfCheckout | None =
                                phase_rad=cat("phase_rad"), rssi_dbm=cat("rssi_dbm"),
                                doppler_hz=cat("doppler_hz"))
     xs = np.array([p.x_m for p in parts])
-    for i, x in enumerate(xs):
-        if not np.isfinite(x):
-            xs[i] = xs[i - 1] if i else 0.0
-            notes.append(f"{i}.csv has no reads; its position taken from the previous point")
+    fin = np.isfinite(xs)
+    if not fin.any():
+        raise BundleError("no aperture point has any reads", file=str(folder))
+    for i in np.flatnonzero(~fin):
+        notes.append(f"{i}.csv has no reads; its position interpolated from its neighbours")
+    xs = np.interp(np.arange(n_pts), np.flatnonzero(fin), xs[fin])
     pose_t = np.repeat(np.arange(n_pts, dtype=np.float64), 2) + np.tile([0.0, 0.9], n_pts)
     poses = Poses(pose_t, np.repeat(xs, 2), np.zeros(2 * n_pts), np.zeros(2 * n_pts),
                   np.zeros(2 * n_pts))

@@ -19,11 +19,13 @@ order. So:
    received amplitude 10^(RSSI/20); it was measured *worse* on the real recordings
    (D2 test 0.69 vs 0.93 exact on 12 runs), so it is an option, not the default.
 3. **π ambiguity** detected per tag and handled with doubled phases (shared preprocessing).
-4. **Calibrated along-shelf σ.** At the peak, σ_x² = σ_r² / Σ w g² · n_eff-correction:
-   σ_r² is the weighted variance of the pair residuals, g = ∂(k·Δd)/∂x, and the residuals'
-   correlation along the path (lag-one autocorrelation ρ of consecutive pairs in a row,
-   measured per tag) inflates it by (1 + ρ)/(1 − ρ), the variance factor of an AR(1)
-   error; ``sigma_scale`` multiplies the result (1 by default: no constant fitted to data).
+4. **Along-shelf σ from the data.** At the peak, σ_x² = τ · σ_r² / Σ w g²: σ_r² is the
+   weighted variance of the pair residuals, g = ∂(k·Δd)/∂x, and τ = 1 + 2 Σ_ℓ ρ_ℓ is the
+   residuals' integrated autocorrelation along the path (:func:`correlation_factor`,
+   Geyer's initial positive sequence, per gap set); ``sigma_scale`` multiplies the result
+   (1 by default: no constant fitted to data). The 2 and 4 cm sets share antennas and
+   their overlap is not discounted, so σ may be small by up to √2; on the real recordings
+   the confidence it gives is calibrated to within 0.15 (``bench/results/real.md``).
 5. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
@@ -171,8 +173,9 @@ class DefaultLocalizer(HologramLocalizer):
         self.gaps_m = gaps
         self.weighting = weighting
         self.sigma_scale = float(sigma_scale)
-        if not max_gap_m >= max(gaps):
-            raise ValueError(f"max_gap_m must be at least the largest gap, got {max_gap_m!r}")
+        if not max_gap_m >= 2 * max(gaps):
+            raise ValueError(f"max_gap_m must be at least twice the largest gap, "
+                             f"got {max_gap_m!r}")
         self.max_gap_m = float(max_gap_m)
 
     def weights(self, va: VirtualArray) -> np.ndarray:
@@ -182,9 +185,10 @@ class DefaultLocalizer(HologramLocalizer):
             return np.ones(len(va))
         if self.weighting == "rssi" and va.rssi_dbm is not None:
             r = va.rssi_dbm
-            if np.isfinite(r).any():
-                r = np.where(np.isfinite(r), r, np.nanmin(r))
-                w = w * 10.0 ** ((r - np.max(r)) / 20.0)
+            fin = np.isfinite(r)
+            if fin.any():
+                r = np.where(fin, r, r[fin].min())
+                w = w * 10.0 ** ((r - r[fin].max()) / 20.0)
         return w
 
     def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:

@@ -88,8 +88,8 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     weight : ndarray, shape (K,), optional
         Per virtual antenna; a pair's weight is the product of its two (default 1).
     """
-    if gap_m <= 0:
-        raise ValueError(f"gap_m must be positive, got {gap_m!r}")
+    if not gap_m > tolerance_m >= 0:
+        raise ValueError(f"gap_m must exceed tolerance_m ({tolerance_m:g} m), got {gap_m!r}")
     path = np.asarray(path_m, dtype=np.float64)
     rs = np.asarray(row_start, dtype=np.int64)
     n_rows = len(rs) - 1
@@ -109,7 +109,8 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
             lo_i = first[have] + (cnt[have] - 1) // 2
             hi_i = first[have] + cnt[have] // 2
             med = 0.5 * (s_ok[lo_i] + s_ok[hi_i])
-            reach[have] = np.minimum(np.maximum(reach[have], 1.5 * med), max_gap_m)
+            reach[have] = np.maximum(reach[have], 1.5 * med)
+        reach = np.minimum(reach, max_gap_m)
     # one search over (row, path) keys: rows sorted, paths sorted within a row
     span = float(path.max() - path.min()) + 4.0 * gap_m + 1.0 if len(path) else 1.0
     key = row * span + (path - (path.min() if len(path) else 0.0))

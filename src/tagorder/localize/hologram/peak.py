@@ -150,7 +150,7 @@ def search(
     start = np.where(step > 0, step, np.minimum(sweep_step_m, np.maximum(span, 1e-9)))
     best: Peak | None = None
     for idx in picks:
-        if idx != picks[0] and float(img[idx]) < 0.7 * top:
+        if idx != picks[0] and float(img[idx]) < top - 0.3 * abs(top):
             continue  # a lobe this much weaker does not win after refinement
             # (the best lobe is always refined: an image can be negative everywhere)
         center = _subgrid(img, coarse, idx)

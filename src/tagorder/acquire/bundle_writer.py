@@ -81,7 +81,9 @@ class LiveBundleWriter:
         self.closed = False
 
     def _sync(self) -> None:
-        for f in (self._reads, self._poses):
+        # poses first: a kill between the two leaves poses ahead of the reads, never reads
+        # beyond the last pose (which the loader rightly refuses)
+        for f in (self._poses, self._reads):
             f.flush()
             os.fsync(f.fileno())
 
@@ -114,6 +116,9 @@ class LiveBundleWriter:
             self._poses.write("\n".join(self._pending_poses) + "\n")
             self.n_poses += len(self._pending_poses)
             self._pending_poses = []
+            # on disk before any read they cover (a large reads write bypasses the buffer)
+            self._poses.flush()
+            os.fsync(self._poses.fileno())
         t = np.asarray(self._pending_t)
         ok = np.ones(len(t), bool) if final else t <= self._last_pose_t
         rows = [r for r, k in zip(self._pending_reads, ok, strict=True) if k]

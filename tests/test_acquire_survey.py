@@ -143,6 +143,10 @@ def test_stop_and_go_survey_orders_the_shelf(tmp_path, seed):
     # (known positions) finds the floor's slip that the uncalibrated odometry ignored
     pick = np.argsort(truth.xyz_m[:, 0])[[2, 10, 17]]
     refs = {str(truth.epc[i]): float(truth.xyz_m[i, 0]) for i in pick}
+    # absolute positions from the absolute (per-row) model: the differential default's x
+    # is relative-precise but carries a common shift, which the calibration would absorb
+    # (measured: scale 0.945-0.982 against 0.970 with it, on fresh-clone runs)
+    result = locate_bundle(b, "tagorder-grouped")
     cal = calibration_from_references(result, refs, commanded_m_s=0.1)
     assert cal.scale == pytest.approx(1 + rig.live.speed_drift, abs=0.01)
     assert abs(rig.live.speed_drift) > 0.02  # so that the check above can fail

@@ -37,7 +37,6 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
-from scipy.stats import norm
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.holobase import HologramLocalizer, tag_region
@@ -52,6 +51,7 @@ from tagorder.localize.neighbours import (
 )
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
+from tagorder.normal import normal_cdf
 
 
 def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -93,7 +93,7 @@ def order_confidence(ests: list[TagEstimate]) -> None:
     sd = np.hypot(s[:-1], s[1:])
     ok = np.isfinite(sd) & (sd > 0)
     gap = np.abs(np.diff(x))
-    p_gap = np.where(ok, norm.cdf(gap / np.where(ok, sd, 1.0)), 0.5)
+    p_gap = np.where(ok, normal_cdf(gap / np.where(ok, sd, 1.0)), 0.5)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap

@@ -15,8 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.linalg import lsqr
 
 from tagorder import C_M_S
 from tagorder.localize.hologram import Combine, Grid, Problem, find_peak
@@ -163,6 +161,9 @@ def joint_positions(x_abs: np.ndarray, pairs: list[tuple[int, int, float]], *,
     cols = np.concatenate([np.arange(n), ij[:, 0], ij[:, 1]])
     vals = np.concatenate([np.full(n, prior_weight), -np.ones(len(pairs)),
                            np.ones(len(pairs))])
+    from scipy.sparse import coo_matrix  # here: scipy.sparse costs ~0.2 s to import
+    from scipy.sparse.linalg import lsqr
+
     a = coo_matrix((vals, (rows, cols)), shape=(m, n)).tocsr()
     rhs = np.concatenate([prior_weight * np.asarray(x_abs, dtype=np.float64),
                           [dx for _, _, dx in pairs]])

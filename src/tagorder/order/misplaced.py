@@ -25,9 +25,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import norm
 
 from tagorder.model import Catalog, Misplacement, TagEstimate
+from tagorder.normal import normal_cdf
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
@@ -94,7 +94,7 @@ def p_out_of_place(t: TagEstimate, left: TagEstimate | None, right: TagEstimate 
         sn = _sigma(nb)
         if sn is None or nb.x_m is None:
             return None
-        p_in *= float(norm.cdf(sign * (t.x_m - nb.x_m) / np.hypot(st, sn)))
+        p_in *= normal_cdf(sign * (t.x_m - nb.x_m) / float(np.hypot(st, sn)))
     return 1.0 - p_in
 
 

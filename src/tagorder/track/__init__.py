@@ -8,8 +8,17 @@
 - :mod:`~tagorder.track.order`: baggage order at a TrackPoint.
 """
 
-from tagorder.track.known import TagTrack, Tracks, track_known
-from tagorder.track.tracks import CircularTrack, LinearTrack, make_track
+_EXPORTS = {"TagTrack": "known", "Tracks": "known", "track_known": "known",
+            "CircularTrack": "tracks", "LinearTrack": "tracks", "make_track": "tracks"}
 
-__all__ = ["CircularTrack", "LinearTrack", "TagTrack", "Tracks", "make_track",
-           "track_known"]
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """Import the submodules on first use, so that ``import tagorder.track`` (which the
+    CLI does to register ``tagorder track``) costs nothing on other commands' path."""
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(f"tagorder.track.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'tagorder.track' has no attribute {name!r}")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import erfc
 
 
 def residuals(grid: np.ndarray, ant: np.ndarray, k: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -29,6 +28,8 @@ def coherent(grid, ant, k, theta, w) -> np.ndarray:
 
 def augmented(grid, ant, k, theta, w, sigma) -> np.ndarray:
     r = _wrap(residuals(grid, ant, k, theta))
+    from scipy.special import erfc  # lazily: scipy.special costs ~0.3 s to import
+
     a = w[None, :] * erfc(np.abs(r) / (sigma * np.sqrt(2.0)))
     return np.abs((a * np.exp(1j * r)).sum(axis=1))
 
@@ -42,5 +43,7 @@ def differential(grid, ant, k, theta, w, row_start, sigma, robust) -> np.ndarray
     else:
         ref = r[:, row_start[:-1]][:, row_of]
     d = _wrap(r - ref)
+    from scipy.special import erfc  # lazily: scipy.special costs ~0.3 s to import
+
     a = w[None, :] * erfc(np.abs(d) / (sigma * np.sqrt(2.0)))
     return np.abs((a * np.exp(1j * d)).sum(axis=1))

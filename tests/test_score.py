@@ -64,3 +64,18 @@ def test_reliability_table_and_tag_correctness():
     assert [r["bin"] for r in rows] == ["[0, 0.5)", "[0.5, 0.8)", "[0.95, 0.99)", "[0.99, 1]"]
     last = rows[-1]
     assert last["n"] == 2 and last["observed"] == 1.0 and abs(last["stated"] - 0.995) < 1e-12
+
+
+def test_pooled_reliability_tables_equal_the_table_of_the_pooled_tags():
+    from tagorder.score import pool_reliability, reliability
+
+    rng = np.random.default_rng(3)
+    groups = [[(float(c), bool(rng.random() < c)) for c in rng.uniform(0, 1, n)]
+              for n in (40, 7, 120)]
+    pooled = pool_reliability([reliability(g) for g in groups])
+    direct = reliability([p for g in groups for p in g])
+    assert [r["bin"] for r in pooled] == [r["bin"] for r in direct]
+    for a, b in zip(pooled, direct, strict=True):
+        assert a["n"] == b["n"]
+        assert a["stated"] == pytest.approx(b["stated"])
+        assert a["observed"] == pytest.approx(b["observed"])

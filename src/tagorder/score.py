@@ -105,3 +105,20 @@ def reliability(pairs: list[tuple[float | None, bool]],
             rows.append({"bin": f"[{lo:g}, {hi:g}{']' if last else ')'}", "n": int(m.sum()),
                          "stated": float(c[m].mean()), "observed": float(ok[m].mean())})
     return rows
+
+
+def pool_reliability(tables: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Pool reliability tables made by :func:`reliability` with the same bins (e.g. one
+    per benchmark setting) into the table of all their tags: counts add, stated and
+    observed are count-weighted means (exactly what :func:`reliability` would give on the
+    pooled tags). Bins in their numeric order."""
+    merged: dict[str, list[float]] = {}
+    for table in tables:
+        for row in table:
+            acc = merged.setdefault(row["bin"], [0, 0.0, 0.0])
+            acc[0] += row["n"]
+            acc[1] += row["stated"] * row["n"]
+            acc[2] += row["observed"] * row["n"]
+    return [{"bin": b, "n": int(n), "stated": st / n, "observed": ob / n}
+            for b, (n, st, ob) in sorted(merged.items(),
+                                         key=lambda kv: float(kv[0][1:].split(",")[0]))]

@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from tagorder.bench._groups import merge_previous, select_groups
 from tagorder.bench._pool import run_scenes
-from tagorder.score import reliability
+from tagorder.score import pool_reliability, reliability
 
 METHODS = ["tagoram-dah", "mobitagbot-mf", "mobitagbot", "adarf-l1", "tagorder-grouped", "default"]
 DEFAULT_ENVIRONMENT = "matched"
@@ -193,12 +194,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sets = settings(quick, environment)
-    if only:
-        unknown = set(only) - {s.group for s in sets}
-        if unknown:
-            raise ValueError(f"unknown groups {sorted(unknown)}; groups: "
-                             f"{sorted({s.group for s in sets})}")
-        sets = [s for s in sets if s.group in only]
+    sets = select_groups(sets, only)
     jobs = [(s, seed) for s in sets
             for seed in range(max(2, seeds // 2) if s.sweep else seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
@@ -223,15 +219,8 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
                       "overrides": s.overrides, "results": aggregate(results[s.name], s.methods)}
                      for s in sets],
     }
-    old = out_dir / "accuracy.json"
-    if only and old.exists():
-        prev = json.loads(old.read_text())
-        fresh = {s["name"]: s for s in report["settings"]}
-        report["settings"] = [fresh.pop(s["name"], s) for s in prev["settings"]] + list(
-            fresh.values())
-        report["commands"] = prev.get("commands", [prev["command"]]) + [command]
-        report["command"] = prev["command"]
-        report["wall_s"] = prev["wall_s"]
+    if only:
+        report = merge_previous(report, out_dir / "accuracy.json", command=command)
     (out_dir / "accuracy.json").write_text(json.dumps(report, indent=1))
     (out_dir / "accuracy.md").write_text(markdown(report))
     try:
@@ -282,15 +271,9 @@ def markdown(report: dict[str, Any]) -> str:
         for m, r in s["results"].items():
             pooled.setdefault(m, []).append(r.get("reliability", []))
     for m, tables in pooled.items():
-        merged: dict[str, list[float]] = {}
-        for t in tables:
-            for row in t:
-                acc = merged.setdefault(row["bin"], [0, 0.0, 0.0])
-                acc[0] += row["n"]
-                acc[1] += row["stated"] * row["n"]
-                acc[2] += row["observed"] * row["n"]
-        for b, (n, st, ob) in sorted(merged.items(), key=lambda kv: float(kv[0][1:].split(",")[0])):
-            lines.append(f"| {m} | {b} | {n} | {st / n:.3f} | {ob / n:.3f} |")
+        for row in pool_reliability(tables):
+            lines.append(f"| {m} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
+                         f"{row['observed']:.3f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from tagorder.bench._groups import merge_previous, select_groups
 from tagorder.bench._pool import run_scenes
 
 LIB, CONV = "stpp-library", "stpp-conveyor"
@@ -437,12 +438,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         seeds = min(seeds, 3)
         workers = 1
     sets = settings(quick)
-    if only:
-        unknown = set(only) - {s.group for s in sets}
-        if unknown:
-            raise ValueError(f"unknown groups {sorted(unknown)}; groups: "
-                             f"{sorted({s.group for s in sets})}")
-        sets = [s for s in sets if s.group in only]
+    sets = select_groups(sets, only)
     jobs = [(s, seed) for s in sets for seed in range(seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
@@ -473,16 +469,11 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         "latency": lat,
         "fig12_kernel": kern,
     }
-    old = out_dir / "stpp.json"
-    if only and old.exists():
-        prev = json.loads(old.read_text())
-        fresh = {s["name"]: s for s in report["settings"]}
-        report["settings"] = [fresh.pop(s["name"], s) for s in prev["settings"]] + list(
-            fresh.values())
-        report["commands"] = prev.get("commands", [prev["command"]]) + [
-            f"{command} ({report['wall_s']} s wall)"]
-        for key in ("command", "wall_s", "latency", "fig12_kernel", "seeds_per_setting"):
-            report[key] = prev.get(key)
+    if only:
+        report = merge_previous(report, out_dir / "stpp.json",
+                                command=f"{command} ({report['wall_s']} s wall)",
+                                keep=("command", "wall_s", "latency", "fig12_kernel",
+                                      "seeds_per_setting"))
     (out_dir / "stpp.json").write_text(json.dumps(report, indent=1, default=str))
     (out_dir / "stpp.md").write_text(markdown(report))
     return report

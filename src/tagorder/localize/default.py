@@ -44,8 +44,8 @@ import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.grouped import order_confidence
-from tagorder.localize.holobase import HologramLocalizer, tag_region
-from tagorder.localize.hologram import Combine, Problem, search
+from tagorder.localize.holobase import HologramLocalizer
+from tagorder.localize.hologram import Combine, Problem
 from tagorder.localize.hologram.pairs import COSINE, PairSet, make_pairs
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
@@ -209,13 +209,8 @@ class DefaultLocalizer(HologramLocalizer):
         return ests, unplaced
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
-        va = self.virtual_antennas(tag)
-        if len(va) < 3:
-            raise NotLocatable(f"only {len(va)} virtual antennas")
-        region = tag_region(tag, ctx)
-        prob = self.problem(va, tag, ctx)
-        pk = search(prob, region, coarse_step_m=self.coarse_step_m,
-                    fine_step_m=self.fine_step_m)
+        va, prob, region = self._prepare(tag, ctx)
+        pk = self._search(prob, region)
         xyz = pk.xyz_m
         r = pair_residuals(prob, xyz)
         sigma_x = self.sigma_scale * pair_sigma_x(prob, xyz, r)

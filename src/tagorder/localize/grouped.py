@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from tagorder.localize.base import Context, NotLocatable
-from tagorder.localize.holobase import HologramLocalizer, tag_region
-from tagorder.localize.hologram import Combine, Grid, Problem, find_peak, search
+from tagorder.localize.base import Context
+from tagorder.localize.holobase import HologramLocalizer
+from tagorder.localize.hologram import Combine, Grid, Problem, find_peak
 from tagorder.localize.hologram.point import grouped_value, refine_grouped
 from tagorder.localize.neighbours import (
     JointTag,
@@ -211,14 +211,9 @@ class GroupedLocalizer(HologramLocalizer):
         return refine_grouped(prob, x0, region)[0]
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
-        va = self.virtual_antennas(tag)
-        if len(va) < 3:
-            raise NotLocatable(f"only {len(va)} virtual antennas")
-        region = tag_region(tag, ctx)
-        prob = self.problem(va, tag, ctx)
+        va, prob, region = self._prepare(tag, ctx)
         w0 = prob.weight
-        pk = search(prob, region, coarse_step_m=self.coarse_step_m,
-                    fine_step_m=self.fine_step_m)
+        pk = self._search(prob, region)
         xyz = pk.xyz_m
         sharp = pk.sharpness
         for _ in range(self.irls_iterations):

@@ -9,6 +9,7 @@ import numpy as np
 
 from tagorder.localize.base import Context, Localizer, NotLocatable
 from tagorder.localize.hologram import Problem, search
+from tagorder.localize.hologram.peak import Peak
 from tagorder.localize.preprocess import VirtualArray, virtual_array
 from tagorder.model import TagEstimate, TagReads
 
@@ -68,14 +69,23 @@ class HologramLocalizer(Localizer):
     def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
         """The hologram problem of this method for one tag."""
 
-    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
+    def _prepare(self, tag: TagReads, ctx: Context) -> tuple[VirtualArray, Problem, np.ndarray]:
+        """The steps every hologram method shares before its own: the virtual antennas
+        (at least 3, else :class:`NotLocatable`), the problem and the tag's search region
+        (shape (3, 2), m)."""
         va = self.virtual_antennas(tag)
         if len(va) < 3:
             raise NotLocatable(f"only {len(va)} virtual antennas")
-        prob = self.problem(va, tag, ctx)
-        region = tag_region(tag, ctx)
-        pk = search(prob, region, coarse_step_m=self.coarse_step_m,
-                    fine_step_m=self.fine_step_m)
+        return va, self.problem(va, tag, ctx), tag_region(tag, ctx)
+
+    def _search(self, prob: Problem, region: np.ndarray) -> Peak:
+        """The coarse-to-fine peak search at this method's steps."""
+        return search(prob, region, coarse_step_m=self.coarse_step_m,
+                      fine_step_m=self.fine_step_m)
+
+    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
+        va, prob, region = self._prepare(tag, ctx)
+        pk = self._search(prob, region)
         x, y, z = (float(v) for v in pk.xyz_m)
         conf = float(np.clip(pk.value, 0, 1) * (0.5 + 0.5 * pk.sharpness))
         return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=conf,

@@ -1,0 +1,41 @@
+"""``--only``: selecting benchmark groups and merging a partial run into the last report."""
+
+import json
+from dataclasses import dataclass
+
+import pytest
+
+from tagorder.bench._groups import merge_previous, select_groups
+
+
+@dataclass
+class _S:
+    name: str
+    group: str
+
+
+SETS = [_S("a1", "a"), _S("a2", "a"), _S("b1", "b")]
+
+
+def test_select_groups_keeps_the_named_groups_and_rejects_unknown_ones():
+    assert select_groups(SETS, None) == SETS
+    assert [s.name for s in select_groups(SETS, ["b"])] == ["b1"]
+    with pytest.raises(ValueError, match=r"unknown groups \['c'\]; groups: \['a', 'b'\]"):
+        select_groups(SETS, ["b", "c"])
+
+
+def test_merge_replaces_rerun_settings_in_place_and_keeps_the_full_runs_keys(tmp_path):
+    prev = {"command": "full", "wall_s": 100.0, "settings": [
+        {"name": "a1", "v": 1}, {"name": "b1", "v": 2}]}
+    path = tmp_path / "r.json"
+    fresh = {"command": "part", "wall_s": 3.0, "settings": [{"name": "b1", "v": 20},
+                                                            {"name": "c1", "v": 30}]}
+    assert merge_previous(fresh, path, command="part") is fresh  # nothing to merge into
+    path.write_text(json.dumps(prev))
+    out = merge_previous(fresh, path, command="part --only b")
+    assert [(s["name"], s["v"]) for s in out["settings"]] == [("a1", 1), ("b1", 20),
+                                                              ("c1", 30)]
+    assert out["commands"] == ["full", "part --only b"]
+    assert (out["command"], out["wall_s"]) == ("full", 100.0)
+    again = merge_previous({**fresh, "settings": []}, path, command="x")
+    assert again["settings"] == prev["settings"]

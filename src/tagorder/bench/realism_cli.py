@@ -12,7 +12,7 @@ from rich.console import Console
 
 def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception], None]
              ) -> None:
-    """Add ``realism`` to ``bench_app``."""
+    """Add ``realism`` and ``transplant`` to ``bench_app``."""
 
     @bench_app.command("realism")
     def bench_realism(
@@ -60,3 +60,38 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
             console.print(f"  {m:14s} exact real {r['real_exact']:.3f}  "
                           f"sim {r['sim_exact']:.3f}")
         console.print(f"written: {out / 'realism.md'}, {out / 'realism.json'}")
+
+    @bench_app.command("transplant")
+    def bench_transplant(
+        data: Annotated[Path, typer.Option(help="Folder of converted real sets (tagorder "
+                                           "import --format adarf ... --out DATA).")],
+        set_: Annotated[list[str] | None, typer.Option(
+            "--set", help="Real set(s) (repeatable); default D2-test.")] = None,
+        method: Annotated[list[str] | None, typer.Option(
+            help="Method(s) (repeatable); default default, adarf-l1, mobitagbot-mf, "
+                 "tagoram-dah.")] = None,
+        mode: Annotated[list[str] | None, typer.Option(
+            help="Transplant mode(s) (repeatable): same, none, negated, mirrored, "
+                 "other-tag, smooth, rough, central; default all.")] = None,
+        max_runs: Annotated[int | None, typer.Option(help="At most this many runs per "
+                                                     "set.")] = None,
+        out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+        workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    ) -> None:
+        """Real reads with synthetic phases built from the residual at the true positions
+        (and transforms of it): which part of the real error decides each method's
+        accuracy; writes transplant.md and transplant.json."""
+        from tagorder.bench.transplant import run
+
+        try:
+            rep = run(out, data, sets=set_ or ["D2-test"], methods=method, modes=mode,
+                      max_runs=max_runs, workers=workers)
+        except (ValueError, OSError) as exc:
+            fail(exc)
+            return
+        for s, r in rep["sets"].items():
+            console.print(f"[bold]{s}[/] ({r['runs']} runs)")
+            for md, row in r["exact"].items():
+                console.print(f"  {md:10s} " + "  ".join(
+                    f"{m} {v:.3f}" for m, v in row.items() if v is not None))
+        console.print(f"written: {out / 'transplant.md'}, {out / 'transplant.json'}")

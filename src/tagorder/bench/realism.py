@@ -75,6 +75,29 @@ class TagCurves:
     spreads_rad: np.ndarray
 
 
+def truth_tag_reads(bundle: Bundle, reads) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+    """The truth tags of ``bundle`` in true order and the indices of their reads.
+
+    Returns
+    -------
+    tag_xyz_m : ndarray, shape (n_truth, 3)
+        True positions, in true order.
+    tag_reads : list of (int, ndarray)
+        (position in true order, indices into ``reads``) of every truth tag with reads.
+    """
+    truth = bundle.truth
+    order = np.argsort(truth.rank)
+    epcs = [str(e).upper() for e in np.asarray(truth.epc)[order]]
+    index_of = {str(e): i for i, e in enumerate(reads.epcs)}
+    out = []
+    for t, epc in enumerate(epcs):
+        if epc in index_of:
+            m = np.flatnonzero(reads.epc_index == index_of[epc])
+            if len(m):
+                out.append((t, m))
+    return np.asarray(truth.xyz_m, dtype=float)[order], out
+
+
 def residual_curves(bundle: Bundle, *, step_m: float = 0.02) -> TagCurves:
     """Residual phase curves of every truth tag of ``bundle`` (see the module docstring).
 
@@ -97,11 +120,7 @@ def residual_curves(bundle: Bundle, *, step_m: float = 0.02) -> TagCurves:
         from tagorder.model.geometry import resolve_antenna_positions
 
         reads = resolve_antenna_positions(reads, bundle.poses, bundle.survey)
-    truth = bundle.truth
-    order = np.argsort(truth.rank)
-    epcs = [str(e).upper() for e in np.asarray(truth.epc)[order]]
-    tag_xyz = np.asarray(truth.xyz_m, dtype=float)[order]
-    index_of = {str(e): i for i, e in enumerate(reads.epcs)}
+    tag_xyz, tag_reads = truth_tag_reads(bundle, reads)
     ant = reads.antenna_xyz_m
     loc = np.round(ant[:, 0] / step_m).astype(np.int64)
     lo, hi = int(loc.min()), int(loc.max())
@@ -112,15 +131,10 @@ def residual_curves(bundle: Bundle, *, step_m: float = 0.02) -> TagCurves:
     row_idx = np.array([row_of[(int(a), float(f))] for a, f in
                         zip(reads.antenna, reads.frequency_hz, strict=True)])
     n_rows = len(rows)
-    res = np.full((len(epcs), n_rows, n_loc), np.nan)
+    res = np.full((len(tag_xyz), n_rows, n_loc), np.nan)
     spreads: list[np.ndarray] = []
     any_read = False
-    for t, epc in enumerate(epcs):
-        if epc not in index_of:
-            continue
-        m = np.flatnonzero(reads.epc_index == index_of[epc])
-        if len(m) == 0:
-            continue
+    for t, m in tag_reads:
         any_read = True
         key = row_idx[m] * n_loc + (loc[m] - lo)
         uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)

@@ -101,7 +101,7 @@ def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
     ValueError
         Unknown mode, or no truth (:func:`~tagorder.bench.realism.residual_curves`).
     """
-    from tagorder.bench.realism import residual_curves
+    from tagorder.bench.realism import residual_curves, truth_tag_reads
     from tagorder.model.geometry import resolve_antenna_positions
 
     if mode not in MODES:
@@ -116,21 +116,12 @@ def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
     n_loc = int(loc.max()) - lo + 1
     loc_x = (np.arange(n_loc) + lo) * step_m
     row_of = {r: i for i, r in enumerate(curves.rows)}
-    truth = bundle.truth
-    order = np.argsort(truth.rank)
-    epcs = [str(e).upper() for e in np.asarray(truth.epc)[order]]
-    tag_xyz = np.asarray(truth.xyz_m, dtype=float)[order]
-    index_of = {str(e): i for i, e in enumerate(reads.epcs)}
+    tag_xyz, tag_reads = truth_tag_reads(bundle, reads)
     reader_y = float(np.mean(ant[:, 1]))
     rng = np.random.default_rng(seed)
     phase = reads.phase_rad.copy()
-    n_tags = len(epcs)
-    for t, epc in enumerate(epcs):
-        if epc not in index_of:
-            continue
-        m = np.flatnonzero(reads.epc_index == index_of[epc])
-        if len(m) == 0:
-            continue
+    n_tags = len(tag_xyz)
+    for t, m in tag_reads:
         r = curves.residual_rad[t].copy()
         dx = loc_x - tag_xyz[t, 0]
         u = dx / np.hypot(dx, reader_y - tag_xyz[t, 1])

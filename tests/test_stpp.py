@@ -310,3 +310,31 @@ def core_max() -> int:
     from tagorder.localize.stpp import core
 
     return core.MAX_REF_HALF
+
+
+def test_scan_candidates_only_for_sparse_profiles():
+    """The reference scan's candidates compete only where DTW and the quadratic cannot be
+    trusted alone: few reads in the core, many ambiguous steps, or 2θ (π ambiguity). A
+    dense profile with a couple of fade jumps is not sparse (in the prevalent room the
+    scan's biased nadir won there: 0.78 exact on the library shelf instead of 0.94)."""
+    from tagorder.localize.stpp.core import SPARSE_READS, STPP
+    from tagorder.localize.stpp.vzone import VZone
+
+    def profile(phase):
+        n = len(phase)
+        t = np.arange(n, dtype=float)
+        return Profile(antenna=1, time_s=t, phase_rad=np.mod(phase, 2 * np.pi),
+                       path_m=0.01 * t, yz_m=np.zeros((n, 2)), freq_hz=920e6,
+                       n_channels=1)
+
+    smooth = 0.02 * (np.arange(30) - 15.0) ** 2
+    whole = VZone(lo=0, hi=29, bottom=15, cost=0.0, offset_index=0)
+    faded = smooth.copy()
+    faded[[8, 20]] += 2.5  # two fades: four steps above π/2 of 29
+    assert not STPP._sparse(profile(smooth), whole, 1.0)
+    assert not STPP._sparse(profile(faded), whole, 1.0)
+    assert STPP._sparse(profile(smooth), whole, 2.0)  # 2θ
+    few = VZone(lo=0, hi=SPARSE_READS - 2, bottom=5, cost=0.0, offset_index=0)
+    assert STPP._sparse(profile(smooth), few, 1.0)
+    jumpy = smooth + np.where(np.arange(30) % 2 == 1, 2.0, 0.0)  # every step ambiguous
+    assert STPP._sparse(profile(jumpy), whole, 1.0)

@@ -16,45 +16,16 @@ import numpy as np
 import pytest
 
 from tagorder.acquire.calibration import calibration_from_references
-from tagorder.acquire.clock import Clock
-from tagorder.acquire.livescene import LiveScene, MotionTrack
-from tagorder.acquire.reader import ReaderClient
-from tagorder.acquire.reader_emulator import ReaderEmulator
-from tagorder.acquire.robot import Robot
-from tagorder.acquire.robot_emulator import Create2Emulator
-from tagorder.acquire.survey import SurveyPlan, run_survey
+from tagorder.acquire.rig import Rig
+from tagorder.acquire.survey import SurveyPlan
 from tagorder.io import load_bundle
 from tagorder.io._meta import load_truth
 from tagorder.pipeline import locate_bundle
 from tagorder.score import score_result
-from tagorder.sim import scene_for
 
 SCALE = 5.0
 SPEED = 0.1  # m/s: 15 s of emulated driving over the 1.5 m path
 TAGORDER = [sys.executable, "-m", "tagorder.cli"]
-
-
-class Rig:
-    """Both emulators in this process, the reader following the robot's true motion."""
-
-    def __init__(self, preset="mobitagbot-prevalent", seed=3, *, scale=SCALE, **reader_kw):
-        self.live = LiveScene(scene_for(preset, seed))
-        self.clock = Clock(scale)
-        self.track = MotionTrack()
-        self.robot_emu = Create2Emulator(self.clock, self.track,
-                                         slip=self.live.speed_drift).start()
-        self.reader_emu = ReaderEmulator(self.live, self.track, self.clock, port=0,
-                                         **reader_kw).start()
-
-    def survey(self, out, plan, **kw):
-        rc = ReaderClient("127.0.0.1", self.reader_emu.port)
-        bot = Robot(self.robot_emu.path, settle_s=0.02)
-        return run_survey(rc, bot, plan, out, clock=self.clock, shelf_y_m=1.0,
-                          shelf_z_m=(0.3, 0.6), **kw)
-
-    def close(self):
-        self.reader_emu.close()
-        self.robot_emu.close()
 
 
 def _stop(proc) -> None:

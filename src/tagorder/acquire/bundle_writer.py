@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -47,10 +48,15 @@ class LiveBundleWriter:
         The bundle directory (created; an existing bundle there is refused).
     survey : Survey
     catalog : Catalog, optional
+    on_chunk : callable, optional
+        Called after each flush that wrote anything, once it is on disk, with the text
+        just appended to ``reads.csv`` and to ``poses.csv`` (the first call includes their
+        header lines): what a live upload streams (:mod:`tagorder.acquire.live_upload`).
+        It must not block (it runs under the survey's loop).
     """
 
-    def __init__(self, path: str | Path, survey: Survey, catalog: Catalog | None = None
-                 ) -> None:
+    def __init__(self, path: str | Path, survey: Survey, catalog: Catalog | None = None,
+                 *, on_chunk: Callable[[str, str], None] | None = None) -> None:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         for name in (READS_CSV, READS_PARQUET, POSES_FILE):
@@ -67,8 +73,10 @@ class LiveBundleWriter:
             (self.path / CATALOG_FILE).write_text("\n".join(rows) + "\n", encoding="utf-8")
         self._reads = open(self.path / READS_CSV, "a", encoding="utf-8")  # noqa: SIM115
         self._poses = open(self.path / POSES_FILE, "a", encoding="utf-8")  # noqa: SIM115
-        self._reads.write(",".join(READ_COLUMNS) + "\n")
-        self._poses.write(",".join(POSE_COLUMNS) + "\n")
+        self.on_chunk = on_chunk
+        self._chunk = [",".join(READ_COLUMNS) + "\n", ",".join(POSE_COLUMNS) + "\n"]
+        self._reads.write(self._chunk[0])
+        self._poses.write(self._chunk[1])
         self._sync()
         self._pending_reads: list[str] = []
         self._pending_t: list[float] = []
@@ -113,7 +121,9 @@ class LiveBundleWriter:
         if self.closed:
             return 0
         if self._pending_poses:
-            self._poses.write("\n".join(self._pending_poses) + "\n")
+            text = "\n".join(self._pending_poses) + "\n"
+            self._poses.write(text)
+            self._chunk[1] += text
             self.n_poses += len(self._pending_poses)
             self._pending_poses = []
             # on disk before any read they cover (a large reads write bypasses the buffer)
@@ -126,10 +136,17 @@ class LiveBundleWriter:
                                if not k]
         self._pending_t = [float(v) for v in t[~ok]]
         if rows:
-            self._reads.write("\n".join(rows) + "\n")
+            text = "\n".join(rows) + "\n"
+            self._reads.write(text)
+            self._chunk[0] += text
             self.blocks.append(len(rows))
             self.n_reads += len(rows)
         self._sync()
+        if self._chunk != ["", ""]:
+            reads_text, poses_text = self._chunk
+            self._chunk = ["", ""]
+            if self.on_chunk is not None:
+                self.on_chunk(reads_text, poses_text)
         return len(rows)
 
     def finish(self, *, parquet: bool = True) -> Path:
@@ -142,20 +159,33 @@ class LiveBundleWriter:
         self._poses.close()
         self.closed = True
         if parquet and self.n_reads:
-            src = self.path / READS_CSV
-            table = pacsv.read_csv(src, convert_options=pacsv.ConvertOptions(column_types={
-                "epc": pa.string(), "antenna": pa.int32(), "channel": pa.int32()}))
-            tmp = self.path / f".{READS_PARQUET}.tmp"
-            with pq.ParquetWriter(tmp, table.schema) as w:
-                start = 0
-                for n in self.blocks:
-                    w.write_table(table.slice(start, n), row_group_size=max(n, 1))
-                    start += n
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path / READS_PARQUET)
-            src.unlink()
+            journal_to_parquet(self.path, self.blocks)
         return self.path
+
+
+def journal_to_parquet(path: Path, blocks: list[int]) -> None:
+    """Turn the bundle's ``reads.csv`` journal into ``reads.parquet``, one row group per
+    entry of ``blocks`` (rows per flush), and remove the journal.
+
+    The same bytes come out for the same journal and blocks (the service rebuilds a live
+    upload's bundle with this, so that it digests as the client's own bundle does).
+    """
+    src = path / READS_CSV
+    table = pacsv.read_csv(src, convert_options=pacsv.ConvertOptions(column_types={
+        "epc": pa.string(), "antenna": pa.int32(), "channel": pa.int32()}))
+    if sum(blocks) != table.num_rows:
+        raise ValueError(f"{src}: {table.num_rows} rows, but the flushes wrote "
+                         f"{sum(blocks)}")
+    tmp = path / f".{READS_PARQUET}.tmp"
+    with pq.ParquetWriter(tmp, table.schema) as w:
+        start = 0
+        for n in blocks:
+            w.write_table(table.slice(start, n), row_group_size=max(n, 1))
+            start += n
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path / READS_PARQUET)
+    src.unlink()
 
 
 def _csv_text(s) -> str:

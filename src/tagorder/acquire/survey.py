@@ -33,6 +33,7 @@ import numpy as np
 
 from tagorder.acquire.bundle_writer import LiveBundleWriter
 from tagorder.acquire.clock import Clock
+from tagorder.acquire.live_upload import LiveUpload
 from tagorder.acquire.reader import ReaderClient, ReaderError, ReaderTimeMap
 from tagorder.acquire.robot import Robot, RobotError
 from tagorder.model import Antenna, Catalog, SearchRegion, SpeedCalibration, Survey
@@ -160,8 +161,14 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
                antennas: dict[int, tuple] | None = None, shelf_y_m: float | None = None,
                shelf_z_m: tuple[float, float] | None = None,
                calibration: SpeedCalibration | None = None, takeover: bool = False,
-               on_update: Callable[[SurveyStatus], None] | None = None) -> SurveyStatus:
+               on_update: Callable[[SurveyStatus], None] | None = None,
+               upload: LiveUpload | None = None) -> SurveyStatus:
     """Run a survey and write the bundle at ``out`` (module docstring).
+
+    ``upload``: stream the bundle to a service as it is written
+    (:class:`~tagorder.acquire.live_upload.LiveUpload`, started here; the caller
+    finishes it). Sending happens on its own thread from a spool on disk: a network
+    that is down never slows or stops the survey.
 
     The robot is driven by its own thread (encoders, plan, commands every ``poll_s``), so
     that a burst of reports never delays a stop; this thread takes the reads, reconnects
@@ -188,7 +195,10 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
         raise
     survey = make_survey(antennas, shelf_y_m=shelf_y_m, shelf_z_m=shelf_z_m,
                          length_m=plan.length_m, calibration=calibration, hop_hz=reader.hop_hz)
-    writer = LiveBundleWriter(out, survey, catalog)
+    writer = LiveBundleWriter(out, survey, catalog,
+                              on_chunk=None if upload is None else upload.add)
+    if upload is not None:
+        upload.start(out)
     wlock = threading.Lock()
     tmap = ReaderTimeMap(calibrate_s=plan.clock_calibration_s)
     seen: set[tuple[str, int, int]] = set()

@@ -69,12 +69,13 @@ class SurveyAccepted(BaseModel):
 
 class SurveyOut(BaseModel):
     id: int
-    status: Literal["queued", "running", "done", "failed"]
+    status: Literal["receiving", "queued", "running", "done", "failed"]
     error: str | None
     filename: str
     size_bytes: int
     method: str
     attempts: int
+    reads_received: int | None = None
     created_at: str | None
     started_at: str | None
     finished_at: str | None
@@ -97,6 +98,7 @@ class CatalogLoaded(BaseModel):
 def _survey_out(s: Survey) -> SurveyOut:
     return SurveyOut(id=s.id, status=s.status, error=s.error, filename=s.filename,  # type: ignore[arg-type]
                      size_bytes=s.size_bytes, method=s.method, attempts=s.attempts,
+                     reads_received=s.reads_received,
                      created_at=_iso(s.created_at), started_at=_iso(s.started_at),
                      finished_at=_iso(s.finished_at), notes=json.loads(s.notes_json),
                      result=None if s.result_json is None else json.loads(s.result_json))

@@ -55,6 +55,7 @@ class BodyLimit:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service for ``settings`` (defaults: SQLite in ``./tagorder-data``)."""
     from tagorder.service.api import router
+    from tagorder.service.live import live_router
     from tagorder.service.uploads import uploads_router
 
     settings = settings or Settings()
@@ -81,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimit, limit_bytes=settings.max_upload_bytes)
     app.include_router(router)
     app.include_router(uploads_router)
+    app.include_router(live_router)
 
     @app.exception_handler(BundleError)
     async def _bundle_error(_req: Request, exc: BundleError) -> JSONResponse:

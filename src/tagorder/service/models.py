@@ -10,10 +10,12 @@ from sqlalchemy import (
     DateTime,
     Float,
     ForeignKey,
+    Index,
     Integer,
     String,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -62,9 +64,12 @@ class CatalogItem(Base):
 class Survey(Base):
     """An uploaded survey bundle and its processing state.
 
-    ``status`` is one of queued, running, done, failed. ``digest`` is the SHA-256 of the
-    bundle's files (names and contents), so the same survey uploaded twice, even archived
-    differently, is one survey.
+    ``status`` is one of receiving (a live survey still streaming its reads:
+    :mod:`tagorder.service.live`), queued, running, done, failed. ``digest`` is the
+    SHA-256 of the bundle's files (names and contents), so the same survey uploaded twice,
+    even archived differently or streamed live, is one survey; while a survey is
+    receiving it is ``live-<hex>``, a placeholder. ``reads_received`` counts a live
+    survey's reads so far (None for an uploaded bundle).
     """
 
     __tablename__ = "surveys"
@@ -78,6 +83,7 @@ class Survey(Base):
     result_json: Mapped[str | None] = mapped_column(Text, nullable=True)
     notes_json: Mapped[str] = mapped_column(Text, default="[]")
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    reads_received: Mapped[int | None] = mapped_column(Integer, nullable=True)
     worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
     heartbeat_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True),
                                                              nullable=True)
@@ -106,10 +112,14 @@ class Measurement(Base):
 class Alert(Base):
     """A misplaced item: where it was found and where it belongs.
 
-    ``status`` is open, acked or resolved; one unresolved alert per (shelf, epc).
+    ``status`` is open, acked or resolved; one unresolved alert per (shelf, epc), which
+    the database enforces (the partial unique index ``uq_alerts_unresolved``).
     """
 
     __tablename__ = "alerts"
+    __table_args__ = (Index("uq_alerts_unresolved", "shelf_id", "epc", unique=True,
+                            sqlite_where=text("status != 'resolved'"),
+                            postgresql_where=text("status != 'resolved'")),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     shelf_id: Mapped[int] = mapped_column(ForeignKey("shelves.id", ondelete="CASCADE"),
                                           index=True)

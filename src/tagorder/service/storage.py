@@ -180,17 +180,31 @@ def store(upload: BinaryIO, data_dir: Path, *, max_upload_bytes: int) -> tuple[S
         tree = work / "tree"
         tree.mkdir()
         extract(archive, tree, max_extracted_bytes=max(20 * max_upload_bytes, 1 << 26))
-        root = bundle_root(tree)
-        notes = validate(root)
-        digest = digest_of(root)
-        final = data_dir / "surveys" / digest
-        final.parent.mkdir(parents=True, exist_ok=True)
-        if not final.exists():
-            try:
-                os.replace(root, final)
-            except OSError:
-                if not final.exists():
-                    raise
-        return Stored(digest=digest, path=final, size_bytes=size), notes
+        stored, notes = place(bundle_root(tree), data_dir)
+        stored.size_bytes = size
+        return stored, notes
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def place(root: Path, data_dir: Path) -> tuple[Stored, list[str]]:
+    """Check the bundle folder ``root`` (on the same file system as ``data_dir``), digest
+    it and move it to ``data_dir/surveys/<digest>/`` (kept as it is when that survey is
+    there already). Returns where it is and the loader's notes.
+
+    Raises
+    ------
+    BundleError
+    """
+    notes = validate(root)
+    digest = digest_of(root)
+    final = data_dir / "surveys" / digest
+    final.parent.mkdir(parents=True, exist_ok=True)
+    if not final.exists():
+        try:
+            os.replace(root, final)
+        except OSError:
+            if not final.exists():
+                raise
+    size = sum(p.stat().st_size for p in final.rglob("*") if p.is_file())
+    return Stored(digest=digest, path=final, size_bytes=size), notes

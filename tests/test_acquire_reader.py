@@ -102,6 +102,7 @@ def test_reader_client_converts_what_the_reader_sent(live):
     got = [b for _, b in batches]
     n = sum(map(len, got))
     assert n > 100 and rc.dropped_batches == 0
+    assert n == len(emu.sent_reads)  # none sent after the close, none lost before it
     # the FrequencyHopTable lists the channels in hop order, not ascending
     assert not np.all(np.diff(rc.hop_hz) > 0)
     sent = emu.sent_values[:n]
@@ -121,6 +122,39 @@ def test_reader_client_converts_what_the_reader_sent(live):
     assert np.max(np.abs(err)) <= np.pi / 4096 + 1e-12  # 12-bit quantisation only
     assert np.max(np.abs(cat["rssi_dbm"] - rssi)) <= 0.005 + 1e-9
     assert np.max(np.abs(cat["doppler_hz"] - dop)) <= 1 / 32 + 1e-9
+
+
+def test_close_gets_every_read_when_the_caller_is_preempted(live, monkeypatch):
+    """The calling thread preempted right after it sends the stop (as on a loaded
+    machine): sllurp's own stopPolitely then missed the response, hung 2 x 10 s with the
+    ROSpec running and the reads sent meanwhile came after the last drain. The client's
+    own DELETE_ROSPEC waits for the response it already listens for: all reads, at once.
+    """
+    import sllurp.llrp as sl
+
+    send = sl.LLRPClient.sendMessage
+
+    def preempted(self, msg):
+        out = send(self, msg)
+        if any(k.startswith("DELETE_") for k in msg):
+            time.sleep(0.3)
+        return out
+
+    monkeypatch.setattr(sl.LLRPClient, "sendMessage", preempted)
+    emu = _emulator(live)
+    rc = ReaderClient("127.0.0.1", emu.port, antennas=(1, 2))
+    rc.connect()
+    try:
+        _wait_for_reads(emu, 300)
+        t0 = time.monotonic()
+        rc.close()
+        took = time.monotonic() - t0
+        time.sleep(5 * emu.slice_s / SCALE)  # a report slice later: still nothing sent
+        n_sent = len(emu.sent_reads)
+    finally:
+        emu.close()
+    assert took < 5.0 and not rc.close_notes
+    assert sum(len(b) for _, b in rc.drain()) == n_sent > 300
 
 
 def test_reader_without_impinj_extensions_is_a_clear_error(live):

@@ -244,6 +244,9 @@ class ReaderClient:
         self._client = None
         self._inventorying = threading.Event()
         self._lost = threading.Event()
+        self._deleted = threading.Event()  # DELETE_ROSPEC_RESPONSE seen
+        self.close_notes: list[str] = []
+        """What went wrong while stopping the reader (for the survey's notes)."""
         self._error: str | None = None
         self._error_kind = ""
         self.clock_marks: list[tuple[float, int]] = []
@@ -320,6 +323,8 @@ class ReaderClient:
             why = why.decode(errors="replace") if isinstance(why, bytes) else str(why)
             self._error = (f"reader {self.host}:{self.port} refused the inventory settings "
                            f"(ADD_ROSPEC): {why}")
+        elif name == "DELETE_ROSPEC_RESPONSE":
+            self._deleted.set()
         elif name == "GET_READER_CAPABILITIES_RESPONSE":
             self.capabilities = md
             try:
@@ -374,7 +379,8 @@ class ReaderClient:
         client.add_tag_report_callback(self._on_reports)
         client.add_disconnected_callback(self._on_disconnected)
         for name in ("READER_EVENT_NOTIFICATION", "ERROR_MESSAGE", "ADD_ROSPEC_RESPONSE",
-                     "IMPINJ_ENABLE_EXTENSIONS_RESPONSE", "GET_READER_CAPABILITIES_RESPONSE"):
+                     "IMPINJ_ENABLE_EXTENSIONS_RESPONSE", "GET_READER_CAPABILITIES_RESPONSE",
+                     "DELETE_ROSPEC_RESPONSE"):
             client.add_message_callback(name, self._on_message)
         client.add_state_callback(LLRPReaderState.STATE_INVENTORYING, self._on_state)
         self._client = client
@@ -422,17 +428,35 @@ class ReaderClient:
                 out.append((t, convert_reports(reps, self.hop_hz)))
 
     def close(self, *, polite: bool = True, timeout_s: float = 10.0) -> None:
-        """Stop inventory (DELETE_ROSPEC etc.) and disconnect. Politely, this waits (up to
-        ``timeout_s``) for sllurp's thread to end, so that every report the reader sent
-        before stopping is in the queue when it returns."""
+        """Stop inventory and disconnect. Politely, DELETE_ROSPEC is sent and its response
+        awaited (up to ``timeout_s``): the reader sends no report after it, and sllurp's
+        thread handles the messages in order, so every report the reader sent is in the
+        queue when this returns.
+
+        Not sllurp's ``disconnect()``: its ``stopPolitely`` registers the callback for each
+        response after sending the request, so a response that its socket thread handles
+        first (the calling thread preempted in between, as on a loaded machine) is never
+        seen. The close then hung for twice ``timeout_s`` with the ROSpec still running,
+        and the reads sent meanwhile arrived after the survey's last drain (measured:
+        thousands of reads the emulator sent missing from the bundle; reproduced by
+        delaying the calling thread 0.3 s after sending DELETE_ACCESSSPEC)."""
         c, self._client = self._client, None
         if c is None:
             return
         try:
-            if polite and c.is_alive():
-                c.disconnect(timeout=timeout_s)
-                c.join(timeout_s)
-            else:
-                c.hard_disconnect()
+            if polite and c.is_alive() and c.llrp is not None:
+                from sllurp.llrp import LLRPReaderState
+
+                self._deleted.clear()
+                c.llrp.setState(LLRPReaderState.STATE_SENT_DELETE_ROSPEC)
+                c.llrp.sendMessage({"DELETE_ROSPEC": {"ROSpecID": 0}})
+                if not self._deleted.wait(timeout_s):
+                    self.close_notes.append(
+                        f"reader {self.host}:{self.port} did not answer DELETE_ROSPEC within "
+                        f"{timeout_s:g} s: reads it sent after the close are not in the "
+                        "bundle")
+            c.disconnect_requested.set()  # the end of the link is not a lost connection
+            c.hard_disconnect()
+            c.join(timeout_s)
         except Exception:  # noqa: BLE001 - closing a dead link
             log.debug("closing the reader connection", exc_info=True)

@@ -375,6 +375,7 @@ def run_survey(reader: ReaderClient, robot: Robot, plan: SurveyPlan, out: str | 
             writer.finish()
     st.elapsed_s, st.distance_m = now_s(), state["x"]
     st.notes.extend(tmap.notes)
+    st.notes.extend(reader.close_notes)
     if reader.dropped_batches:
         st.notes.append(f"{reader.dropped_batches} report batches dropped (queue full)")
     if st.early:

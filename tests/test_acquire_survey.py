@@ -41,6 +41,23 @@ def _sent_counts(emu) -> Counter:
     return Counter((e, a) for e, a, _ in emu.sent_reads)
 
 
+def _when_robot_at(rig, x_m: float, then, timeout_s: float = 120.0) -> threading.Thread:
+    """Call ``then()`` (on a thread) once the robot has truly driven ``x_m``: a fault
+    injected at a place, not after a wall-clock delay that a loaded machine stretches."""
+
+    def wait():
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if rig.track.at(np.array([rig.clock.now_s()]))[0] >= x_m:
+                then()
+                return
+            time.sleep(0.005)
+
+    th = threading.Thread(target=wait, daemon=True)
+    th.start()
+    return th
+
+
 def _bundle_counts(b) -> Counter:
     r = b.reads
     return Counter(zip(r.epcs[r.epc_index].tolist(), r.antenna.tolist(), strict=True))
@@ -145,21 +162,25 @@ def test_killed_survey_bundle_still_loads(tmp_path):
             k, _, v = emu.stdout.readline().partition(": ")
             lines[k] = v.strip()
         out = tmp_path / "bundle"
+        # half the speed: 30 s of emulated driving, time enough to kill it on the way
         sv = subprocess.Popen(TAGORDER + [
             "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
-            "1.5", "--out", str(out), "--time-scale", str(SCALE), "--speed", str(SPEED),
-            "--no-locate"],
+            "1.5", "--out", str(out), "--time-scale", str(SCALE), "--speed",
+            str(SPEED / 2), "--no-locate"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # wait until it has flushed some reads
-            p = out / "reads.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and sv.poll() is None:
+            p = out / "reads.csv"  # until it has flushed some reads and driven 10 cm
             if p.is_file() and p.read_text().count("\n") > 300:
-                break
-            time.sleep(0.1)
+                last = (out / "poses.csv").read_text().splitlines()[-1].split(",")
+                if last[0] != "time_s" and float(last[1]) > 0.1:
+                    break
+            time.sleep(0.01)
         os.kill(sv.pid, signal.SIGKILL)
         sv.wait(10)
     finally:
         _stop(emu)
+    assert sv.returncode == -signal.SIGKILL  # killed mid-survey, not finished
     b = load_bundle(out)  # reads.csv journal, poses.csv: a valid bundle
     assert len(b.reads) > 300 and len(b.poses) >= 10
     assert b.reads.time_s.max() <= b.poses.time_s[-1] + 1e-9
@@ -170,25 +191,24 @@ def test_reader_drop_pauses_reconnects_and_loses_nothing(tmp_path):
     rig = Rig()
     drops = []
 
-    def drop_later():
-        time.sleep(8 / SCALE)
+    def drop():
         drops.append(rig.track.at(np.array([rig.clock.now_s()]))[0])
         rig.reader_emu.drop_connection(down_s=2.0)
 
-    threading.Thread(target=drop_later, daemon=True).start()
+    _when_robot_at(rig, 0.6, drop)
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
     finally:
         rig.close()
-    assert st.ended == "done" and st.reconnects == 1
+    assert drops and st.ended == "done" and st.reconnects == 1
     assert rig.reader_emu.connections == 2
     assert any("reconnected" in n for n in st.notes)
     b = load_bundle(tmp_path / "b")
-    # the reads the reader sent are in the bundle once (less those before the first pose).
-    # Usually exactly all of them; on a loaded machine a few (0.3 % once) have gone
-    # missing, cause not found yet, hence the 1 % bound rather than equality.
-    missing = len(rig.reader_emu.sent_reads) - st.early - len(b.reads)
-    assert 0 <= missing <= 0.01 * len(b.reads)
+    # the reads the reader sent are in the bundle once, exactly (less those before the
+    # first pose). A few used to go missing on a loaded machine: sllurp's polite stop
+    # missed its response and left the ROSpec running past the last drain
+    # (ReaderClient.close, test_close_gets_every_read_when_the_caller_is_preempted).
+    assert len(rig.reader_emu.sent_reads) - st.early == len(b.reads)
     assert st.duplicates == 0
     got, sent = _bundle_counts(b), _sent_counts(rig.reader_emu)
     assert all(got[k] <= sent[k] for k in got)
@@ -216,7 +236,7 @@ def test_reader_drop_pauses_reconnects_and_loses_nothing(tmp_path):
 
 def test_robot_link_lost_ends_cleanly(tmp_path):
     rig = Rig()
-    threading.Timer(8 / SCALE, rig.robot_emu.hangup).start()
+    _when_robot_at(rig, 0.6, rig.robot_emu.hangup)
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
     finally:
@@ -225,6 +245,7 @@ def test_robot_link_lost_ends_cleanly(tmp_path):
     assert any("stop commanded" in n for n in st.notes)
     b = load_bundle(tmp_path / "b")
     assert len(b.reads) > 20 and b.reads.time_s.max() <= b.poses.time_s[-1] + 1.0
+    assert 0.5 < b.poses.x_m[-1] < 1.0  # ended where the link went, ~0.6 m
 
 
 def test_ctrl_c_stops_the_robot_first(tmp_path):
@@ -239,7 +260,10 @@ def test_ctrl_c_stops_the_robot_first(tmp_path):
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED),
                         on_update=interrupt)
-        time.sleep(0.05)
+        end = time.monotonic() + 10  # the stop command crosses the serial link
+        while (rig.robot_emu.v_left_mm_s or rig.robot_emu.v_right_mm_s) and \
+                time.monotonic() < end:
+            time.sleep(0.01)
         assert rig.robot_emu.v_left_mm_s == rig.robot_emu.v_right_mm_s == 0
     finally:
         rig.close()

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -214,3 +217,40 @@ def test_live_survey_survives_lost_answers_and_a_restart(tmp_path, db_url, serve
     again = upload_bundle(out, srv.url, tok)
     assert again["id"] == ans["id"] and again["status"] == "done"
     assert len(srv.get("/api/surveys").json()) == 1
+
+
+def test_survey_upload_with_the_cli(tmp_path, server_factory):
+    """tagorder emulate + tagorder survey --upload against a real server: filed once; the
+    bundle sent again with tagorder survey-upload is the same survey."""
+    srv = server_factory(f"sqlite:///{tmp_path / 'db'}")
+    tok = make_token(f"sqlite:///{tmp_path / 'db'}", "upload")
+    cli = [sys.executable, "-m", "tagorder.cli"]
+    emu = subprocess.Popen(cli + ["emulate", "--seed", "5", "--port", "0",
+                                  "--time-scale", "5"], stdout=subprocess.PIPE, text=True)
+    try:
+        lines = {}
+        while "robot" not in lines:
+            line = emu.stdout.readline()
+            assert line, "the emulator exited"
+            k, _, v = line.partition(": ")
+            lines[k] = v.strip()
+        out = tmp_path / "bundle"
+        done = subprocess.run(cli + [
+            "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
+            "1.5", "--out", str(out), "--time-scale", "5", "--speed", "0.1",
+            "--no-locate", "--upload", srv.url, "--token", tok],
+            capture_output=True, text=True, timeout=300)
+    finally:
+        emu.terminate()
+        emu.wait(30)
+    assert done.returncode == 0, done.stdout + done.stderr
+    m = re.search(r"uploaded to \S+: survey (\d+) \(queued\)", done.stdout)
+    assert m, done.stdout
+    sid = int(m.group(1))
+    assert srv.get(f"/api/surveys/{sid}").json()["reads_received"] == len(
+        load_bundle(out).reads)
+    again = subprocess.run(cli + ["survey-upload", str(out), "--upload", srv.url,
+                                  "--token", tok], capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert f"survey {sid} (" in again.stdout and "already there" in again.stdout

@@ -202,13 +202,18 @@ def survey(
     time_scale: TimeScale = 1.0,
     locate: Annotated[bool, typer.Option(help="Order the shelf when done.")] = True,
     upload: Annotated[str | None, typer.Option(
-        help="A tagorder service's URL: send the finished bundle there (resumable chunked "
-             "upload), e.g. http://host:8000.")] = None,
+        help="A tagorder service's URL, e.g. http://host:8000: stream the survey there "
+             "while it runs (a chunk a second, spooled in OUT/.upload, resent after a "
+             "dropped connection; the survey never waits for the network), then file it "
+             "there.")] = None,
     token: Annotated[str | None, typer.Option(help="The service's upload-scope token.")]
     = None,
+    upload_wait: Annotated[float, typer.Option(
+        help="After the survey, how long to wait for the upload to catch up, s (then "
+             "`tagorder survey-upload` finishes it).")] = 120.0,
 ) -> None:
     """Drive the robot along the shelf, read, write the bundle as it goes, then order it
-    (and, with --upload, send it to the service)."""
+    (and, with --upload, stream it to the service as it goes)."""
     from rich.live import Live
 
     from tagorder.acquire.clock import Clock
@@ -257,15 +262,21 @@ def survey(
                     f"{len(st.tags)}  left {st.time_left_s:5.1f} s\nantennas {ants}\n"
                     f"channels {chans}", refresh=True)
 
+    sender = None
+    if upload is not None:
+        from tagorder.acquire.live_upload import LiveUpload
+
+        sender = LiveUpload(upload, token or "")
     try:
         if live is not None:
             live.start()
         st = run_survey(rc, bot, plan, out, clock=clock, catalog=cat, antennas=ant_geom,
                         shelf_y_m=shelf_distance, shelf_z_m=z_rng, calibration=cal,
-                        takeover=takeover,
-                        on_update=show)
+                        takeover=takeover, on_update=show, upload=sender)
     except (ReaderError, RobotError, FileExistsError) as exc:
         bot.close()
+        if sender is not None:
+            sender.close()
         _fail(str(exc))
     finally:
         if live is not None:
@@ -274,6 +285,7 @@ def survey(
         console.print(f"[yellow]note:[/] {note}")
     console.print(f"survey {st.ended}: {st.reads} reads of {len(st.tags)} tags over "
                   f"{st.distance_m:.3f} m in {st.elapsed_s:.1f} s -> {out}")
+    failed = None
     if locate and st.reads:
         from tagorder.io import load_bundle
         from tagorder.pipeline import locate_bundle
@@ -287,19 +299,51 @@ def survey(
                 b = load_bundle(out)
             print_result(console, result, b.catalog)
         except (TagorderError, ValueError) as exc:
-            _fail(str(exc))
-    if upload is not None and st.reads:
-        import httpx
-
-        from tagorder.acquire.upload import upload_bundle
+            failed = str(exc)  # the survey is still sent
+    if sender is not None and not st.reads:
+        sender.close()
+        console.print(f"[yellow]note:[/] no reads: nothing filed at {upload}")
+    elif sender is not None:
+        from tagorder.acquire.live_upload import UploadFailed
 
         try:
-            ans = upload_bundle(out, upload, token)
-        except (httpx.HTTPError, OSError) as exc:
-            _fail(f"upload to {upload} failed (the bundle is kept in {out}): {exc}")
-        console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']})")
+            ans = sender.finish(upload_wait)
+        except UploadFailed as exc:
+            _fail(f"upload to {upload} not finished (the bundle is kept in {out}; "
+                  f"`tagorder survey-upload {out} --upload {upload} --token ...` finishes "
+                  f"it): {exc}")
+        finally:
+            sender.close()
+        console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']}"
+                      f"{', already there' if ans.get('duplicate') else ''})")
+    if failed is not None:
+        _fail(failed)
     if st.ended != "done":
         raise typer.Exit(code=1)
+
+
+def survey_upload(
+    bundle: Annotated[Path, typer.Argument(help="The survey's bundle directory.")],
+    upload: Annotated[str, typer.Option(help="The tagorder service's URL.")],
+    token: Annotated[str, typer.Option(help="The service's upload-scope token.")],
+    wait: Annotated[float, typer.Option(help="How long to keep trying, s.")] = 120.0,
+) -> None:
+    """Finish sending a survey to the service: the live upload that `tagorder survey
+    --upload` left unfinished (BUNDLE/.upload), or else the whole bundle (resumable)."""
+    import httpx
+
+    from tagorder.acquire.live_upload import SPOOL, UploadFailed, resume_upload
+    from tagorder.acquire.upload import upload_bundle
+
+    try:
+        if (bundle / SPOOL).is_dir():
+            ans = resume_upload(bundle, upload, token, timeout_s=wait)
+        else:
+            ans = upload_bundle(bundle, upload, token)
+    except (UploadFailed, httpx.HTTPError, OSError) as exc:
+        _fail(f"upload of {bundle} to {upload} failed (the bundle is kept): {exc}")
+    console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']}"
+                  f"{', already there' if ans.get('duplicate') else ''})")
 
 
 def _calibrate_from_references(out: Path, references: Path, result, speed: float):
@@ -372,6 +416,7 @@ def register(app: typer.Typer, bench_app: typer.Typer | None = None) -> None:
     if bench_app is not None:
         bench_app.command("survey")(bench_survey)
     app.command("survey")(survey)
+    app.command("survey-upload")(survey_upload)
     app.command("emulate-reader")(emulate_reader)
     app.command("emulate-robot")(emulate_robot)
     app.command("emulate")(emulate)

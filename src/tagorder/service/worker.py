@@ -22,6 +22,7 @@ import traceback
 import uuid
 
 from sqlalchemy import or_, select, update
+from sqlalchemy.exc import IntegrityError
 
 from tagorder.errors import BundleError, TagorderError
 from tagorder.service.db import Database
@@ -115,7 +116,7 @@ class Workers:
 
     def process(self, sid: int) -> None:
         """Process claimed survey ``sid`` and record done or failed."""
-        from tagorder.service.processing import locate_stored, record
+        from tagorder.service.processing import locate_stored
 
         done = threading.Event()
         beat = threading.Thread(target=self._beat, args=(sid, done), daemon=True)
@@ -127,14 +128,7 @@ class Workers:
                 path = self.settings.data_dir / "surveys" / survey.digest
                 method = survey.method
             result, bundle, notes = locate_stored(self.db, path, method)
-            with self.db.session() as session:
-                record(session, self.settings, sid, result, bundle)
-                mine = session.execute(update(Survey).where(
-                    Survey.id == sid, Survey.worker == self.name).values(
-                    status="done", result_json=json.dumps(result.to_json()),
-                    notes_json=json.dumps(notes), finished_at=now(), error=None)).rowcount
-                if mine != 1:  # another worker took it over (we were presumed dead)
-                    session.rollback()
+            self.record_done(sid, result, bundle, notes)
         except Exception as exc:
             if isinstance(exc, BundleError):
                 from tagorder.service.storage import relative_error
@@ -155,6 +149,35 @@ class Workers:
                 log.exception("recording the failure of survey %s failed", sid)
         finally:
             done.set()
+
+    def record_done(self, sid: int, result, bundle, notes: list[str], *,
+                    tries: int = 3) -> int:
+        """Record survey ``sid``'s measurements and alerts and mark it done, in one
+        transaction; returns how many tries it took.
+
+        Two surveys of one shelf recorded at once can both find no open alert for an item
+        and both insert one: the database refuses the second (the partial unique index
+        ``uq_alerts_unresolved``), and the transaction is then made again, finding the
+        other's alert and updating it."""
+        from tagorder.service.processing import record
+
+        for attempt in range(1, tries + 1):
+            try:
+                with self.db.session() as session:
+                    record(session, self.settings, sid, result, bundle)
+                    mine = session.execute(update(Survey).where(
+                        Survey.id == sid, Survey.worker == self.name).values(
+                        status="done", result_json=json.dumps(result.to_json()),
+                        notes_json=json.dumps(notes), finished_at=now(),
+                        error=None)).rowcount
+                    if mine != 1:  # another worker took it over (we were presumed dead)
+                        session.rollback()
+                return attempt
+            except IntegrityError:
+                if attempt == tries:
+                    raise
+                log.info("survey %s: an alert was opened meanwhile; recording again", sid)
+        raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _digest(db: Database, sid: int) -> str:

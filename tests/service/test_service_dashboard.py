@@ -46,6 +46,16 @@ def test_dashboard(browser, shelves, server_factory, tmp_path):
     assert j["status"] == "done", j["error"]
     misplaced = set(j["result"]["misplaced"])
     assert misplaced
+    # a live survey streaming its reads (tagorder survey --upload): shown receiving
+    live = httpx.post(srv.url + "/api/surveys/live", headers=bearer(up), timeout=60,
+                      json={"survey_json": "{}", "name": "aisle-3"}).json()["id"]
+    head_r = "time_s,epc,antenna,frequency_hz,phase_rad,rssi_dbm,channel,doppler_hz\n"
+    chunks = [{"reads": head_r + "0.5,E1,1,9.2e8,1.0,-50,1,0\n",
+               "poses": "time_s,x_m,y_m,z_m,heading_rad\n0.0,0,0,0,0\n"},
+              {"reads": "1.5,E1,1,9.2e8,1.1,-50,1,0\n1.6,E2,1,9.2e8,1.1,-50,1,0\n",
+               "poses": "2.0,0.2,0,0,0\n"}]
+    assert httpx.put(f"{srv.url}/api/surveys/{live}/chunks/0", headers=bearer(up),
+                     json=chunks[0], timeout=60).status_code == 200
 
     page = browser.new_page(viewport={"width": 1500, "height": 1000})
     requests: list[str] = []
@@ -54,6 +64,13 @@ def test_dashboard(browser, shelves, server_factory, tmp_path):
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.url + "/")
     page.wait_for_selector("#measured tr[data-epc]")
+    item = f"#live li[data-survey='{live}']"
+    page.wait_for_selector(item)
+    assert "aisle-3: receiving, 1 reads so far" in page.inner_text(item)
+    assert httpx.put(f"{srv.url}/api/surveys/{live}/chunks/1", headers=bearer(up),
+                     json=chunks[1], timeout=60).status_code == 200
+    page.wait_for_function(  # the page follows the survey as it arrives
+        f"document.querySelector(\"{item} .reads\").textContent === '3 reads'")
     # measured order beside the catalogue, misplaced items marked with where they belong
     rows = page.locator("#measured tr[data-epc]")
     assert rows.count() == 10

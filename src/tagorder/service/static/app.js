@@ -68,6 +68,19 @@ async function loadAlerts() {
   }
 }
 
+async function loadLive() {
+  // live surveys still streaming their reads (tagorder survey --upload)
+  const surveys = (await api("/api/surveys?limit=50")).filter((s) => s.status === "receiving");
+  const ul = $("#live");
+  ul.replaceChildren();
+  if (!surveys.length) ul.append(el("li", { class: "hint" }, "none"));
+  for (const s of surveys) {
+    ul.append(el("li", { class: "live", "data-survey": s.id },
+      el("b", {}, `survey ${s.id}`), ` ${s.filename}: receiving, `,
+      el("span", { class: "reads" }, `${s.reads_received} reads`), " so far"));
+  }
+}
+
 async function showShelf(id) {
   current = id;
   const s = await api(`/api/shelves/${id}`);
@@ -125,9 +138,11 @@ async function refresh() {
   try {
     await loadShelves();
     await loadAlerts();
+    await loadLive();
     if (current !== null) await showShelf(current);
   } catch (e) { say(e.message); }
 }
 
 $("#token").value = localStorage.getItem("tagorder-token") || "";
 refresh();
+setInterval(() => loadLive().catch((e) => say(e.message)), 2000);

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tagorder.acquire.calibration import calibration_from_references
-from tagorder.acquire.rig import Rig
+from tagorder.acquire.rig import Rig, start_emulate
 from tagorder.acquire.survey import SurveyPlan
 from tagorder.io import load_bundle
 from tagorder.io._meta import load_truth
@@ -71,17 +71,10 @@ def test_survey_end_to_end_with_the_cli(tmp_path):
     """tagorder emulate + tagorder survey (two processes, as a user runs them) → bundle →
     locate gives the simulator's truth order."""
     truth, cat = tmp_path / "truth.json", tmp_path / "catalog.csv"
-    emu = subprocess.Popen(TAGORDER + ["emulate", "--preset", "library-demo",
-                                       "--seed", "5", "--port", "0", "--time-scale",
-                                       str(SCALE), "--truth", str(truth), "--catalog",
-                                       str(cat)], stdout=subprocess.PIPE, text=True)
+    emu, lines = start_emulate(["--preset", "library-demo", "--seed", "5", "--port", "0",
+                                "--time-scale", str(SCALE), "--truth", str(truth),
+                                "--catalog", str(cat)])
     try:
-        lines = {}
-        while "robot" not in lines:
-            line = emu.stdout.readline()
-            assert line, "the emulator exited"
-            k, _, v = line.partition(": ")
-            lines[k] = v.strip()
         out = tmp_path / "bundle"
         done = subprocess.run(TAGORDER + [
             "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
@@ -153,14 +146,9 @@ def test_stop_and_go_survey_orders_the_shelf(tmp_path, seed):
 def test_killed_survey_bundle_still_loads(tmp_path):
     """kill -9 mid-survey: the bundle has everything up to the last second and loads."""
     truth = tmp_path / "truth.json"
-    emu = subprocess.Popen(TAGORDER + ["emulate", "--seed", "3", "--port", "0",
-                                       "--time-scale", str(SCALE), "--truth", str(truth)],
-                           stdout=subprocess.PIPE, text=True)
+    emu, lines = start_emulate(["--seed", "3", "--port", "0", "--time-scale", str(SCALE),
+                                "--truth", str(truth)])
     try:
-        lines = {}
-        while "robot" not in lines:
-            k, _, v = emu.stdout.readline().partition(": ")
-            lines[k] = v.strip()
         out = tmp_path / "bundle"
         # half the speed: 30 s of emulated driving, time enough to kill it on the way
         sv = subprocess.Popen(TAGORDER + [

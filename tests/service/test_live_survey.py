@@ -16,7 +16,7 @@ from conftest import bearer, make_token, wait_status
 from fastapi.testclient import TestClient
 
 from tagorder.acquire.live_upload import SPOOL, LiveUpload
-from tagorder.acquire.rig import Rig
+from tagorder.acquire.rig import Rig, start_emulate
 from tagorder.acquire.survey import SurveyPlan
 from tagorder.acquire.upload import upload_bundle
 from tagorder.io import load_bundle
@@ -225,15 +225,8 @@ def test_survey_upload_with_the_cli(tmp_path, server_factory):
     srv = server_factory(f"sqlite:///{tmp_path / 'db'}")
     tok = make_token(f"sqlite:///{tmp_path / 'db'}", "upload")
     cli = [sys.executable, "-m", "tagorder.cli"]
-    emu = subprocess.Popen(cli + ["emulate", "--seed", "5", "--port", "0",
-                                  "--time-scale", "5"], stdout=subprocess.PIPE, text=True)
+    emu, lines = start_emulate(["--seed", "5", "--port", "0", "--time-scale", "5"])
     try:
-        lines = {}
-        while "robot" not in lines:
-            line = emu.stdout.readline()
-            assert line, "the emulator exited"
-            k, _, v = line.partition(": ")
-            lines[k] = v.strip()
         out = tmp_path / "bundle"
         done = subprocess.run(cli + [
             "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",

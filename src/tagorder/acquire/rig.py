@@ -4,6 +4,8 @@ as a separate process)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 from tagorder.acquire.clock import Clock
@@ -42,3 +44,28 @@ class Rig:
     def close(self) -> None:
         self.reader_emu.close()
         self.robot_emu.close()
+
+
+def start_emulate(args: list[str]) -> tuple[subprocess.Popen, dict[str, str]]:
+    """``tagorder emulate ARGS`` as a separate process (as a user runs it), once it has
+    printed where its reader and robot are: the process and ``{"reader": "HOST:PORT",
+    "robot": "/dev/pts/N"}``.
+
+    Raises
+    ------
+    RuntimeError
+        The emulator exited before it said so (it is then reaped).
+    """
+    proc = subprocess.Popen([sys.executable, "-m", "tagorder.cli", "emulate", *args],
+                            stdout=subprocess.PIPE, text=True)
+    lines: dict[str, str] = {}
+    assert proc.stdout is not None
+    while "robot" not in lines:
+        line = proc.stdout.readline()
+        if not line:
+            proc.wait(30)
+            raise RuntimeError(f"tagorder emulate {' '.join(args)} exited "
+                               f"({proc.returncode}) before saying where it is")
+        k, _, v = line.partition(": ")
+        lines[k] = v.strip()
+    return proc, lines

@@ -258,9 +258,13 @@ def survey(
             return
         chans = " ".join(f"{c}:{n}" for c, n in sorted(st.per_channel.items()))
         ants = " ".join(f"{a}:{n}" for a, n in sorted(st.per_antenna.items()))
+        sent = "" if sender is None else (
+            f"\nupload: {sender.acked}/{sender.n_chunks} chunks acknowledged"
+            + (f" (retrying: {sender.last_error})" if sender.pending > 2 and
+               sender.last_error else ""))
         live.update(f"{st.distance_m:6.3f} m  {st.rate_per_s:5.0f} reads/s  tags "
                     f"{len(st.tags)}  left {st.time_left_s:5.1f} s\nantennas {ants}\n"
-                    f"channels {chans}", refresh=True)
+                    f"channels {chans}{sent}", refresh=True)
 
     sender = None
     if upload is not None:

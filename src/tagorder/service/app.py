@@ -55,7 +55,7 @@ class BodyLimit:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service for ``settings`` (defaults: SQLite in ``./tagorder-data``)."""
     from tagorder.service.api import router
-    from tagorder.service.live import live_router
+    from tagorder.service.live import OPENAPI_TAG, live_router
     from tagorder.service.uploads import uploads_router
 
     settings = settings or Settings()
@@ -77,7 +77,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="tagorder", version="1",
                   description="Catalogue, surveys, misplaced-item alerts and a dashboard "
-                              "over tagorder's pipeline.", lifespan=lifespan)
+                              "over tagorder's pipeline.", lifespan=lifespan,
+                  openapi_tags=[OPENAPI_TAG])
     app.state.settings = settings
     app.add_middleware(BodyLimit, limit_bytes=settings.max_upload_bytes)
     app.include_router(router)

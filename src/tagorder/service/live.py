@@ -54,6 +54,14 @@ from tagorder.service.models import Survey, Token, now
 from tagorder.service.storage import UploadTooLarge, place, validate
 
 live_router = APIRouter(prefix="/api/surveys", tags=["live surveys"])
+OPENAPI_TAG = {"name": "live surveys", "description": (
+    "A survey streamed while the robot drives (`tagorder survey --upload`): open it "
+    "(`POST /api/surveys/live`), send its chunks in order (`PUT .../chunks/{seq}`, "
+    "idempotent per seq; after a dropped connection resume from `next_seq`, which every "
+    "answer and `GET .../live` give), then finish it (`POST .../finish`): the bundle is "
+    "rebuilt as the client wrote it (the same content digest as the finished bundle "
+    "uploaded) and queued. Until then `GET /api/surveys/{id}` shows it `receiving` with "
+    "`reads_received`.")}
 Upload = Annotated[Token, Depends(require("upload"))]
 Seq = Annotated[int, PathParam(ge=0, le=MAX_ID)]
 READ_HEADER = ",".join(READ_COLUMNS) + "\n"
@@ -217,6 +225,8 @@ def open_live(body: LiveOpen, request: Request, _tok: Upload) -> LiveState:
 @live_router.get("/{survey_id}/live", response_model=LiveState,
                  summary="A live survey's acknowledged position (where to resume)")
 def live_state(survey_id: Id, request: Request) -> LiveState:
+    """``next_seq``: the chunks the server has are 0 .. next_seq - 1; a client that lost
+    its connection sends ``next_seq`` next."""
     folder = _live_folder(request, survey_id)
     return _state(survey_id, _survey(request.app.state.db, survey_id).status,
                   _index(folder))
@@ -231,6 +241,10 @@ def live_state(survey_id: Id, request: Request) -> LiveState:
                  summary="Append one chunk of a live survey (idempotent per seq)")
 def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
               _tok: Upload) -> Any:
+    """``reads`` and ``poses``: the rows one flush of the client's bundle writer appended
+    to ``reads.csv`` and ``poses.csv`` (chunk 0 starts with both header lines). The
+    chunk is on disk (synced) before it is answered; the answer's ``next_seq`` is where
+    the client goes on."""
     folder = _live_folder(request, survey_id)
     db: Database = request.app.state.db
     rows = _check_chunk(seq, chunk)

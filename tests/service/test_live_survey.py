@@ -59,7 +59,9 @@ def test_live_survey_arrives_whole_and_is_its_bundle(tmp_path):
         assert not (out / SPOOL).exists()
         assert seen and all(s == "receiving" for s, _, _ in seen)
         got = [n for _, n, _ in seen]
-        assert got == sorted(got) and 0 < got[0] < got[-1]  # reads-so-far grows
+        # reads-so-far grows (the first chunks may hold poses only: the reads wait for
+        # the reader's clock to be settled)
+        assert got == sorted(got) and len({n for n in got if n > 0}) >= 2
         b = load_bundle(out)
         row = c.get(f"/api/surveys/{ans['id']}").json()
         assert row["reads_received"] == len(b.reads)

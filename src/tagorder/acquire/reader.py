@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import socket
 import threading
 import time
 from collections.abc import Sequence
@@ -456,7 +457,13 @@ class ReaderClient:
                         f"{timeout_s:g} s: reads it sent after the close are not in the "
                         "bundle")
             c.disconnect_requested.set()  # the end of the link is not a lost connection
-            c.hard_disconnect()
+            sock = getattr(c, "_socket", None)
+            if sock is not None:  # wake sllurp's select with EOF: its thread ends itself
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
             c.join(timeout_s)
+            c.hard_disconnect()  # closes the socket (after the thread, not under its select)
         except Exception:  # noqa: BLE001 - closing a dead link
             log.debug("closing the reader connection", exc_info=True)

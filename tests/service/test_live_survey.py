@@ -12,10 +12,12 @@ import sys
 import threading
 import time
 
+import httpx
+import pytest
 from conftest import bearer, make_token, wait_status
 from fastapi.testclient import TestClient
 
-from tagorder.acquire.live_upload import SPOOL, LiveUpload
+from tagorder.acquire.live_upload import SPOOL, LiveUpload, UploadFailed, resume_upload
 from tagorder.acquire.rig import Rig, start_emulate
 from tagorder.acquire.survey import SurveyPlan
 from tagorder.acquire.upload import upload_bundle
@@ -115,6 +117,64 @@ def test_live_chunks_are_idempotent_per_seq(tmp_path):
         assert c.put(f"/api/surveys/{sid}/chunks/2", json=c1).status_code == 401
 
 
+class Link:
+    """A client's network link that can go down: requests raise as a refused
+    connection does."""
+
+    def __init__(self, client) -> None:
+        self.client, self.down, self.refused = client, False, 0
+
+    def request(self, *a, **kw):
+        if self.down:
+            self.refused += 1
+            raise httpx.ConnectError("connection refused (the link is down)")
+        return self.client.request(*a, **kw)
+
+    def close(self) -> None:
+        pass
+
+
+def test_network_down_to_the_end_then_survey_upload_resumes(tmp_path):
+    """The link goes down mid-survey and stays down: the survey goes on and ends as
+    usual, the unsent chunks wait in the bundle's spool, finish gives up with
+    UploadFailed; later (tagorder survey-upload) the spool is sent from the server's
+    position and the survey filed whole, the same as its bundle."""
+    app = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'db'}",
+                              data_dir=tmp_path / "data", workers=0))
+    with TestClient(app) as c:
+        tok = make_token(c.app, "upload")
+        link = Link(c)
+        up = LiveUpload("", tok, client=link, backoff_s=(0.05, 0.2))
+
+        def cut(st):
+            if up.acked >= 3:
+                link.down = True
+
+        out = tmp_path / "b"
+        try:
+            _, st = _survey_live(out, up, cut)
+            acked, made = up.acked, up.n_chunks
+            with pytest.raises(UploadFailed, match="did not finish"):
+                up.finish(2)
+        finally:
+            up.close()
+        assert st.ended == "done" and link.refused > 0
+        assert 3 <= acked < made - 3  # most of the survey was made with the link down
+        spooled = sorted((out / SPOOL).glob("chunk-*.json"))
+        assert [int(p.stem[6:]) for p in spooled] == list(range(acked, made))
+        sid = up.survey_id
+        assert c.get(f"/api/surveys/{sid}").json()["status"] == "receiving"
+        ans = resume_upload(out, "", tok, client=c, timeout_s=60)
+        assert ans == {"id": sid, "status": "queued", "duplicate": False}
+        assert not (out / SPOOL).exists()
+        row = c.get(f"/api/surveys/{sid}").json()
+        assert row["reads_received"] == len(load_bundle(out).reads)
+        from tagorder.service.models import Survey
+
+        with c.app.state.db.session() as s:
+            assert s.get(Survey, sid).digest == digest_of(out)
+
+
 class Proxy:
     """A TCP proxy on loopback in front of a server, that can lose answers: in that mode
     a connection whose server side answers is cut instead (the request was handled, the
@@ -179,7 +239,8 @@ def test_live_survey_survives_lost_answers_and_a_restart(tmp_path, db_url, serve
 
     def chaos():
         proxy.lose = 3
-        while proxy.lose and up.pending < 50:
+        end = time.monotonic() + 60
+        while proxy.lose and time.monotonic() < end:
             time.sleep(0.05)
         events.append(("lost", proxy.lost, up.acked))
         srv.kill()

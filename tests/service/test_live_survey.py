@@ -28,8 +28,8 @@ from tagorder.service.storage import digest_of
 PLAN = SurveyPlan(length_m=1.5, speed_m_s=0.1)
 
 
-def _survey_live(out, up, on_update=None):
-    rig = Rig()
+def _survey_live(out, up, on_update=None, scale=5.0):
+    rig = Rig(scale=scale)
     try:
         st = rig.survey(out, PLAN, upload=up, on_update=on_update)
     finally:
@@ -58,6 +58,7 @@ def test_live_survey_arrives_whole_and_is_its_bundle(tmp_path):
         finally:
             up.close()
         assert ans["status"] == "queued" and not ans["duplicate"]
+        assert ans["digest_matches"] is True
         assert not (out / SPOOL).exists()
         assert seen and all(s == "receiving" for s, _, _ in seen)
         got = [n for _, n, _ in seen]
@@ -114,6 +115,18 @@ def test_live_chunks_are_idempotent_per_seq(tmp_path):
         r = c.post(f"/api/surveys/{sid}/finish", headers=h,
                    json={"chunks": 3, "survey_json": "{}"})
         assert r.status_code == 409 and r.json()["next_seq"] == 2
+        survey = json.dumps({"format": "tagorder-survey/1", "antennas": {
+            "1": {"offset_m": [0, 0, 0.3], "boresight": [0, 1, 0]}}})
+        r = c.post(f"/api/surveys/{sid}/finish", headers=h,  # the loader refuses it
+                   json={"chunks": 2, "survey_json": "{}"})
+        assert r.status_code == 422 and r.json()["file"] == "survey.json", r.json()
+        assert c.get(f"/api/surveys/{sid}/live").json()["status"] == "receiving"
+        r = c.post(f"/api/surveys/{sid}/finish", headers=h,
+                   json={"chunks": 2, "survey_json": survey, "digest": "0" * 64})
+        assert r.status_code == 202, r.json()
+        assert r.json()["digest_matches"] is False
+        notes = c.get(f"/api/surveys/{sid}").json()["notes"]
+        assert any("differs from the client's" in n for n in notes), notes
         assert c.put(f"/api/surveys/{sid}/chunks/2", json=c1).status_code == 401
 
 
@@ -152,7 +165,7 @@ def test_network_down_to_the_end_then_survey_upload_resumes(tmp_path):
 
         out = tmp_path / "b"
         try:
-            _, st = _survey_live(out, up, cut)
+            _, st = _survey_live(out, up, cut, scale=2.5)  # room for the sender to lag
             acked, made = up.acked, up.n_chunks
             with pytest.raises(UploadFailed, match="did not finish"):
                 up.finish(2)
@@ -165,7 +178,8 @@ def test_network_down_to_the_end_then_survey_upload_resumes(tmp_path):
         sid = up.survey_id
         assert c.get(f"/api/surveys/{sid}").json()["status"] == "receiving"
         ans = resume_upload(out, "", tok, client=c, timeout_s=60)
-        assert ans == {"id": sid, "status": "queued", "duplicate": False}
+        assert ans == {"id": sid, "status": "queued", "duplicate": False,
+                       "digest_matches": True}
         assert not (out / SPOOL).exists()
         row = c.get(f"/api/surveys/{sid}").json()
         assert row["reads_received"] == len(load_bundle(out).reads)

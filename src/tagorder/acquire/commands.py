@@ -320,6 +320,9 @@ def survey(
             sender.close()
         console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']}"
                       f"{', already there' if ans.get('duplicate') else ''})")
+        if ans.get("digest_matches") is False:
+            console.print("[yellow]note:[/] the service's copy differs byte-wise from "
+                          f"{out} (another pyarrow?): do not upload {out} again")
     if failed is not None:
         _fail(failed)
     if st.ended != "done":

@@ -122,18 +122,22 @@ class LiveUpload:
     def finish(self, timeout_s: float = 120.0) -> dict[str, Any]:
         """After the survey (and any rewrite of ``survey.json``): wait up to ``timeout_s``
         for every chunk to be acknowledged, file the survey, return the service's answer
-        ``{"id", "status", "duplicate"}`` and remove the spool.
+        ``{"id", "status", "duplicate", "digest_matches"}`` and remove the spool
+        (``digest_matches``: whether the service's rebuild is this bundle, byte for byte).
 
         Raises
         ------
         UploadFailed
             Refused, or not done in time (the spool is kept: :func:`resume_upload`).
         """
+        from tagorder.service.storage import digest_of
+
         assert self.spool is not None, "start() first"
         catalog = self.bundle / CATALOG_FILE
         self._finish = {"survey_json": (self.bundle / SURVEY_FILE).read_bytes().decode(),
                         "catalog_csv": catalog.read_bytes().decode()
-                        if catalog.is_file() else None}
+                        if catalog.is_file() else None,
+                        "digest": digest_of(self.bundle)}
         self._wake.set()
         if not self._done.wait(timeout_s):
             raise UploadFailed(f"the upload did not finish within {timeout_s:.0f} s "

@@ -86,6 +86,15 @@ class LiveFinish(BaseModel):
     chunks: int = Field(ge=0, le=MAX_ID, description="how many chunks the client sent")
     survey_json: str = Field(description="the final survey.json, as text")
     catalog_csv: str | None = Field(None, description="catalog.csv, as text, if any")
+    digest: str | None = Field(None, pattern="^[0-9a-f]{64}$", description=(
+        "the client's content digest of its finished bundle, if it has one: a rebuild "
+        "that differs (another pyarrow writing reads.parquet) is said, not hidden"))
+
+
+class LiveFinished(SurveyAccepted):
+    digest_matches: bool | None = Field(None, description=(
+        "whether the rebuilt bundle has the client's digest (None: none was sent); when "
+        "not, the finished bundle uploaded too would be a second survey"))
 
 
 class LiveState(BaseModel):
@@ -282,8 +291,8 @@ def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
         return state
 
 
-@live_router.post("/{survey_id}/finish", status_code=202, response_model=SurveyAccepted,
-                  responses={200: {"model": SurveyAccepted,
+@live_router.post("/{survey_id}/finish", status_code=202, response_model=LiveFinished,
+                  responses={200: {"model": LiveFinished,
                                    "description": "finished already, or the same survey "
                                                   "was uploaded before (its id)"},
                              409: {"description": "chunks are missing"},
@@ -324,7 +333,14 @@ def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload)
             stored, notes = place(root, data_dir)
         finally:
             shutil.rmtree(work, ignore_errors=True)
+        matches = None if body.digest is None else body.digest == stored.digest
+        if matches is False:
+            notes.append(f"rebuilt from the live chunks, this bundle's digest "
+                         f"{stored.digest[:12]}… differs from the client's "
+                         f"{body.digest[:12]}… (reads.parquet written by another pyarrow?): "
+                         "its finished bundle uploaded too would be a second survey")
         answer, code = _file(db, survey_id, stored.digest, stored.size_bytes, notes)
+        answer["digest_matches"] = matches
         (folder / FINISHED).write_text(json.dumps(answer))
         for name in (READS_CSV, POSES_FILE):
             (folder / name).unlink(missing_ok=True)

@@ -54,6 +54,16 @@ def test_live_survey_arrives_whole_and_is_its_bundle(tmp_path):
         out = tmp_path / "b"
         try:
             _survey_live(out, up, watch)
+            # survey.json rewritten after the survey, as --references does: finish sends
+            # the final one
+            from dataclasses import replace
+
+            from tagorder.io._meta import survey_to_json
+            from tagorder.model import SpeedCalibration
+
+            sv = replace(load_bundle(out).survey,
+                         speed_calibration=SpeedCalibration(0.1, 10.0, 1.03))
+            (out / "survey.json").write_text(json.dumps(survey_to_json(sv), indent=2))
             ans = up.finish(60)
         finally:
             up.close()
@@ -73,6 +83,8 @@ def test_live_survey_arrives_whole_and_is_its_bundle(tmp_path):
 
         with c.app.state.db.session() as s:
             assert s.get(Survey, ans["id"]).digest == digest_of(out)
+        stored = tmp_path / "data" / "surveys" / digest_of(out) / "survey.json"
+        assert json.loads(stored.read_text())["speed_calibration"]["duration_s"] == 10.0
         done = wait_status(c.get, ans["id"])
         assert done["status"] == "done", done
         assert len(done["result"]["tags"]) == b.reads.n_tags

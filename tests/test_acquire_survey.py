@@ -16,45 +16,16 @@ import numpy as np
 import pytest
 
 from tagorder.acquire.calibration import calibration_from_references
-from tagorder.acquire.clock import Clock
-from tagorder.acquire.livescene import LiveScene, MotionTrack
-from tagorder.acquire.reader import ReaderClient
-from tagorder.acquire.reader_emulator import ReaderEmulator
-from tagorder.acquire.robot import Robot
-from tagorder.acquire.robot_emulator import Create2Emulator
-from tagorder.acquire.survey import SurveyPlan, run_survey
+from tagorder.acquire.rig import Rig, start_emulate
+from tagorder.acquire.survey import SurveyPlan
 from tagorder.io import load_bundle
 from tagorder.io._meta import load_truth
 from tagorder.pipeline import locate_bundle
 from tagorder.score import score_result
-from tagorder.sim import scene_for
 
 SCALE = 5.0
 SPEED = 0.1  # m/s: 15 s of emulated driving over the 1.5 m path
 TAGORDER = [sys.executable, "-m", "tagorder.cli"]
-
-
-class Rig:
-    """Both emulators in this process, the reader following the robot's true motion."""
-
-    def __init__(self, preset="mobitagbot-prevalent", seed=3, *, scale=SCALE, **reader_kw):
-        self.live = LiveScene(scene_for(preset, seed))
-        self.clock = Clock(scale)
-        self.track = MotionTrack()
-        self.robot_emu = Create2Emulator(self.clock, self.track,
-                                         slip=self.live.speed_drift).start()
-        self.reader_emu = ReaderEmulator(self.live, self.track, self.clock, port=0,
-                                         **reader_kw).start()
-
-    def survey(self, out, plan, **kw):
-        rc = ReaderClient("127.0.0.1", self.reader_emu.port)
-        bot = Robot(self.robot_emu.path, settle_s=0.02)
-        return run_survey(rc, bot, plan, out, clock=self.clock, shelf_y_m=1.0,
-                          shelf_z_m=(0.3, 0.6), **kw)
-
-    def close(self):
-        self.reader_emu.close()
-        self.robot_emu.close()
 
 
 def _stop(proc) -> None:
@@ -70,6 +41,23 @@ def _sent_counts(emu) -> Counter:
     return Counter((e, a) for e, a, _ in emu.sent_reads)
 
 
+def _when_robot_at(rig, x_m: float, then, timeout_s: float = 120.0) -> threading.Thread:
+    """Call ``then()`` (on a thread) once the robot has truly driven ``x_m``: a fault
+    injected at a place, not after a wall-clock delay that a loaded machine stretches."""
+
+    def wait():
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if rig.track.at(np.array([rig.clock.now_s()]))[0] >= x_m:
+                then()
+                return
+            time.sleep(0.005)
+
+    th = threading.Thread(target=wait, daemon=True)
+    th.start()
+    return th
+
+
 def _bundle_counts(b) -> Counter:
     r = b.reads
     return Counter(zip(r.epcs[r.epc_index].tolist(), r.antenna.tolist(), strict=True))
@@ -83,17 +71,10 @@ def test_survey_end_to_end_with_the_cli(tmp_path):
     """tagorder emulate + tagorder survey (two processes, as a user runs them) → bundle →
     locate gives the simulator's truth order."""
     truth, cat = tmp_path / "truth.json", tmp_path / "catalog.csv"
-    emu = subprocess.Popen(TAGORDER + ["emulate", "--preset", "library-demo",
-                                       "--seed", "5", "--port", "0", "--time-scale",
-                                       str(SCALE), "--truth", str(truth), "--catalog",
-                                       str(cat)], stdout=subprocess.PIPE, text=True)
+    emu, lines = start_emulate(["--preset", "library-demo", "--seed", "5", "--port", "0",
+                                "--time-scale", str(SCALE), "--truth", str(truth),
+                                "--catalog", str(cat)])
     try:
-        lines = {}
-        while "robot" not in lines:
-            line = emu.stdout.readline()
-            assert line, "the emulator exited"
-            k, _, v = line.partition(": ")
-            lines[k] = v.strip()
         out = tmp_path / "bundle"
         done = subprocess.run(TAGORDER + [
             "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
@@ -165,30 +146,29 @@ def test_stop_and_go_survey_orders_the_shelf(tmp_path, seed):
 def test_killed_survey_bundle_still_loads(tmp_path):
     """kill -9 mid-survey: the bundle has everything up to the last second and loads."""
     truth = tmp_path / "truth.json"
-    emu = subprocess.Popen(TAGORDER + ["emulate", "--seed", "3", "--port", "0",
-                                       "--time-scale", str(SCALE), "--truth", str(truth)],
-                           stdout=subprocess.PIPE, text=True)
+    emu, lines = start_emulate(["--seed", "3", "--port", "0", "--time-scale", str(SCALE),
+                                "--truth", str(truth)])
     try:
-        lines = {}
-        while "robot" not in lines:
-            k, _, v = emu.stdout.readline().partition(": ")
-            lines[k] = v.strip()
         out = tmp_path / "bundle"
+        # half the speed: 30 s of emulated driving, time enough to kill it on the way
         sv = subprocess.Popen(TAGORDER + [
             "survey", "--reader", lines["reader"], "--robot", lines["robot"], "--length",
-            "1.5", "--out", str(out), "--time-scale", str(SCALE), "--speed", str(SPEED),
-            "--no-locate"],
+            "1.5", "--out", str(out), "--time-scale", str(SCALE), "--speed",
+            str(SPEED / 2), "--no-locate"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # wait until it has flushed some reads
-            p = out / "reads.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and sv.poll() is None:
+            p = out / "reads.csv"  # until it has flushed some reads and driven 10 cm
             if p.is_file() and p.read_text().count("\n") > 300:
-                break
-            time.sleep(0.1)
+                last = (out / "poses.csv").read_text().splitlines()[-1].split(",")
+                if last[0] != "time_s" and float(last[1]) > 0.1:
+                    break
+            time.sleep(0.01)
         os.kill(sv.pid, signal.SIGKILL)
         sv.wait(10)
     finally:
         _stop(emu)
+    assert sv.returncode == -signal.SIGKILL  # killed mid-survey, not finished
     b = load_bundle(out)  # reads.csv journal, poses.csv: a valid bundle
     assert len(b.reads) > 300 and len(b.poses) >= 10
     assert b.reads.time_s.max() <= b.poses.time_s[-1] + 1e-9
@@ -199,25 +179,24 @@ def test_reader_drop_pauses_reconnects_and_loses_nothing(tmp_path):
     rig = Rig()
     drops = []
 
-    def drop_later():
-        time.sleep(8 / SCALE)
+    def drop():
         drops.append(rig.track.at(np.array([rig.clock.now_s()]))[0])
         rig.reader_emu.drop_connection(down_s=2.0)
 
-    threading.Thread(target=drop_later, daemon=True).start()
+    _when_robot_at(rig, 0.6, drop)
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
     finally:
         rig.close()
-    assert st.ended == "done" and st.reconnects == 1
+    assert drops and st.ended == "done" and st.reconnects == 1
     assert rig.reader_emu.connections == 2
     assert any("reconnected" in n for n in st.notes)
     b = load_bundle(tmp_path / "b")
-    # the reads the reader sent are in the bundle once (less those before the first pose).
-    # Usually exactly all of them; on a loaded machine a few (0.3 % once) have gone
-    # missing, cause not found yet, hence the 1 % bound rather than equality.
-    missing = len(rig.reader_emu.sent_reads) - st.early - len(b.reads)
-    assert 0 <= missing <= 0.01 * len(b.reads)
+    # the reads the reader sent are in the bundle once, exactly (less those before the
+    # first pose). A few used to go missing on a loaded machine: sllurp's polite stop
+    # missed its response and left the ROSpec running past the last drain
+    # (ReaderClient.close, test_close_gets_every_read_when_the_caller_is_preempted).
+    assert len(rig.reader_emu.sent_reads) - st.early == len(b.reads)
     assert st.duplicates == 0
     got, sent = _bundle_counts(b), _sent_counts(rig.reader_emu)
     assert all(got[k] <= sent[k] for k in got)
@@ -245,7 +224,7 @@ def test_reader_drop_pauses_reconnects_and_loses_nothing(tmp_path):
 
 def test_robot_link_lost_ends_cleanly(tmp_path):
     rig = Rig()
-    threading.Timer(8 / SCALE, rig.robot_emu.hangup).start()
+    _when_robot_at(rig, 0.6, rig.robot_emu.hangup)
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED))
     finally:
@@ -254,6 +233,7 @@ def test_robot_link_lost_ends_cleanly(tmp_path):
     assert any("stop commanded" in n for n in st.notes)
     b = load_bundle(tmp_path / "b")
     assert len(b.reads) > 20 and b.reads.time_s.max() <= b.poses.time_s[-1] + 1.0
+    assert 0.5 < b.poses.x_m[-1] < 1.0  # ended where the link went, ~0.6 m
 
 
 def test_ctrl_c_stops_the_robot_first(tmp_path):
@@ -268,7 +248,10 @@ def test_ctrl_c_stops_the_robot_first(tmp_path):
     try:
         st = rig.survey(tmp_path / "b", SurveyPlan(length_m=1.5, speed_m_s=SPEED),
                         on_update=interrupt)
-        time.sleep(0.05)
+        end = time.monotonic() + 10  # the stop command crosses the serial link
+        while (rig.robot_emu.v_left_mm_s or rig.robot_emu.v_right_mm_s) and \
+                time.monotonic() < end:
+            time.sleep(0.01)
         assert rig.robot_emu.v_left_mm_s == rig.robot_emu.v_right_mm_s == 0
     finally:
         rig.close()

@@ -211,6 +211,10 @@ def bench_end_to_end(tmp: Path, quick: bool) -> dict[str, Any]:
     root = write_bundle(b, tmp / "mobitagbot-prevalent", reads_format="parquet")
     fresh = json.loads(subprocess.run([sys.executable, "-c", _FRESH, str(root)], check=True,
                                       capture_output=True, text=True).stdout)
+    whole = timed(lambda: subprocess.run(
+        [sys.executable, "-m", "tagorder.cli", "locate", str(root), "--out",
+         str(tmp / "whole-process.json")], check=True, capture_output=True),
+        2 if quick else 5, warmup=1)
     run = lambda: locate_bundle(load_bundle(root), "default")  # noqa: E731
     ts = timed(run, 3 if quick else 15, warmup=2)
     loads = timed(lambda: load_bundle(root), 5, warmup=0)
@@ -220,6 +224,7 @@ def bench_end_to_end(tmp: Path, quick: bool) -> dict[str, Any]:
             "n_reads": len(b.reads), "reads_format": "parquet",
             "seconds_including_load": stats(ts, 4), "load_seconds": stats(loads, 4),
             "fresh_process": {k: round(v, 3) for k, v in fresh.items()},
+            "whole_process_s": stats(whole, 3),
             "exact_order": sc["exact"], "profile_top_tottime": _profile(run)}
 
 
@@ -522,6 +527,9 @@ def targets(r: dict[str, Any]) -> dict[str, Any]:
                                       "ok": k["kernel_evals_per_s"] >= 5e8},
         "preset_20_tags_le_0p5_s": {"value": e["seconds_including_load"]["median"],
                                     "ok": e["seconds_including_load"]["median"] <= 0.5},
+        "whole_process_locate_le_0p6_s": {
+            "value": e["whole_process_s"]["median"] if "whole_process_s" in e else None,
+            "ok": "whole_process_s" in e and e["whole_process_s"]["median"] <= 0.6},
         "float32_peak_within_0p1_mm": {"value": r["float32"]["p99_mm"],
                                        "ok": r["float32"]["over_0p1_mm"]
                                        == r["float32"]["over_0p1_mm_on_flat_ridges"]},

@@ -442,6 +442,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     jobs = [(s, seed) for s in sets for seed in range(seeds)]
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
     for (s, _), res in zip(jobs, run_scenes(run_scene, jobs, workers=workers,
                                              progress_every=100 if progress else 0),
@@ -459,7 +460,9 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         "seeds_per_setting": seeds,
         "wall_s": round(time.perf_counter() - t0, 1),
         "python": platform.python_version(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+        "machine": (f"{platform.machine()}, {os.cpu_count()} CPUs, load average "
+                    f"{load0:.1f} at the start and {os.getloadavg()[0]:.1f} at the end (timings "
+                    "scale with it)"),
         "paper": PAPER,
         "settings": [{"name": s.name, "group": s.group, "preset": s.preset,
                       "overrides": {k: v for k, v in s.overrides.items()},

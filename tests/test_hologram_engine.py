@@ -175,3 +175,30 @@ def test_compiled_nelder_mead_equals_scipy(region, maxiter):
                                                       region[free, 1]), atol=1e-9)
         assert value == pytest.approx(-ref.fun, abs=1e-12)
         assert it == ref.nit
+
+
+def test_pair_kernel_split_over_threads_equals_one_call(monkeypatch):
+    """A grid split into tile ranges on two threads gives the single call's sums exactly,
+    in both precisions, and both match the numpy reference."""
+    import numba
+
+    from tagorder.localize.hologram import pairs
+
+    rng = np.random.default_rng(11)
+    prob = random_problem(rng, Combine.PAIRS, k_virt=90, robust=False)
+    pts = Grid.regular(np.array([[0.0, 1.0], [0.8, 1.2], [0.3, 0.5]]), 0.02).points()
+    args = (pts, prob.pairs, prob.ant_xyz_m, prob.k_rad_m)
+    for dtype in (np.float64, np.float32):
+        one = pairs.pair_kernel(*args, dtype=dtype)
+        monkeypatch.setattr(pairs, "PARALLEL_TILES", 4)
+        old = numba.get_num_threads()
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        try:
+            split = pairs.pair_kernel(*args, dtype=dtype)
+        finally:
+            numba.set_num_threads(old)
+            monkeypatch.setattr(pairs, "PARALLEL_TILES", 64)
+        np.testing.assert_array_equal(split, one)
+        ref = pairs.pair_reference(*args[:1], prob.ant_xyz_m, prob.k_rad_m, prob.pairs)
+        np.testing.assert_allclose(one, ref, rtol=1e-4 if dtype is np.float32 else 1e-9,
+                                   atol=1e-3 if dtype is np.float32 else 1e-9)

@@ -126,53 +126,80 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     return PairSet(a, b, d, np.ascontiguousarray(w, dtype=np.float64), mode)
 
 
-@nb.njit(cache=True, fastmath=True)
-def _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, rr, out):  # pragma: no cover
-    base = tile * TILE
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q):  # pragma: no cover - compiled
+    """Σ_p w_p cos r_p on every tile of grid points ``g``, shape (N·TILE,).
+
+    ``g`` (3, N·TILE) and ``a`` (3, K) float64, ``kk`` turns per metre; sin/cos by
+    :mod:`.fast`'s vectorising polynomials in the precision of ``q``
+    (:func:`~.fast.poly_tables`), sums in float64. One function, its scratch and output
+    allocated here and its tile index running from 0: LLVM then vectorises the loops over
+    a tile (a tile function taking the scratch as arguments, called from a ``prange``
+    loop, or a loop over tiles from an argument ``t0``, whose indices might be negative,
+    ran 3.5–6× slower on one thread with identical sums).
+    """
     n_ant = a.shape[1]
-    for i in range(n_ant):
-        ax = a[0, i]
-        ay = a[1, i]
-        az = a[2, i]
-        ki = kk[i]
-        for j in range(TILE):
-            dx = g[0, base + j] - ax
-            dy = g[1, base + j] - ay
-            dz = g[2, base + j] - az
-            t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
-            rr[j] = t - np.floor(t + 0.5)  # turns in [-0.5, 0.5), cast to the scratch dtype
-        for j in range(TILE):
-            c, s = _sincos_reduced(rr[j], q)
-            re[i, j] = c
-            im[i, j] = s
-    acc = np.zeros(TILE)
-    for p in range(pa.shape[0]):
-        ia = pa[p]
-        ib = pb[p]
-        wc = w[p] * cd[p]
-        ws = w[p] * sd[p]
-        for j in range(TILE):
-            # Re[e^{jΔθ} e^{-j k d_b} e^{+j k d_a}]
-            xr = re[ib, j] * re[ia, j] + im[ib, j] * im[ia, j]
-            xi = re[ib, j] * im[ia, j] - im[ib, j] * re[ia, j]
-            acc[j] += wc * xr - ws * xi
-    for j in range(TILE):
-        out[base + j] = acc[j]
-
-
-@nb.njit(parallel=True, cache=True, nogil=True)
-def _cosine_kernel(g, a, kk, pa, pb, cd, sd, w, q):  # pragma: no cover - compiled
-    """Σ_p w_p cos r_p over tiles of grid points: ``g`` (3, N·TILE) and ``a`` (3, K)
-    float64, ``kk`` turns per metre; sin/cos by :mod:`.fast`'s vectorising polynomials in
-    the precision of ``q`` (:func:`~.fast.poly_tables`), sums in float64."""
     out = np.empty(g.shape[1])
-    n_ant = a.shape[1]
-    for tile in nb.prange(g.shape[1] // TILE):
-        re = np.empty((n_ant, TILE), dtype=q.dtype)
-        im = np.empty((n_ant, TILE), dtype=q.dtype)
-        rr = np.empty(TILE, dtype=q.dtype)
-        _cosine_tile(tile, g, a, kk, pa, pb, cd, sd, w, q, re, im, rr, out)
+    re = np.empty((n_ant, TILE), dtype=q.dtype)
+    im = np.empty((n_ant, TILE), dtype=q.dtype)
+    rr = np.empty(TILE, dtype=q.dtype)
+    acc = np.zeros(TILE)
+    for tile in range(g.shape[1] // TILE):
+        base = tile * TILE
+        for i in range(n_ant):
+            ax = a[0, i]
+            ay = a[1, i]
+            az = a[2, i]
+            ki = kk[i]
+            for j in range(TILE):
+                dx = g[0, base + j] - ax
+                dy = g[1, base + j] - ay
+                dz = g[2, base + j] - az
+                t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
+                rr[j] = t - np.floor(t + 0.5)  # turns in [-0.5, 0.5), cast to the scratch dtype
+            for j in range(TILE):
+                c, s = _sincos_reduced(rr[j], q)
+                re[i, j] = c
+                im[i, j] = s
+        for j in range(TILE):
+            acc[j] = 0.0
+        for p in range(pa.shape[0]):
+            ia = pa[p]
+            ib = pb[p]
+            wc = w[p] * cd[p]
+            ws = w[p] * sd[p]
+            for j in range(TILE):
+                # Re[e^{jΔθ} e^{-j k d_b} e^{+j k d_a}]
+                xr = re[ib, j] * re[ia, j] + im[ib, j] * im[ia, j]
+                xi = re[ib, j] * im[ia, j] - im[ib, j] * re[ia, j]
+                acc[j] += wc * xr - ws * xi
+        for j in range(TILE):
+            out[base + j] = acc[j]
     return out
+
+
+PARALLEL_TILES = 64
+"""Grids of at least this many tiles are split over threads (:func:`pair_kernel`)."""
+
+
+def _cosine_sums(g: np.ndarray, a: np.ndarray, kk: np.ndarray, pairs: PairSet,
+                 q: np.ndarray) -> np.ndarray:
+    """:func:`_cosine_tiles` over the whole grid: one call, or for a grid of at least
+    :data:`PARALLEL_TILES` tiles, contiguous copies of tile ranges on
+    ``numba.get_num_threads()`` threads (the kernel releases the GIL). Shape (N·TILE,)."""
+    n_tiles = g.shape[1] // TILE
+    rest = (a, kk, pairs.a, pairs.b, np.cos(pairs.dtheta_rad), np.sin(pairs.dtheta_rad),
+            pairs.weight, q)
+    n_threads = min(nb.get_num_threads(), n_tiles // max(PARALLEL_TILES // 2, 1))
+    if n_tiles < PARALLEL_TILES or n_threads < 2:
+        return _cosine_tiles(g, *rest)
+    from concurrent.futures import ThreadPoolExecutor
+
+    edges = np.linspace(0, n_tiles, n_threads + 1).astype(np.int64) * TILE
+    chunks = [np.ascontiguousarray(g[:, lo:hi]) for lo, hi in zip(edges[:-1], edges[1:],
+                                                                   strict=True)]
+    with ThreadPoolExecutor(n_threads) as pool:
+        return np.concatenate(list(pool.map(lambda c: _cosine_tiles(c, *rest), chunks)))
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -209,9 +236,7 @@ def pair_kernel(grid: np.ndarray, pairs: PairSet, ant: np.ndarray, k: np.ndarray
         center = grid.mean(axis=0) if len(grid) else np.zeros(3)
         g, n = _grid_soa(grid, center)
         a = np.ascontiguousarray((ant - center).T)
-        out = _cosine_kernel(g, a, np.ascontiguousarray(k / TWO_PI), pairs.a, pairs.b,
-                             np.cos(pairs.dtheta_rad), np.sin(pairs.dtheta_rad),
-                             pairs.weight, poly_tables(dtype))
+        out = _cosine_sums(g, a, np.ascontiguousarray(k / TWO_PI), pairs, poly_tables(dtype))
         return out[:n]
     return _absolute_kernel(grid, ant, k, pairs.a, pairs.b, pairs.dtheta_rad, pairs.weight)
 

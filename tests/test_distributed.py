@@ -42,14 +42,17 @@ def test_partition_covers_each_known_tag_once(tmp_path):
     assert max(spans) < pq.ParquetFile(root / "reads.parquet").num_row_groups / 2
 
 
-def test_arguments_are_checked(bundle, tmp_path):
+def test_arguments_are_checked(bundle):
     with pytest.raises(ValueError, match="not both"):
         locate_distributed(bundle, scheduler="tcp://127.0.0.1:1", workers=2)
     with pytest.raises(ValueError, match="compares tags"):
         locate_distributed(bundle, "stpp", workers=1)
+
+
+def test_csv_bundle_is_streamed_to_the_workers(bundle, tmp_path):
     csv = write_bundle(load_bundle(bundle), tmp_path / "csv")
-    with pytest.raises(ValueError, match="reads.parquet"):
-        locate_distributed(csv, workers=1)
+    got = locate_distributed(csv, workers=1, processes=False, batch_tags=3)
+    assert got.to_json() == locate_bundle(load_bundle(bundle)).to_json()
 
 
 @pytest.mark.slow

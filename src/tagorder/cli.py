@@ -164,65 +164,62 @@ def _progress() -> Progress:
 
 @app.command()
 def locate(
-    bundle_dir: Annotated[Path, typer.Argument(help="Survey bundle directory.")],
+    bundle_dir: Annotated[Path, typer.Argument(
+        help="Survey bundle directory, or a recording to import on the fly (an Impinj "
+             "ItemTest CSV export, sllurp JSON lines; `tagorder import` for the options).")],
     method: Annotated[str, typer.Option(help="Method name (see `tagorder methods`).")]
     = "default",
     out: Annotated[Path | None, typer.Option(help="Result JSON to write.")] = None,
     option: Annotated[list[str] | None, typer.Option(
         "--option", "-o", help="Method option KEY=VALUE (JSON value).")] = None,
     stream: Annotated[bool, typer.Option(
-        help="Stream reads.parquet per tag in bounded memory (large surveys); with "
-             "--workers N, N local processes.")] = False,
+        help="Stream the bundle's reads (reads.parquet by row group, reads.csv by block) "
+             "per tag in bounded memory (large surveys); with --workers N, in N local "
+             "processes.")] = False,
     scheduler: Annotated[str | None, typer.Option(
-        help="Run the per-tag work on a Dask cluster, e.g. tcp://HOST:8786.")] = None,
+        help="Run the per-tag work on a Dask cluster, e.g. tcp://HOST:8786 (Parquet "
+             "bundles are read by the workers, at the same path; CSV bundles and "
+             "recordings are sent to them).")] = None,
     workers: Annotated[int | None, typer.Option(
-        min=1, help="Without --stream: start a local Dask cluster with N workers.")] = None,
+        min=1, help="With --stream: N local worker processes. Without: a local Dask "
+                    "cluster of N workers.")] = None,
+    survey: Annotated[Path | None, typer.Option(
+        help="A recording's antenna geometry (a survey.json; default: every port at the "
+             "origin).")] = None,
+    poses: Annotated[Path | None, typer.Option(
+        help="A recording's odometry (a poses.csv on the reads' clock; default: still).")]
+    = None,
     all_: Annotated[bool, typer.Option(
         "--all", help="Print every row, also for long aisles (over 60 items).")] = False,
 ) -> None:
-    """Locate and order the tags of a bundle; list misplaced items if it has a catalogue."""
-    from tagorder.io import load_bundle
+    """Locate and order the tags of a bundle or recording; list misplaced items if it has a
+    catalogue."""
+    from tagorder.io import load_poses, load_survey
     from tagorder.io.resultio import write_result
-    from tagorder.pipeline import locate_bundle
+    from tagorder.pipeline import InProcess, Processes, locate, open_source
     from tagorder.report import print_result
 
     opts = _parse_options(option)
     try:
         dask = scheduler is not None or (workers is not None and not stream)
-        if stream or dask:  # never the whole survey in memory here
-            from tagorder.stream import load_meta
-
-            meta = load_meta(bundle_dir)
-            catalog = meta.catalog
-        else:
-            bundle = load_bundle(bundle_dir)
-            catalog = bundle.catalog
-        notes: list[str] = []
+        source = open_source(bundle_dir, stream=stream or dask,
+                             survey=None if survey is None else load_survey(survey),
+                             poses=None if poses is None else load_poses(poses))
         if dask:
-            from tagorder.distributed import locate_distributed
+            from tagorder.pipeline.dask import DaskCluster
 
-            notes = meta.notes  # (the tasks' dropped duplicate reads are not counted)
-            result = locate_distributed(bundle_dir, method, scheduler=scheduler,
-                                        workers=workers, options=opts)
+            executor = DaskCluster(scheduler, workers)
         else:
-            with _progress() as prog:
-                task = prog.add_task(f"{method}", total=None)
-                tick = lambda n: prog.advance(task, n)  # noqa: E731
-                if stream:
-                    from tagorder.stream import StreamStats, locate_stream
-
-                    st = StreamStats()
-                    result = locate_stream(bundle_dir, method, options=opts, progress=tick,
-                                           workers=workers or 1, stats=st)
-                    notes = st.notes
-                else:
-                    result = locate_bundle(bundle, method, options=opts, progress=tick)
-                    notes = bundle.notes
+            executor = Processes(workers) if stream and (workers or 1) > 1 else InProcess()
+        with _progress() as prog:
+            task = prog.add_task(f"{method}", total=None)
+            tick = lambda n: prog.advance(task, n)  # noqa: E731
+            result = locate(source, method, options=opts, executor=executor, progress=tick)
     except (TagorderError, KeyError, TypeError, ValueError) as exc:
         _fail(exc)
-    for note in notes:
+    for note in source.notes:
         console.print(f"[yellow]note:[/] {note}")
-    print_result(console, result, catalog, show_all=all_)
+    print_result(console, result, source.catalog, show_all=all_)
     if out is not None:
         write_result(result, out)
         console.print(f"wrote {out}")

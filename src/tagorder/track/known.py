@@ -27,7 +27,7 @@ from tagorder import C_M_S
 from tagorder.errors import TagorderError
 from tagorder.localize import Context, get_method
 from tagorder.model import Bundle, TagReads
-from tagorder.pipeline import prepare, search_region
+from tagorder.pipeline import Executor, MemorySource, prepare, run_job
 from tagorder.track.tracks import Track
 
 
@@ -169,8 +169,10 @@ def sample_times(t0_s: float, t1_s: float, step_s: float) -> np.ndarray:
 
 def track_known(bundle: Bundle, track: Track, *, method: str = "tagoram-dah",
                 options: dict[str, Any] | None = None, step_s: float = 0.1,
-                progress: Callable[[int], None] | None = None) -> Tracks:
-    """Track every tag of a world-frame bundle along a known track.
+                progress: Callable[[int], None] | None = None,
+                executor: Executor | None = None) -> Tracks:
+    """Track every tag of a world-frame bundle along a known track (the pipeline's
+    :func:`~tagorder.pipeline.run_job` with :class:`TrackJob`).
 
     Parameters
     ----------
@@ -184,29 +186,51 @@ def track_known(bundle: Bundle, track: Track, *, method: str = "tagoram-dah",
         The localizer's options.
     step_s : float
         Trajectory sampling interval, seconds.
+    progress : callable, optional
+        Called with the number of tags just tracked.
+    executor : Executor, optional
+        Where the per-tag work runs (:mod:`tagorder.pipeline.executors`; default here).
 
     Returns
     -------
     Tracks
     """
     work, ignored = fixed_antenna_reads(bundle)
-    loc = get_method(method, **(options or {}))
-    region = search_region(work.survey, work.poses, work.reads.antenna_xyz_m)
-    free = (region[:, 1] - region[:, 0]) > 1e-9
-    ctx = Context(work.survey, work.poses, region)
-    tags: list[TagTrack] = []
-    unplaced: dict[str, str] = {}
-    for tag in work.reads.by_tag():
-        tr = _track_one(tag, track, loc, ctx, free, step_s)
-        if isinstance(tr, str):
-            unplaced[tag.epc] = tr
-        else:
-            tags.append(tr)
-        if progress is not None:
-            progress(1)
+    source = MemorySource(work)
+    job = TrackJob(method, dict(options or {}), source.context(), track, step_s)
+    outputs, _ = run_job(source, job, executor, progress=progress)
+    tags = [t for tracked, _ in outputs for t in tracked]
+    unplaced = {e: why for _, unpl in outputs for e, why in unpl.items()}
     notes = [f"{e}: not in the catalogue (ignored)" for e in ignored]
-    return Tracks(method=loc.name, track=track.to_json(), tags=tags, unplaced=unplaced,
+    return Tracks(method=job.loc.name, track=track.to_json(), tags=tags, unplaced=unplaced,
                   notes=notes)
+
+
+class TrackJob:
+    """The tracker's per-tag job for :func:`tagorder.pipeline.run_job`: each tag's reads
+    as virtual antennas of ``track`` (eq. 5–6), its start located by ``method``, its
+    trajectory sampled every ``step_s`` seconds.
+
+    ``job(tags)`` returns (list of :class:`TagTrack`, {EPC: why not tracked}).
+    """
+
+    def __init__(self, method: str, options: dict[str, Any], ctx: Context, track: Track,
+                 step_s: float) -> None:
+        self.method, self.options, self.ctx = method, options, ctx
+        self.track, self.step_s = track, step_s
+        self.free = (ctx.region_m[:, 1] - ctx.region_m[:, 0]) > 1e-9
+        self.loc = get_method(method, **options)
+
+    def __call__(self, tags: list[TagReads]) -> tuple[list[TagTrack], dict[str, str]]:
+        done: list[TagTrack] = []
+        unplaced: dict[str, str] = {}
+        for tag in tags:
+            tr = _track_one(tag, self.track, self.loc, self.ctx, self.free, self.step_s)
+            if isinstance(tr, str):
+                unplaced[tag.epc] = tr
+            else:
+                done.append(tr)
+        return done, unplaced
 
 
 def _track_one(tag: TagReads, track: Track, loc, ctx: Context, free: np.ndarray,

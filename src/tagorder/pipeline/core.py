@@ -1,16 +1,10 @@
-"""Survey bundle → per-tag work → localizer → ordering → report.
-
-The CLI, the service and the benchmarks all call :func:`locate_bundle`.
-"""
+"""What every path through the pipeline shares: the search region, the preparation of a
+bundle in memory, and the result from per-tag estimates."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
 import numpy as np
 
-from tagorder.localize import Context, get_method
 from tagorder.model import Bundle, Catalog, Poses, Result, Survey, TagEstimate
 from tagorder.model.geometry import resolve_antenna_positions
 from tagorder.order import assign_ranks, misplaced_report
@@ -63,29 +57,10 @@ def prepare(bundle: Bundle) -> tuple[Bundle, list[str]]:
     return out, ignored
 
 
-def locate_bundle(
-    bundle: Bundle,
-    method: str = DEFAULT_METHOD,
-    *,
-    options: dict[str, Any] | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> Result:
-    """Locate and order every tag of ``bundle`` with ``method`` and diff the catalogue.
-
-    ``truth`` is never passed on to the method.
-    """
-    work, ignored = prepare(bundle)
-    loc = get_method(method, **(options or {}))
-    ctx = Context(work.survey, work.poses,
-                  search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
-    estimates, unplaced = loc.locate(work.reads.by_tag(), ctx, progress=progress)
-    return assemble_result(loc.name, estimates, unplaced, ignored, work.catalog)
-
-
 def assemble_result(name: str, estimates: list[TagEstimate], unplaced: dict[str, str],
                     ignored: list[str], catalog: Catalog | None) -> Result:
-    """A Result from per-tag estimates: ranks, the catalogue diff and the notes (shared by
-    :func:`locate_bundle`, :mod:`tagorder.stream` and :mod:`tagorder.distributed`)."""
+    """A Result from per-tag estimates: ranks, the catalogue diff and the notes (every
+    executor's, :func:`tagorder.pipeline.locate`)."""
     ranked = assign_ranks(estimates)
     result = Result(method=name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
     result.notes.update({e: "not in the catalogue (ignored)" for e in ignored})

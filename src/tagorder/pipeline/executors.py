@@ -1,0 +1,133 @@
+"""Executors: where a job (:mod:`.jobs`) runs on a source's tags.
+
+An executor is a context manager; inside it, :meth:`Executor.map` runs ``job`` on batches
+of the source's tags and yields each batch's output in the source's order, and
+:attr:`Executor.mapper` is a ``map`` over the same workers for the method's whole-survey
+phase (:func:`.jobs.finish`). The tags in flight are bounded, so a streaming source stays
+streaming.
+
+- :class:`InProcess`: this process, one batch after the other.
+- :class:`Processes`: N spawned worker processes, each single-threaded (two cores run two
+  tags at once instead of waking a thread pool per kernel call).
+- :class:`tagorder.pipeline.dask.DaskCluster`: a Dask cluster (running, or a local one).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+from tagorder.model import TagReads
+from tagorder.pipeline.sources import Source
+
+Job = Callable[[list[TagReads]], Any]
+
+
+def single_thread() -> None:
+    """In a worker process: the kernels run on the calling thread only."""
+    import numba
+
+    from tagorder.localize.hologram import fast
+
+    numba.set_num_threads(1)
+    fast.SERIAL_EVALUATIONS = 1 << 62
+
+
+def batched(tags: Iterable[TagReads], n: int) -> Iterator[list[TagReads]]:
+    """Lists of ``n`` consecutive tags (the last may be shorter)."""
+    batch: list[TagReads] = []
+    for t in tags:
+        batch.append(t)
+        if len(batch) >= n:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+class Executor:
+    """Base class (module docstring). ``batch_tags``: tags per task."""
+
+    batch_tags: int = 16
+    mapper: Callable[[Callable, list], Any] | None = None
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def start(self, job: Job) -> None:
+        """Hand ``job`` to the workers (once, before :meth:`map`)."""
+
+    def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
+        """(number of tags, job output) per batch of ``source``'s tags, in order."""
+        raise NotImplementedError
+
+
+class InProcess(Executor):
+    """Run the job here, one tag at a time (progress after each tag)."""
+
+    def __init__(self, batch_tags: int = 1) -> None:
+        self.batch_tags = batch_tags
+
+    def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
+        for batch in batched(source.tags(), self.batch_tags):
+            yield len(batch), job(batch)
+
+
+# worker-process state (spawned workers, one thread each)
+_W: dict[str, Any] = {}
+
+
+def _worker_init(job: Job) -> None:
+    single_thread()
+    _W["job"] = job
+
+
+def _worker_run(tags: list[TagReads]) -> Any:
+    return _W["job"](tags)
+
+
+class Processes(Executor):
+    """``workers`` spawned processes; tasks of ``batch_tags`` tags, at most
+    ``2 · workers`` tasks in flight.
+
+    Raises
+    ------
+    ValueError
+        ``workers`` < 1.
+    """
+
+    def __init__(self, workers: int, batch_tags: int = 16) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = workers
+        self.batch_tags = batch_tags
+        self._pool: ProcessPoolExecutor | None = None
+
+    def start(self, job: Job) -> None:
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
+                                         initializer=_worker_init, initargs=(job,))
+        pool = self._pool
+        self.mapper = lambda fn, items: pool.map(fn, items, chunksize=16)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
+        assert self._pool is not None, "start(job) first"
+        pending: deque[tuple[Future, int]] = deque()
+        for batch in batched(source.tags(), self.batch_tags):
+            pending.append((self._pool.submit(_worker_run, batch), len(batch)))
+            while len(pending) > 2 * self.workers:  # bound the reads in flight
+                fut, n = pending.popleft()
+                yield n, fut.result()
+        while pending:
+            fut, n = pending.popleft()
+            yield n, fut.result()

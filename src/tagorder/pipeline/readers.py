@@ -1,0 +1,374 @@
+"""Two passes over a reads file (:mod:`.files`: Parquet row groups or CSV blocks) that
+never hold the whole survey.
+
+1. **Scan** (:func:`scan`): only the ``epc`` column (plus ``time_s``/``antenna`` when the
+   search region must be guessed from the antennas' reach): each EPC's last batch, first
+   and last group, its read count, and the antennas' extent.
+2. **Stream** (:func:`iter_tags`): batch by batch, the reads are checked as
+   :func:`tagorder.io.load_bundle` checks them (errors name the file, row and column),
+   split by EPC (numpy, no Python object per read) and buffered per tag; after the batch
+   holding a tag's last read, the tag's reads are sorted by time, exact duplicates
+   dropped, antenna positions resolved, and the tag is handed on. In a time-ordered
+   survey only the tags in the beam are buffered; in an EPC-ordered one, one tag at a
+   time. :func:`read_tags` reads a few tags' rows from the groups holding them (a Dask
+   task's reading).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from tagorder.errors import BundleError
+from tagorder.io import TIME_TOLERANCE_S
+from tagorder.io.bundle import _duplicates
+from tagorder.model import Catalog, Poses, Reads, Survey, TagReads
+from tagorder.model.geometry import antenna_positions
+from tagorder.pipeline.files import NUMERIC, OPTIONAL, BatchFile
+
+_HEX = re.compile(r"[0-9A-F]+")
+
+
+@dataclass
+class Scan:
+    """What the first pass learns about a reads file.
+
+    Attributes
+    ----------
+    file : BatchFile
+    epcs : ndarray of str, shape (n_tags,)
+        Distinct EPCs (cleaned: stripped, upper-case), sorted.
+    last_batch : ndarray of int, shape (n_tags,)
+        Index of the batch holding each EPC's last read.
+    first_group, last_group : ndarray of int, shape (n_tags,)
+        Groups (Parquet row groups, CSV blocks) holding each EPC's first and last read.
+    count : ndarray of int, shape (n_tags,)
+        Reads per EPC.
+    known : ndarray of bool, shape (n_tags,)
+        In the catalogue (all True without one).
+    antenna_extent_m : ndarray, shape (2, 3), or None
+        Min and max antenna position over the known EPCs' reads, when computed.
+    n_rows : int
+    """
+
+    file: BatchFile
+    epcs: np.ndarray
+    last_batch: np.ndarray
+    first_group: np.ndarray
+    last_group: np.ndarray
+    count: np.ndarray
+    known: np.ndarray
+    antenna_extent_m: np.ndarray | None
+    n_rows: int
+
+    @property
+    def n_tags(self) -> int:
+        return len(self.epcs)
+
+    @property
+    def path(self):
+        return self.file.path
+
+    @property
+    def lookup(self) -> dict[str, int]:
+        """Cleaned EPC -> index into :attr:`epcs`."""
+        if "_lookup" not in self.__dict__:
+            self.__dict__["_lookup"] = {e: int(i) for i, e in enumerate(self.epcs)}
+        return self.__dict__["_lookup"]
+
+
+def _epc_codes(col: pa.Array, bf: BatchFile, row0: int, lookup: dict[str, int] | None,
+               new: list[str] | None) -> np.ndarray:
+    """Global EPC codes of one batch's ``epc`` column (validating each distinct value once).
+
+    ``lookup`` maps cleaned EPC -> code; unseen values are appended to ``new`` (scan) or
+    are an error (stream: the scan saw every value)."""
+    if col.null_count:
+        col = pc.fill_null(col, "")
+    enc = col if pa.types.is_dictionary(col.type) else pc.dictionary_encode(col)
+    idx = enc.indices.to_numpy(zero_copy_only=False)
+    raw = enc.dictionary.to_pylist()
+    codes = np.full(len(raw), -1, dtype=np.int64)
+    present = np.bincount(idx, minlength=len(raw)) > 0  # a row group's dictionary may
+    for i, v in enumerate(raw):  # hold values that none of its rows use
+        if not present[i]:
+            continue
+        c = v.strip().upper()
+        if not _HEX.fullmatch(c):
+            row = bf.row(row0 + int(np.flatnonzero(idx == i)[0]))
+            raise BundleError(f"EPC {v!r} is not hexadecimal", file=str(bf.path), row=row,
+                              column="epc")
+        code = lookup.get(c) if lookup is not None else None
+        if code is None:
+            if new is None:
+                raise BundleError(f"EPC {c} changed between passes", file=str(bf.path))
+            code = len(new)
+            new.append(c)
+            if lookup is not None:
+                lookup[c] = code
+        codes[i] = code
+    return codes[idx]
+
+
+def _needs_extent(survey: Survey) -> bool:
+    sr = survey.search_region
+    return sr is None or any(a is None for a in (sr.x_m, sr.y_m, sr.z_m))
+
+
+def scan(bf: BatchFile, survey: Survey, poses: Poses, catalog: Catalog | None) -> Scan:
+    """Pass 1 over a reads file (see the module docstring)."""
+    extent = _needs_extent(survey)
+    cols = ["epc", "time_s", "antenna"] if extent else ["epc"]
+    if not bf.random_access:  # CSV: parse every column now, so a cell pyarrow cannot
+        cols = [*cols, *(c for c in bf.columns if c not in cols)]  # read stops pass 1
+    lookup: dict[str, int] = {}
+    names: list[str] = []
+    last: list[int] = []
+    g_first: list[int] = []
+    g_last: list[int] = []
+    count: list[int] = []
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    known_set = None if catalog is None else {str(e) for e in catalog.epc}
+    known_code: list[bool] = []  # per code so far: in the catalogue
+    ports = np.array(sorted(survey.antennas))
+    n_rows = 0
+    for b, (rg, batch, row0) in enumerate(bf.batches(cols)):
+        codes = _epc_codes(batch.column(0), bf, row0, lookup, names)
+        n_codes = len(names)
+        grow = n_codes - len(last)
+        last.extend([-1] * grow)
+        g_first.extend([rg] * grow)
+        g_last.extend([-1] * grow)
+        count.extend([0] * grow)
+        known_code.extend(known_set is None or c in known_set for c in names[n_codes - grow:])
+        cnt = np.bincount(codes, minlength=n_codes)
+        for c in np.flatnonzero(cnt):
+            last[c] = b
+            g_last[c] = rg
+            count[c] += int(cnt[c])
+        if extent:
+            t = batch.column(1).to_numpy(zero_copy_only=False).astype(np.float64)
+            ant = batch.column(2).to_numpy(zero_copy_only=False)
+            keep = np.array(known_code, dtype=bool)[codes]
+            keep &= np.isfinite(t) & np.isin(ant, ports)
+            if keep.any():
+                xyz = antenna_positions(poses, survey, t[keep], ant[keep].astype(np.int64))
+                lo = np.minimum(lo, xyz.min(axis=0))
+                hi = np.maximum(hi, xyz.max(axis=0))
+        n_rows = row0 + batch.num_rows
+    if n_rows == 0:
+        raise BundleError("no data rows", file=str(bf.path), row=1 if bf.random_access else 2)
+    order = np.argsort(np.array(names))
+    epcs = np.array(names)[order]
+    known = (np.ones(len(epcs), dtype=bool) if known_set is None
+             else np.array([e in known_set for e in epcs]))
+    ext = np.stack([lo, hi]) if extent and np.all(np.isfinite(lo)) else None
+    return Scan(bf, epcs, np.array(last)[order], np.array(g_first)[order],
+                np.array(g_last)[order], np.array(count)[order], known, ext, n_rows)
+
+
+# ------------------------------------------------------------------------ checks
+def _check(name: str, bad: np.ndarray, values: np.ndarray, bf: BatchFile, row0: int,
+           message: str) -> None:
+    hits = np.flatnonzero(bad)
+    if len(hits):
+        i = int(hits[0])
+        v = values[i].item() if isinstance(values[i], np.generic) else values[i]
+        raise BundleError(message.format(v=v), file=str(bf.path), row=bf.row(row0 + i),
+                          column=name)
+
+
+def _batch_columns(batch: pa.RecordBatch, names: list[str]) -> dict[str, np.ndarray]:
+    out = {}
+    for n in names:
+        col = batch.column(batch.schema.get_field_index(n))
+        if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type)):
+            raise BundleError(f"column must hold numbers, not {col.type}", column=n)
+        if col.null_count:
+            col = pc.fill_null(col.cast(pa.float64()), np.nan)
+        out[n] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
+    return out
+
+
+def _validate(cols: dict[str, np.ndarray], survey: Survey, poses: Poses, bf: BatchFile,
+              row0: int) -> None:
+    """The checks :func:`tagorder.io.load_reads` makes, on one batch."""
+    t, ant, f, ph = (cols[c] for c in NUMERIC)
+    _check("time_s", ~np.isfinite(t), t, bf, row0, "missing or non-finite time: {v!r}")
+    ports = np.array(sorted(survey.antennas), dtype=np.float64)
+    _check("antenna", ~np.isin(ant, ports), ant, bf, row0,
+           "antenna port {v:g} is not in survey.json's antennas")
+    _check("frequency_hz", ~(np.isfinite(f) & (f > 0)), f, bf, row0,
+           "frequency must be a positive number of hertz, got {v!r}")
+    _check("phase_rad", ~(np.isfinite(ph) & (ph >= 0) & (ph < 2 * math.pi)), ph, bf, row0,
+           "phase {v!r} is outside [0, 2π)")
+    if "rssi_dbm" in cols:
+        _check("rssi_dbm", np.isinf(cols["rssi_dbm"]), cols["rssi_dbm"], bf, row0,
+               "RSSI must be finite, got {v!r}")
+    if "doppler_hz" in cols:
+        _check("doppler_hz", np.isinf(cols["doppler_hz"]), cols["doppler_hz"], bf, row0,
+               "Doppler must be finite, got {v!r}")
+    if "channel" in cols:
+        c = cols["channel"]
+        ok = np.isnan(c) | (np.isfinite(c) & (np.floor(c) == c))
+        _check("channel", ~ok, c, bf, row0, "not an integer: {v!r}")
+    if len(poses) > 1:
+        lo, hi = poses.time_s[0] - TIME_TOLERANCE_S, poses.time_s[-1] + TIME_TOLERANCE_S
+        _check("time_s", (t < lo) | (t > hi), t, bf, row0,
+               "read at time {v!r} s is outside the poses' time span")
+
+
+# ------------------------------------------------------------------------ tags
+@dataclass
+class StreamStats:
+    """Counters of one streaming pass (for benchmarks and logs)."""
+
+    n_rows: int = 0
+    n_batches: int = 0
+    n_tags: int = 0
+    peak_buffered_reads: int = 0
+    peak_buffered_tags: int = 0
+    duplicates_dropped: int = 0
+    notes: list[str] = field(default_factory=list)
+    """The recoveries applied, worded as :func:`tagorder.io.load_bundle`'s ``Bundle.notes``
+    but judged on what the stream reads: duplicates are counted among the tags it locates
+    (not the EPCs outside the catalogue, which it skips), and time order on the rows as
+    read, duplicates included."""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Poses,
+              stats: StreamStats | None = None) -> TagReads:
+    """One tag's reads as :func:`tagorder.io.load_bundle` + ``Reads.by_tag`` give them:
+    exact duplicates dropped (counted in ``stats``), sorted by time (stable), antenna
+    positions resolved."""
+    t = cols["time_s"]
+    nan = np.full(len(t), np.nan)
+    opt = {c: cols.get(c, nan) for c in OPTIONAL}
+    drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
+                        cols["phase_rad"], opt["rssi_dbm"], opt["channel"], opt["doppler_hz"]])
+    if drop is not None:
+        if stats is not None:
+            stats.duplicates_dropped += int(drop.sum())
+        cols = {k: v[~drop] for k, v in cols.items()}
+        t = cols["time_s"]
+        opt = {c: (v[~drop] if c in cols else np.full(len(t), np.nan)) for c, v in opt.items()}
+    order = np.argsort(t, kind="stable")
+    ant = cols["antenna"][order].astype(np.int32)
+    ch = opt["channel"][order]
+    reads = Reads(
+        time_s=t[order], epc_index=np.zeros(len(t), dtype=np.int32), epcs=np.array([epc]),
+        antenna=ant, frequency_hz=cols["frequency_hz"][order],
+        phase_rad=cols["phase_rad"][order],
+        rssi_dbm=None if "rssi_dbm" not in cols else opt["rssi_dbm"][order],
+        channel=None if "channel" not in cols else np.where(np.isnan(ch), -1, ch).astype(
+            np.int32),
+        doppler_hz=None if "doppler_hz" not in cols else opt["doppler_hz"][order],
+    )
+    xyz = antenna_positions(poses, survey, reads.time_s, reads.antenna)
+    return TagReads(epc=epc, reads=reads.with_positions(xyz))
+
+
+def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None = None
+                    ) -> Iterator[tuple[np.ndarray, dict[str, np.ndarray], int]]:
+    """Pass 2's reading: per batch (of ``groups``, default all), the EPC codes, the numeric
+    columns checked as the loader checks them, and the batch's row count."""
+    bf = sc.file
+    numeric = [*NUMERIC, *bf.optional()]
+    for _, batch, row0 in bf.batches(["epc", *numeric], groups):
+        codes = _epc_codes(batch.column(batch.schema.get_field_index("epc")), bf, row0,
+                           sc.lookup, None)
+        cols = _batch_columns(batch, numeric)
+        _validate(cols, survey, poses, bf, row0)
+        yield codes, cols, batch.num_rows
+
+
+def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
+             ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """The rows of each distinct code (ascending), in their original order."""
+    order = np.argsort(codes, kind="stable")
+    sorted_codes = codes[order]
+    cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
+    for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(codes)])),
+                    strict=True):
+        if z > a:
+            sel = order[a:z]
+            yield int(sorted_codes[a]), {k: v[sel] for k, v in cols.items()}
+
+
+def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
+              stats: StreamStats | None = None) -> Iterator[TagReads]:
+    """Pass 2: every known EPC's reads (see :func:`tag_reads`), each as soon as the batch
+    with its last read has been read. Unknown EPCs (not in the catalogue) are skipped."""
+    buffers: dict[int, list[dict[str, np.ndarray]]] = {}
+    buffered = 0
+    due: dict[int, list[int]] = {}
+    for code in np.flatnonzero(sc.known):
+        due.setdefault(int(sc.last_batch[code]), []).append(int(code))
+    name = sc.path.name
+    low_f = np.inf
+    last_t, unsorted = -np.inf, False
+    for b, (codes, cols, n_rows) in enumerate(checked_batches(sc, survey, poses)):
+        low_f = min(low_f, float(cols["frequency_hz"].min(initial=np.inf)))
+        t = cols["time_s"]
+        if len(t):
+            unsorted = unsorted or t[0] < last_t or bool(np.any(t[1:] < t[:-1]))
+            last_t = float(t[-1])
+        keep = sc.known[codes]
+        if not keep.all():
+            codes = codes[keep]
+            cols = {k: v[keep] for k, v in cols.items()}
+        for code, part in _by_code(codes, cols):
+            buffers.setdefault(code, []).append(part)
+            buffered += len(part["time_s"])
+        if stats is not None:
+            stats.n_batches += 1
+            stats.n_rows += n_rows
+            stats.peak_buffered_reads = max(stats.peak_buffered_reads, buffered)
+            stats.peak_buffered_tags = max(stats.peak_buffered_tags, len(buffers))
+        for code in due.pop(b, []):
+            chunks = buffers.pop(code, [])
+            if not chunks:
+                continue
+            merged = ({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+                      if len(chunks) > 1 else chunks[0])
+            buffered -= len(merged["time_s"])
+            if stats is not None:
+                stats.n_tags += 1
+            yield tag_reads(str(sc.epcs[code]), merged, survey, poses, stats)
+    if stats is not None:
+        if low_f < 1e6:
+            stats.notes.append(f"{name}: frequencies below 1 MHz (lowest {low_f:g} Hz): "
+                               "survey-format.md asks for hertz; are these MHz?")
+        if stats.duplicates_dropped:
+            among = "" if sc.known.all() else " (of the catalogued tags' reads)"
+            stats.notes.append(f"{name}: {stats.duplicates_dropped} exactly duplicated read "
+                               f"row(s){among} dropped")
+        if unsorted:
+            stats.notes.append(f"{name}: rows (duplicates included) not in time order; each "
+                               "tag's reads sorted by time_s")
+
+
+def read_tags(sc: Scan, survey: Survey, poses: Poses, codes: np.ndarray) -> list[TagReads]:
+    """The reads of the EPCs ``codes`` (indices into ``sc.epcs``), reading only the groups
+    that hold them (a distributed task's reading). In EPC order."""
+    codes = np.sort(np.asarray(codes, dtype=np.int64))
+    want = np.zeros(sc.n_tags, dtype=bool)
+    want[codes] = True
+    groups = range(int(sc.first_group[codes].min()), int(sc.last_group[codes].max()) + 1)
+    parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+    for bc, cols, _ in checked_batches(sc, survey, poses, groups):
+        keep = want[bc]
+        parts.append((bc[keep], {k: v[keep] for k, v in cols.items()}))
+    allc = np.concatenate([c for c, _ in parts])
+    cols = {k: np.concatenate([d[k] for _, d in parts]) for k in parts[0][1]}
+    return [tag_reads(str(sc.epcs[code]), part, survey, poses)
+            for code, part in _by_code(allc, cols)]

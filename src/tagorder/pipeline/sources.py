@@ -1,0 +1,200 @@
+"""Where a survey's tags come from: a bundle in memory, or a reads file streamed.
+
+Every source gives the same things: the survey, poses and catalogue, the localizers'
+:class:`~tagorder.localize.Context` (with the search region :func:`.core.search_region`
+gives), the EPCs it ignores (not in the catalogue), the loader's recoveries as notes, and
+the catalogued tags one by one (:meth:`Source.tags`, each tag's reads sorted by time,
+duplicates dropped, antenna positions resolved) in the order their reads end.
+
+- :class:`MemorySource`: a loaded (or imported) :class:`~tagorder.model.Bundle`.
+- :class:`StreamSource`: a bundle directory's ``reads.parquet`` (by row group) or
+  ``reads.csv`` (by block), two passes (:mod:`.readers`), never the whole survey in
+  memory. A Parquet source also tells a remote worker how to read a few tags itself
+  (:meth:`StreamSource.remote`).
+
+:func:`open_source` picks one for a path: a bundle directory streams (or loads, with
+``stream=False``); an ItemTest CSV or sllurp JSON-lines recording is imported
+(:func:`tagorder.io.import_any`) into memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tagorder.io import import_any, load_bundle, load_metadata
+from tagorder.localize import Context
+from tagorder.model import Bundle, Catalog, Poses, Survey, TagReads
+from tagorder.pipeline.core import prepare, search_region
+from tagorder.pipeline.files import CsvNotStreamable, reads_file
+from tagorder.pipeline.readers import Scan, StreamStats, iter_tags, read_tags, scan
+
+
+class Source:
+    """A survey's tags and everything the pipeline needs besides them (module docstring).
+
+    Attributes
+    ----------
+    survey : Survey
+    poses : Poses
+    catalog : Catalog or None
+    ignored : list of str
+        EPCs read but not in the catalogue (their reads are skipped).
+    stats : StreamStats
+        Counters of the reading (streaming sources fill them).
+    """
+
+    survey: Survey
+    poses: Poses
+    catalog: Catalog | None
+    ignored: list[str]
+    stats: StreamStats
+
+    def context(self) -> Context:
+        """The localizers' context."""
+        raise NotImplementedError
+
+    def tags(self) -> Iterator[TagReads]:
+        """The catalogued tags' reads, one tag at a time."""
+        raise NotImplementedError
+
+    @property
+    def notes(self) -> list[str]:
+        """The loader's recoveries (complete once :meth:`tags` is exhausted)."""
+        raise NotImplementedError
+
+    def remote(self, batch_tags: int) -> tuple[Callable[[Any], list[TagReads]],
+                                                list[Any]] | None:
+        """A picklable reader and its parts (each ≤ ``batch_tags`` tags) for workers that
+        read their tags themselves, or None when the tags must be sent to them."""
+        return None
+
+
+class MemorySource(Source):
+    """A bundle in memory (:func:`.core.prepare`: antenna positions resolved, EPCs not in
+    the catalogue dropped)."""
+
+    def __init__(self, bundle: Bundle) -> None:
+        self.bundle, self.ignored = prepare(bundle)
+        self.survey, self.poses = self.bundle.survey, self.bundle.poses
+        self.catalog = self.bundle.catalog
+        self.stats = StreamStats()
+
+    def context(self) -> Context:
+        b = self.bundle
+        return Context(b.survey, b.poses,
+                       search_region(b.survey, b.poses, b.reads.antenna_xyz_m))
+
+    def tags(self) -> Iterator[TagReads]:
+        return self.bundle.reads.by_tag()
+
+    @property
+    def notes(self) -> list[str]:
+        return list(self.bundle.notes)
+
+
+@dataclass
+class Survey3:
+    """survey.json, poses.csv and catalog.csv of a bundle (everything but the reads), and
+    the loader's recoveries on them."""
+
+    survey: Survey
+    poses: Poses
+    catalog: Catalog | None
+    notes: list[str] = field(default_factory=list)
+
+
+def load_meta(root: str | Path) -> Survey3:
+    """:func:`tagorder.io.load_metadata` of a bundle (the same checks as the loader)."""
+    notes: list[str] = []
+    survey, poses, catalog, _ = load_metadata(root, notes)
+    return Survey3(survey, poses, catalog, notes)
+
+
+class StreamSource(Source):
+    """A bundle directory's reads file streamed (:mod:`.readers`); the first pass
+    (:func:`.readers.scan`) runs here, so a bad EPC or an unreadable file is an error
+    before any tag is located.
+
+    Parameters
+    ----------
+    root : str or Path
+        Bundle directory (``reads.parquet`` or ``reads.csv``).
+    batch_rows : int
+        Rows per Parquet batch.
+    """
+
+    def __init__(self, root: str | Path, *, batch_rows: int = 262_144) -> None:
+        self.root = Path(root)
+        meta = load_meta(self.root)
+        self.meta = meta
+        self.survey, self.poses, self.catalog = meta.survey, meta.poses, meta.catalog
+        self.scan: Scan = scan(reads_file(self.root, batch_rows=batch_rows), meta.survey,
+                               meta.poses, meta.catalog)
+        self.ignored = [str(e) for e in self.scan.epcs[~self.scan.known]]
+        self.stats = StreamStats()
+
+    def context(self) -> Context:
+        return Context(self.survey, self.poses,
+                       search_region(self.survey, self.poses, self.scan.antenna_extent_m))
+
+    def tags(self) -> Iterator[TagReads]:
+        return iter_tags(self.scan, self.survey, self.poses, stats=self.stats)
+
+    @property
+    def notes(self) -> list[str]:
+        return [*self.meta.notes, *self.stats.notes]
+
+    def remote(self, batch_tags: int) -> tuple[Callable[[Any], list[TagReads]],
+                                                list[Any]] | None:
+        if not self.scan.file.random_access:
+            return None
+        return (partial(read_tags, self.scan, self.survey, self.poses),
+                partition(self.scan, batch_tags))
+
+
+def partition(sc: Scan, batch_tags: int) -> list[np.ndarray]:
+    """The known EPCs (codes into ``sc.epcs``) in tasks of ``batch_tags``, ordered by the
+    group of their first read, so each task spans few row groups."""
+    codes = np.flatnonzero(sc.known)
+    order = codes[np.lexsort((sc.last_group[codes], sc.first_group[codes]))]
+    return [order[i:i + batch_tags] for i in range(0, len(order), batch_tags)]
+
+
+def open_source(path: str | Path, *, stream: bool = True, batch_rows: int = 262_144,
+                kind: str = "auto", survey: Survey | None = None,
+                poses: Poses | None = None) -> Source:
+    """The source for ``path`` (module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        A bundle directory, or a recording :func:`tagorder.io.import_any` imports (an
+        Impinj ItemTest CSV export, sllurp JSON lines).
+    stream : bool
+        Stream a bundle's reads file (True) or load the bundle whole.
+    batch_rows : int
+        Rows per Parquet batch when streaming.
+    kind : str
+        For a recording: ``auto``, ``itemtest`` or ``sllurp`` (:func:`import_any`).
+    survey, poses : optional
+        For a recording: the antenna geometry and the odometry on the reads' clock
+        (:func:`tagorder.io.import_itemtest`; default: every port at the origin, still).
+    """
+    p = Path(path)
+    if not p.is_dir():
+        return MemorySource(import_any(p, kind=kind,  # type: ignore[arg-type]
+                                       survey=survey, poses=poses))
+    if not stream:
+        return MemorySource(load_bundle(p))
+    try:
+        return StreamSource(p, batch_rows=batch_rows)
+    except CsvNotStreamable as exc:  # the loader reads what pyarrow's stream refused
+        src = MemorySource(load_bundle(p))
+        src.bundle.notes.append(str(exc) + "; loaded whole")
+        return src

@@ -202,3 +202,34 @@ def test_pair_kernel_split_over_threads_equals_one_call(monkeypatch):
         ref = pairs.pair_reference(*args[:1], prob.ant_xyz_m, prob.k_rad_m, prob.pairs)
         np.testing.assert_allclose(one, ref, rtol=1e-4 if dtype is np.float32 else 1e-9,
                                    atol=1e-3 if dtype is np.float32 else 1e-9)
+
+
+def _grid_numpy(center, hw, step, region):
+    """Grid.around as it was written with numpy arrays (meshgrid points)."""
+    c = np.asarray(center, dtype=np.float64)
+    hw = np.broadcast_to(np.asarray(hw, dtype=np.float64), (3,))
+    reg = np.stack([c - hw, c + hw], axis=1)
+    reg[:, 0] = np.maximum(reg[:, 0], region[:, 0])
+    reg[:, 1] = np.minimum(reg[:, 1], region[:, 1])
+    reg[:, 1] = np.maximum(reg[:, 1], reg[:, 0])
+    steps = np.where(hw > 0, np.broadcast_to(np.asarray(step, dtype=float), (3,)), 1.0)
+    axes = []
+    for (lo, hi), st in zip(reg, steps, strict=True):
+        n = int(np.floor((hi - lo) / st + 1e-9)) + 1
+        axes.append(0.5 * (lo + hi) + (np.arange(n) - (n - 1) / 2.0) * st)
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def test_refinement_grids_are_bit_identical_to_the_numpy_construction():
+    """Grid.around on Python floats (the search builds ten grids per tag) gives exactly
+    the points of the numpy construction it replaced, clipped regions and collapsed axes
+    included."""
+    rng = np.random.default_rng(5)
+    region = np.array([[-0.6, 1.9], [0.8, 1.2], [0.1, 1.45]])
+    for _ in range(300):
+        c = rng.uniform(region[:, 0] - 0.05, region[:, 1] + 0.05)
+        hw = rng.choice([0.0, 0.002, 0.0067, 0.02, 0.2], 3)
+        step = rng.choice([0.002, 0.0022, 0.0067, 0.02], 3)
+        got = Grid.around(c, hw, step, region).points()
+        np.testing.assert_array_equal(got, _grid_numpy(c, hw, step, region))

@@ -82,9 +82,18 @@ _N32 = 5  # ... and in float32 (6 for cos)
 
 
 def poly_tables(dtype: type) -> np.ndarray:
-    """The constants a kernel needs, in its dtype: [0.5, 0.25, 1, 2π, S(9), C(10)]."""
-    s, c = (_S32, _C32) if np.dtype(dtype) == np.float32 else (_S64, _C64)
-    return np.concatenate([[0.5, 0.25, 1.0, TWO_PI], s, c]).astype(dtype)
+    """The constants a kernel needs, in its dtype: [0.5, 0.25, 1, 2π, S(9), C(10)]
+    (one read-only array per dtype)."""
+    key = np.dtype(dtype)
+    if key not in _TABLES:
+        s, c = (_S32, _C32) if key == np.float32 else (_S64, _C64)
+        t = np.concatenate([[0.5, 0.25, 1.0, TWO_PI], s, c]).astype(key)
+        t.flags.writeable = False
+        _TABLES[key] = t
+    return _TABLES[key]
+
+
+_TABLES: dict[np.dtype, np.ndarray] = {}
 
 
 def _sincos_reduced(r, q):  # pragma: no cover - replaced by the overload in compiled code

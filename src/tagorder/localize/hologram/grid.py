@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -34,11 +35,17 @@ class Grid:
         steps = np.broadcast_to(np.asarray(step_m, dtype=np.float64), (3,))
         if np.any(steps <= 0):
             raise ValueError(f"grid steps must be positive, got {steps}")
+        return cls._from_ranges(region.tolist(), steps.tolist())
+
+    @classmethod
+    def _from_ranges(cls, region: list[list[float]], steps: list[float]) -> Grid:
+        """:meth:`regular` on Python floats (the same IEEE arithmetic, without a numpy call
+        per scalar: the refinement builds ten grids per tag)."""
         axes = []
         for (lo, hi), st in zip(region, steps, strict=True):
             if hi < lo:
                 raise ValueError(f"grid range [{lo}, {hi}] is empty")
-            n = int(np.floor((hi - lo) / st + 1e-9)) + 1
+            n = math.floor((hi - lo) / st + 1e-9) + 1
             mid = 0.5 * (lo + hi)
             axes.append(mid + (np.arange(n) - (n - 1) / 2.0) * st)
         return cls(tuple(axes))  # type: ignore[arg-type]
@@ -48,16 +55,20 @@ class Grid:
                step_m: float | np.ndarray, region_m: np.ndarray | None = None) -> Grid:
         """A finer grid centred on ``center_m`` (coarse-to-fine refinement), clipped to
         ``region_m``. Axes with zero half-width stay single points."""
-        c = np.asarray(center_m, dtype=np.float64)
-        hw = np.broadcast_to(np.asarray(half_width_m, dtype=np.float64), (3,))
-        reg = np.stack([c - hw, c + hw], axis=1)
+        c = np.broadcast_to(np.asarray(center_m, dtype=np.float64), (3,)).tolist()
+        hw = np.broadcast_to(np.asarray(half_width_m, dtype=np.float64), (3,)).tolist()
+        st = np.broadcast_to(np.asarray(step_m, dtype=np.float64), (3,)).tolist()
+        reg = [[c[a] - hw[a], c[a] + hw[a]] for a in range(3)]
         if region_m is not None:
-            r = np.asarray(region_m, dtype=np.float64)
-            reg[:, 0] = np.maximum(reg[:, 0], r[:, 0])
-            reg[:, 1] = np.minimum(reg[:, 1], r[:, 1])
-            reg[:, 1] = np.maximum(reg[:, 1], reg[:, 0])
-        steps = np.where(hw > 0, np.broadcast_to(np.asarray(step_m, dtype=float), (3,)), 1.0)
-        return cls.regular(reg, tuple(steps))  # type: ignore[arg-type]
+            r = np.asarray(region_m, dtype=np.float64).tolist()
+            for a in range(3):
+                lo = max(reg[a][0], r[a][0])
+                hi = min(reg[a][1], r[a][1])
+                reg[a] = [lo, max(hi, lo)]
+        steps = [st[a] if hw[a] > 0 else 1.0 for a in range(3)]
+        if any(not v > 0 for v in steps):
+            raise ValueError(f"grid steps must be positive, got {steps}")
+        return cls._from_ranges(reg, steps)
 
     @cached_property
     def shape(self) -> tuple[int, int, int]:
@@ -77,8 +88,12 @@ class Grid:
 
     @cached_property
     def _points(self) -> np.ndarray:
-        mesh = np.meshgrid(*self.axes, indexing="ij")
-        pts = np.ascontiguousarray(np.stack([m.ravel() for m in mesh], axis=1))
+        x, y, z = self.axes
+        pts = np.empty((len(x), len(y), len(z), 3))
+        pts[..., 0] = x[:, None, None]
+        pts[..., 1] = y[None, :, None]
+        pts[..., 2] = z[None, None, :]
+        pts = pts.reshape(-1, 3)
         pts.flags.writeable = False
         return pts
 

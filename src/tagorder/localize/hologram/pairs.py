@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba as nb
 import numpy as np
@@ -67,6 +68,12 @@ class PairSet:
 
     def __len__(self) -> int:
         return len(self.a)
+
+    @cached_property
+    def cos_sin(self) -> tuple[np.ndarray, np.ndarray]:
+        """cos and sin of :attr:`dtheta_rad`, shape (P,) each (computed once per set: a
+        search evaluates the same pairs on about ten grids)."""
+        return np.cos(self.dtheta_rad), np.sin(self.dtheta_rad)
 
 
 def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray, *,
@@ -188,18 +195,18 @@ def _cosine_sums(g: np.ndarray, a: np.ndarray, kk: np.ndarray, pairs: PairSet,
     :data:`PARALLEL_TILES` tiles, contiguous copies of tile ranges on
     ``numba.get_num_threads()`` threads (the kernel releases the GIL). Shape (N·TILE,)."""
     n_tiles = g.shape[1] // TILE
-    rest = (a, kk, pairs.a, pairs.b, np.cos(pairs.dtheta_rad), np.sin(pairs.dtheta_rad),
-            pairs.weight, q)
+    rest = (a, kk, pairs.a, pairs.b, *pairs.cos_sin, pairs.weight, q)
+    kernel = _cosine_tiles
     n_threads = min(nb.get_num_threads(), n_tiles // max(PARALLEL_TILES // 2, 1))
     if n_tiles < PARALLEL_TILES or n_threads < 2:
-        return _cosine_tiles(g, *rest)
+        return kernel(g, *rest)
     from concurrent.futures import ThreadPoolExecutor
 
     edges = np.linspace(0, n_tiles, n_threads + 1).astype(np.int64) * TILE
     chunks = [np.ascontiguousarray(g[:, lo:hi]) for lo, hi in zip(edges[:-1], edges[1:],
                                                                    strict=True)]
     with ThreadPoolExecutor(n_threads) as pool:
-        return np.concatenate(list(pool.map(lambda c: _cosine_tiles(c, *rest), chunks)))
+        return np.concatenate(list(pool.map(lambda c: kernel(c, *rest), chunks)))
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -231,7 +238,9 @@ def pair_kernel(grid: np.ndarray, pairs: PairSet, ant: np.ndarray, k: np.ndarray
     sincos per virtual antenna and grid point, vectorised over a tile of points, then a
     complex product per pair: no trigonometry per pair), Σ_p w_p·|wrap r_p| for ABSOLUTE
     ones; shape (N,). ``dtype`` float32 runs the COSINE polynomials in single precision
-    (twice the SIMD width; distances, phase reduction and sums stay float64)."""
+    (twice the SIMD width; distances, phase reduction and sums stay float64: single
+    precision there too was 2x faster but moved `default`'s tags on the simulated aisle,
+    whose depth ridge is flat, by 0.03-0.14 mm median and flipped lobes on 1 %)."""
     if pairs.mode == COSINE:
         center = grid.mean(axis=0) if len(grid) else np.zeros(3)
         g, n = _grid_soa(grid, center)

@@ -34,7 +34,9 @@ class Peak:
 
 def _subgrid(img: np.ndarray, grid: Grid, idx: tuple[int, int, int]) -> np.ndarray:
     """Parabolic interpolation of the peak along each axis with neighbours."""
-    pos = np.array([grid.axes[a][idx[a]] for a in range(3)], dtype=np.float64)
+    pos = [float(grid.axes[a][idx[a]]) for a in range(3)]
+    steps = grid.steps_m
+    y1 = img[idx]  # numpy scalars: the image's own precision, as before
     for a in range(3):
         n = grid.shape[a]
         i = idx[a]
@@ -44,12 +46,12 @@ def _subgrid(img: np.ndarray, grid: Grid, idx: tuple[int, int, int]) -> np.ndarr
         hi = list(idx)
         lo[a] -= 1
         hi[a] += 1
-        y0, y1, y2 = img[tuple(lo)], img[idx], img[tuple(hi)]
+        y0, y2 = img[tuple(lo)], img[tuple(hi)]
         den = y0 - 2 * y1 + y2
         if den < 0:
             off = 0.5 * (y0 - y2) / den
-            pos[a] += float(np.clip(off, -0.5, 0.5)) * grid.steps_m[a]
-    return pos
+            pos[a] += float(min(max(off, -0.5), 0.5)) * float(steps[a])
+    return np.array(pos, dtype=np.float64)
 
 
 def find_peak(problem: Problem, grid: Grid, *, precision: str = "float64"

@@ -341,12 +341,16 @@ def bench_speed(
     out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
     quick: Annotated[bool, typer.Option(help="A small run (seconds, for a smoke test).")]
     = False,
+    only: Annotated[list[str] | None, typer.Option(
+        help="Rerun only these parts (kernel, float32, end_to_end, growth, coarse_to_fine, "
+             "realtime, aisle, distributed), keeping the others' results.")] = None,
 ) -> None:
-    """Kernel vs numpy reference, end-to-end locate time, cost growth, streaming aisle,
-    real-time updates and Dask workers; writes speed.json and prints it."""
+    """Kernel vs numpy reference, end-to-end locate time, cost growth, streaming aisle
+    (whole process, Parquet and CSV), real-time updates and Dask workers; writes
+    speed.json and prints it."""
     from tagorder.bench.speed import run
 
-    console.print_json(json.dumps(run(out, quick=quick)))
+    console.print_json(json.dumps(run(out, quick=quick, only=only or None)))
 
 
 @bench_app.command("load")

@@ -1,7 +1,8 @@
 """Speed and scale benchmark: the hologram kernels, the default method end to end, how cost
 grows, a 10 000-tag aisle streamed per tag, Dask workers, and Tagoram's real-time updates.
 
-Run: ``tagorder bench speed`` or ``python -m tagorder.bench.speed [OUT_DIR] [--quick]``.
+Run: ``tagorder bench speed`` or ``python -m tagorder.bench.speed [OUT_DIR] [--quick]
+[--only PART ...]`` (``--only aisle``: rerun one part, keeping the others' results).
 Writes ``OUT_DIR/speed.json`` (see bench/results/README.md for every field). Every timing
 is repeated and reported as ``{"min", "median", "max", "n"}``; ratios are of medians
 measured in the same run on the same problem.
@@ -288,22 +289,31 @@ def _run_watched(cmd: list[str], log: Path) -> tuple[float, float]:
     return dt, peak / 2**20
 
 
-def stream_run(root: Path, workers: int, out: Path) -> dict[str, Any]:
+def stream_run(root: Path, workers: int, out: Path, method: str = "default"
+               ) -> dict[str, Any]:
+    """``python -m tagorder.stream`` in a subprocess: ``wall_s`` is the whole process
+    (interpreter start, imports, numba's cache, both passes, the workers' start, writing
+    the result), ``locate_s`` the pipeline call inside it; ``tags_per_s`` is per
+    ``wall_s``, ``tags_per_s_in_process`` per ``locate_s``."""
     stats_p = out.with_suffix(".stats.json")
     dt, rss = _run_watched([sys.executable, "-m", "tagorder.stream", str(root), "--workers",
-                            str(workers), "--out", str(out), "--stats", str(stats_p)],
-                           out.with_suffix(".log"))
+                            str(workers), "--method", method, "--out", str(out), "--stats",
+                            str(stats_p)], out.with_suffix(".log"))
     st = json.loads(stats_p.read_text())
-    return {"workers": workers, "wall_s": round(dt, 2), "locate_s": round(st["extra"]
-                                                                         ["seconds"], 2),
-            "tags_per_s": round(st["n_tags"] / st["extra"]["seconds"], 1),
+    return {"workers": workers, "method": method, "wall_s": round(dt, 2),
+            "locate_s": round(st["extra"]["seconds"], 2),
+            "tags_per_s": round(st["n_tags"] / dt, 1),
+            "tags_per_s_in_process": round(st["n_tags"] / st["extra"]["seconds"], 1),
             "peak_rss_mb": round(rss, 1), "n_tags": st["n_tags"], "n_rows": st["n_rows"],
             "peak_buffered_reads": st["peak_buffered_reads"],
             "peak_buffered_tags": st["peak_buffered_tags"]}
 
 
 def bench_aisle(tmp: Path, quick: bool) -> dict[str, Any]:
+    import shutil
+
     from tagorder.bench.aisle import write_aisle_bundle
+    from tagorder.io import load_bundle, write_bundle
     from tagorder.io.bundle import load_truth
     from tagorder.io.resultio import read_result
     from tagorder.score import score_result
@@ -320,6 +330,16 @@ def bench_aisle(tmp: Path, quick: bool) -> dict[str, Any]:
         "generate_s": round(gen, 1), "stream": main,
         "exact_order": round(sc.exact, 4), "within1_order": round(sc.within1, 4),
         "linearity": []}
+    # the same survey as reads.csv (streamed by block), and the former default method
+    csv_root = tmp / "aisle-csv"
+    write_bundle(load_bundle(root, resolve=False), csv_root)
+    out["csv"] = stream_run(csv_root, 2, tmp / "aisle-csv.result.json")
+    out["csv"]["reads_file_mb"] = round((csv_root / "reads.csv").stat().st_size / 1e6, 1)
+    out["csv"]["same_result_as_parquet"] = (read_result(tmp / "aisle-csv.result.json")
+                                            == read_result(tmp / "aisle.result.json"))
+    shutil.rmtree(csv_root)
+    out["tagorder_grouped"] = stream_run(root, 2, tmp / "aisle-g.result.json",
+                                         "tagorder-grouped")
     for n in ([100, 200] if quick else [1250, 2500, 5000]):
         r = write_aisle_bundle(tmp / f"aisle{n}", n, reads_per_tag=500)
         row = stream_run(r, 2, tmp / f"aisle{n}.json")
@@ -541,22 +561,39 @@ def targets(r: dict[str, Any]) -> dict[str, Any]:
                                             "ok": a["stream"]["peak_rss_mb"] <= 2048}
         out["aisle_ge_200_tags_per_s"] = {"value": a["stream"]["tags_per_s"],
                                           "ok": a["stream"]["tags_per_s"] >= 200}
+        out["aisle_ge_500_tags_per_s"] = aisle_500(a)
         out["aisle_ge_5M_reads"] = {"value": a["n_reads"], "ok": a["n_reads"] >= 5_000_000}
     return out
 
 
-def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
-    """Run every part, write ``out_dir/speed.json`` and return the same dict.
+def aisle_500(aisle: dict[str, Any]) -> dict[str, Any]:
+    """Issue 12's target: the 10 000-tag, 5 M-read aisle at ≥ 500 tags/s, whole process,
+    2 workers, within 2 GB, with ``default`` (from an ``aisle`` part of speed.json)."""
+    st = aisle["stream"]
+    ok = (st["tags_per_s"] >= 500 and st["peak_rss_mb"] <= 2048
+          and aisle["n_reads"] >= 5_000_000 and st.get("method", "default") == "default")
+    return {"value": st["tags_per_s"], "peak_rss_mb": st["peak_rss_mb"], "ok": ok}
+
+
+def run(out_dir: Path, *, quick: bool = False, only: list[str] | None = None
+        ) -> dict[str, Any]:
+    """Run every part (or the parts in ``only``), write ``out_dir/speed.json`` and return
+    the same dict.
 
     ``quick`` shrinks every part (a smoke test, minutes → seconds); the committed results
-    are from a full run.
+    are from a full run. With ``only``, the other parts and their targets are kept from
+    the existing ``speed.json`` and the parts run are listed in ``reruns``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    prev_p = out_dir / "speed.json"
+    prev = json.loads(prev_p.read_text()) if only and prev_p.is_file() else {}
     r: dict[str, Any] = {"benchmark": "speed",
                          "command": COMMAND + (" --quick" if quick else ""),
                          "quick": quick, "machine_before": machine()}
+    if prev:
+        r = {**prev, "machine_before": prev.get("machine_before")}
     parts: list[tuple[str, Callable[[Path], Any]]] = [
         ("kernel", lambda tmp: bench_kernel(quick)),
         ("float32", lambda tmp: float32_study(40 if quick else 400)),
@@ -567,13 +604,25 @@ def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
         ("aisle", lambda tmp: bench_aisle(tmp, quick)),
         ("distributed", lambda tmp: bench_distributed(tmp, quick)),
     ]
+    if only:
+        unknown = set(only) - {n for n, _ in parts}
+        if unknown:
+            raise ValueError(f"unknown part(s) {sorted(unknown)}; parts: "
+                             f"{', '.join(n for n, _ in parts)}")
+        parts = [(n, f) for n, f in parts if n in only]
     with tempfile.TemporaryDirectory(prefix="tagorder-bench-speed-") as td:
         for name, fn in parts:
             print(f"[{time.perf_counter() - t0:7.1f} s] {name}", file=sys.stderr, flush=True)
             r[name] = fn(Path(td))
     r["targets"] = targets(r)
-    r["machine_after"] = machine()
-    r["total_s"] = round(time.perf_counter() - t0, 1)
+    if only:
+        r.setdefault("reruns", []).append({
+            "command": COMMAND + "".join(f" --only {n}" for n in only)
+            + (" --quick" if quick else ""), "parts": list(only),
+            "machine": machine(), "seconds": round(time.perf_counter() - t0, 1)})
+    else:
+        r["machine_after"] = machine()
+        r["total_s"] = round(time.perf_counter() - t0, 1)
     (out_dir / "speed.json").write_text(json.dumps(r, indent=2) + "\n", encoding="utf-8")
     return r
 
@@ -582,8 +631,13 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover
     args = list(sys.argv[1:] if argv is None else argv)
     quick = "--quick" in args
     args = [a for a in args if a != "--quick"]
+    only: list[str] = []
+    while "--only" in args:
+        i = args.index("--only")
+        only.append(args[i + 1])
+        del args[i:i + 2]
     out = Path(args[0]) if args else Path("bench/results")
-    r = run(out, quick=quick)
+    r = run(out, quick=quick, only=only or None)
     print(json.dumps(r["targets"], indent=2))
     return 0
 

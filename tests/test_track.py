@@ -231,3 +231,28 @@ def test_bench_targets_compare_values_with_the_issue_thresholds():
     assert t["trackpoint_order_exact_ge_98pct"]["ok"] == {"DAH": False, "own": True}
     assert t["realtime_per_read_le_2_ms"]["ok"] == {"dah": False}
     assert t["aisle_ge_500_tags_per_s"]["ok"] is False
+
+
+def test_aisle_target_is_copied_from_the_speed_benchmark(tmp_path):
+    import json
+
+    from tagorder.bench.speed import aisle_500
+    from tagorder.bench.tracking import aisle_target
+
+    def aisle(rate, rss, method="default"):
+        return {"n_reads": 5_000_000, "stream": {"tags_per_s": rate, "peak_rss_mb": rss,
+                                                 "method": method}}
+
+    assert aisle_500(aisle(510.0, 1500.0))["ok"] is True
+    assert aisle_500(aisle(510.0, 2100.0))["ok"] is False  # over 2 GB
+    assert aisle_500(aisle(499.0, 900.0))["ok"] is False
+    assert aisle_500(aisle(900.0, 900.0, "tagorder-grouped"))["ok"] is False
+    p = tmp_path / "speed.json"
+    p.write_text(json.dumps({"command": "c", "targets": {
+        "aisle_ge_500_tags_per_s": aisle_500(aisle(321.5, 1200.0))},
+        "reruns": [{"command": "c --only aisle", "parts": ["aisle"],
+                    "machine": {"load_average_1min": 2.5}}]}))
+    t = aisle_target(p)
+    assert (t["value"], t["ok"], t["command"], t["load_average_1min"]) == (
+        321.5, False, "c --only aisle", 2.5)
+    assert aisle_target(tmp_path / "missing.json")["value"] is None

@@ -268,7 +268,9 @@ def _strip(d: Any) -> Any:
     return d
 
 
-def targets(res: dict) -> dict:
+def targets(res: dict, speed_json: Path | None = None) -> dict:
+    """Issue 12's targets: measured value and whether it is met (the aisle's from
+    ``speed_json``, :func:`aisle_target`)."""
     lin = res["linear"]["methods"]
     circ = res["circular"]["methods"]
     unk = res["unknown"]["methods"]
@@ -295,11 +297,27 @@ def targets(res: dict) -> dict:
                                                               v.items()}}
     v = {k: rt[k]["per_read_ms"]["median"] for k in rt}
     t["realtime_per_read_le_2_ms"] = {"value": v, "ok": {k: x <= 2 for k, x in v.items()}}
-    t["aisle_ge_500_tags_per_s"] = {
-        "value": None, "ok": False,
-        "note": "not measured here: issue 12 item 7 (one pipeline, CSV bundles on the "
-                "stream/cluster paths) is not done; bench/results/speed.json has 270 tags/s"}
+    t["aisle_ge_500_tags_per_s"] = aisle_target(speed_json)
     return t
+
+
+def aisle_target(speed_json: Path | None) -> dict:
+    """Issue 12 item 7's target, measured by the speed benchmark (``tagorder bench speed
+    --only aisle``: the 10 000-tag, 5 M-read aisle, whole process, 2 workers, ``default``)
+    and copied from its ``speed.json``."""
+    if speed_json is None or not Path(speed_json).is_file():
+        return {"value": None, "ok": False, "note": "no speed.json beside tracking.json"}
+    sp = json.loads(Path(speed_json).read_text())
+    t = sp.get("targets", {}).get("aisle_ge_500_tags_per_s")
+    if t is None:
+        return {"value": None, "ok": False,
+                "note": "speed.json has no aisle_ge_500_tags_per_s (rerun tagorder bench "
+                        "speed --only aisle)"}
+    runs = [r for r in sp.get("reruns", []) if "aisle" in r.get("parts", [])]
+    when = runs[-1] if runs else {"command": sp.get("command"),
+                                  "machine": sp.get("machine_before")}
+    return {**t, "source": "speed.json", "command": when["command"],
+            "load_average_1min": (when.get("machine") or {}).get("load_average_1min")}
 
 
 def _md(res: dict, command: str) -> str:
@@ -371,7 +389,8 @@ def _md(res: dict, command: str) -> str:
 
 
 def rerun(out: Path | str, only: str, *, seeds: int) -> dict:
-    """Rerun one case (``trackpoint`` or ``realtime``) into an existing tracking.json and
+    """Rerun one case (``trackpoint``, ``realtime``, ``channel``; ``aisle`` only copies the
+    aisle target from speed.json) into an existing tracking.json and
     rewrite tracking.md (tracking_cdf.png, whose curves are not in the JSON, is kept);
     the rerun's command is listed under ``reruns``."""
     out = Path(out)
@@ -383,14 +402,14 @@ def rerun(out: Path | str, only: str, *, seeds: int) -> dict:
         res["realtime"] = realtime_case()
     elif only == "channel":
         res["channel"] = channel_case(seeds)
-    else:
-        raise ValueError(f"--only must be 'trackpoint', 'realtime' or 'channel', got "
-                         f"{only!r}")
+    elif only != "aisle":  # aisle: only the target, copied from speed.json
+        raise ValueError(f"--only must be 'trackpoint', 'realtime', 'channel' or 'aisle', "
+                         f"got {only!r}")
     res.setdefault("reruns", []).append(
         {"command": f"tagorder bench tracking --only {only} --seeds {seeds}",
          "wall_s": round(time.perf_counter() - t_start, 1),
          "load_average_1min": round(os.getloadavg()[0], 2)})
-    res["targets"] = targets(res)
+    res["targets"] = targets(res, out / "speed.json")
     (out / "tracking.json").write_text(json.dumps(_strip(res), indent=1) + "\n")
     (out / "tracking.md").write_text(_md(res, res["command"]))
     return res
@@ -430,7 +449,7 @@ def run(out: Path | str = "bench/results", *, seeds: int = 10) -> dict:
     res["realtime"] = realtime_case()
     res["total_s"] = round(time.perf_counter() - t_start, 1)
     res["load_average_1min_after"] = round(os.getloadavg()[0], 2)
-    res["targets"] = targets(res)
+    res["targets"] = targets(res, out / "speed.json")
     _plot(res, out / "tracking_cdf.png")
     (out / "tracking.json").write_text(json.dumps(_strip(res), indent=1) + "\n")
     (out / "tracking.md").write_text(_md(res, res["command"]))

@@ -31,7 +31,8 @@ def register(app: typer.Typer, fail, console, bench_app: typer.Typer | None = No
             seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 10,
             only: Annotated[str | None, typer.Option(
                 help="Rerun one case (trackpoint, realtime, channel) into "
-                     "tracking.json.")] = None,
+                     "tracking.json; aisle: copy the aisle target from speed.json "
+                     "(tagorder bench speed --only aisle).")] = None,
         ) -> None:
             """Tagoram's tracking evaluation on the simulator: known and unknown tracks,
             TrackPoint order, real time; writes tracking.json/.md."""

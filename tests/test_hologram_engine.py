@@ -184,6 +184,8 @@ def test_pair_kernel_split_over_threads_equals_one_call(monkeypatch):
 
     from tagorder.localize.hologram import pairs
 
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one numba thread: the split path is never taken")
     rng = np.random.default_rng(11)
     prob = random_problem(rng, Combine.PAIRS, k_virt=90, robust=False)
     pts = Grid.regular(np.array([[0.0, 1.0], [0.8, 1.2], [0.3, 0.5]]), 0.02).points()
@@ -197,7 +199,7 @@ def test_pair_kernel_split_over_threads_equals_one_call(monkeypatch):
             split = pairs.pair_kernel(*args, dtype=dtype)
         finally:
             numba.set_num_threads(old)
-            monkeypatch.setattr(pairs, "PARALLEL_TILES", 64)
+            monkeypatch.setattr(pairs, "PARALLEL_TILES", 64)  # the next ``one`` unsplit
         np.testing.assert_array_equal(split, one)
         ref = pairs.pair_reference(*args[:1], prob.ant_xyz_m, prob.k_rad_m, prob.pairs)
         np.testing.assert_allclose(one, ref, rtol=1e-4 if dtype is np.float32 else 1e-9,

@@ -19,8 +19,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tagorder.localize import get_method
 from tagorder.model import Catalog, Poses, Result, Survey, TagReads
 from tagorder.pipeline import DEFAULT_METHOD, InProcess, Processes, locate, open_source
@@ -31,7 +29,7 @@ from tagorder.pipeline.readers import Scan, StreamStats, tag_reads
 from tagorder.pipeline.sources import Survey3, load_meta
 
 __all__ = ["Scan", "StreamStats", "Survey3", "finish", "iter_tags", "load_meta",
-           "locate_stream", "locate_tags", "per_tag", "read_tags", "scan", "streamable",
+           "locate_stream", "locate_tags", "per_tag", "scan", "streamable",
            "tag_reads"]
 
 
@@ -49,12 +47,6 @@ def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
               stats: StreamStats | None = None) -> Iterator[TagReads]:
     """Pass 2 (:func:`tagorder.pipeline.readers.iter_tags`; ``path`` is ``sc``'s file)."""
     return _readers.iter_tags(sc, survey, poses, stats=stats)
-
-
-def read_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan,
-              codes: np.ndarray) -> list[TagReads]:
-    """A few tags' reads (:func:`tagorder.pipeline.readers.read_tags`)."""
-    return _readers.read_tags(sc, survey, poses, codes)
 
 
 def locate_stream(

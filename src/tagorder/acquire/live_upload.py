@@ -185,13 +185,13 @@ class LiveUpload:
         wait = self.backoff_s[0]
         while not self._stop.is_set() and self._fatal is None:
             try:
+                self._wake.clear()  # before the step: a wake-up set during it is kept
                 if self._step():
                     wait = self.backoff_s[0]
                     continue
                 if self._done.is_set():
                     return
                 self._wake.wait(0.5)
-                self._wake.clear()
             except httpx.HTTPError as exc:  # down, dropped, restarting: back off, resume
                 self.retries += 1
                 self.last_error = f"{type(exc).__name__}: {exc}"

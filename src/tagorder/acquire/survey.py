@@ -28,15 +28,18 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tagorder.acquire.bundle_writer import LiveBundleWriter
 from tagorder.acquire.clock import Clock
-from tagorder.acquire.live_upload import LiveUpload
 from tagorder.acquire.reader import ReaderClient, ReaderError, ReaderTimeMap
 from tagorder.acquire.robot import Robot, RobotError
 from tagorder.model import Antenna, Catalog, SearchRegion, SpeedCalibration, Survey
+
+if TYPE_CHECKING:  # httpx costs ~0.3 s to import; only --upload needs it
+    from tagorder.acquire.live_upload import LiveUpload
 
 DEFAULT_ANTENNAS = {1: ((0.0, 0.0, 0.30), (0.0, 1.0, 0.0)),
                     2: ((0.0, 0.0, 0.60), (0.0, 1.0, 0.0))}

@@ -42,12 +42,15 @@ import time
 import warnings
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tagorder import C_M_S
 from tagorder.model import Bundle
+
+if TYPE_CHECKING:
+    from tagorder.bench.realism import TagCurves
 
 MODES = ("same", "none", "negated", "mirrored", "other-tag", "smooth", "rough", "central")
 METHODS = ["default", "adarf-l1", "mobitagbot-mf", "tagoram-dah"]
@@ -80,7 +83,8 @@ def _cubic_in_u(curves: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
-                      noise_rad: float = 0.02, seed: int = 0) -> Bundle:
+                      noise_rad: float = 0.02, seed: int = 0,
+                      curves: TagCurves | None = None) -> Bundle:
     """``bundle`` with its truth tags' phases rebuilt from the geometry and ``mode``'s
     transform of their residual curves (module docstring). Other EPCs' reads are kept
     unchanged.
@@ -95,6 +99,9 @@ def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
         Reader-location bin along x (m), as for the residual curves.
     noise_rad : float
         Standard deviation of the fresh phase noise (rad).
+    curves : TagCurves, optional
+        ``residual_curves(bundle, step_m=step_m)``, when the caller already has them
+        (several modes of one bundle).
 
     Raises
     ------
@@ -106,7 +113,8 @@ def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
 
     if mode not in MODES:
         raise ValueError(f"unknown transplant mode {mode!r}; modes: {', '.join(MODES)}")
-    curves = residual_curves(bundle, step_m=step_m)
+    if curves is None:
+        curves = residual_curves(bundle, step_m=step_m)
     reads = bundle.reads
     if reads.antenna_xyz_m is None:
         reads = resolve_antenna_positions(reads, bundle.poses, bundle.survey)
@@ -155,15 +163,17 @@ def transplant_bundle(bundle: Bundle, mode: str, *, step_m: float = 0.02,
 
 
 def _job(job: tuple[str, list[str], list[str]], _seed: int) -> dict[str, Any]:
+    from tagorder.bench.realism import residual_curves
     from tagorder.io import load_bundle
     from tagorder.pipeline import locate_bundle
     from tagorder.score import score_result
 
     path, methods, modes = job
     b = load_bundle(path)
+    curves = residual_curves(b)
     out: dict[str, Any] = {}
     for mode in ("recording", *modes):
-        hb = b if mode == "recording" else transplant_bundle(b, mode)
+        hb = b if mode == "recording" else transplant_bundle(b, mode, curves=curves)
         for m in methods:
             sc = score_result(locate_bundle(hb, m).to_json(), b.truth)
             out[f"{mode}|{m}"] = (sc.exact * sc.n_tags, sc.n_tags)

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
-from multiprocessing import get_context
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tagorder.model import TagReads
 from tagorder.pipeline.sources import Source
+
+if TYPE_CHECKING:  # the process pool's modules load only when one starts
+    from concurrent.futures import Future, ProcessPoolExecutor
 
 Job = Callable[[list[TagReads]], Any]
 
@@ -110,6 +111,9 @@ class Processes(Executor):
         self._pool: ProcessPoolExecutor | None = None
 
     def start(self, job: Job) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
         self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
                                          initializer=_worker_init, initargs=(job,))
         pool = self._pool

@@ -361,19 +361,25 @@ class STPP(Localizer):
 
     @staticmethod
     def _sparse(profile: Profile, vz: VZone, scale: float) -> bool:
-        """Whether the profile is too sparse to trust DTW and the quadratic alone around
-        the scan's nadir ``vz``: fewer than ``SPARSE_READS`` reads in its core, or a quarter
-        of the steps between consecutive reads there above π/2 (after ``scale``: 2θ under
-        the π ambiguity), where unwrapping may already be a cycle off. (A dense profile in
-        strong multipath has one to three such steps at fades: not sparse.) Under the π
-        ambiguity (``scale`` 2: 2θ, its noise doubled) the scan's candidates always
-        compete: there they help dense profiles too (library shelf with π flips: 0.997
-        exact with them, 0.957 when only sparse profiles get them). Only then do the scan's
-        candidates compete: on dense profiles in strong multipath the reference (an ideal
-        path at the assumed distance) is biased and its nadir won wrongly (library shelf,
-        prevalent room: 0.78 exact with the scan's candidates, 0.95 without them)."""
-        th = profile.phase_rad[vz.lo: vz.hi + 1] * scale
-        if len(th) < SPARSE_READS or scale > 1:
+        """Whether the reference scan's candidates should compete for this profile (the
+        profile is too sparse to trust DTW and the quadratic alone around the scan's
+        nadir ``vz``):
+
+        - always under the π ambiguity (``scale`` 2: 2θ, its noise doubled): there they
+          help dense profiles too (library shelf with π flips: 0.997 exact with them,
+          0.957 when only sparse profiles get them);
+        - fewer than ``SPARSE_READS`` reads in the core;
+        - a quarter of the steps between consecutive reads there above π/2, where
+          unwrapping may already be a cycle off (a dense profile in strong multipath has
+          one to three such steps at fades: not sparse).
+
+        Otherwise they do not: on dense profiles in strong multipath the reference (an
+        ideal path at the assumed distance) is biased and its nadir won wrongly (library
+        shelf, prevalent room: 0.78 exact with the scan's candidates, 0.94 without)."""
+        if scale > 1:
+            return True
+        th = profile.phase_rad[vz.lo: vz.hi + 1]
+        if len(th) < SPARSE_READS:
             return True
         return bool(np.mean(np.abs(np.angle(np.exp(1j * np.diff(th)))) > np.pi / 2) >= 0.25)
 

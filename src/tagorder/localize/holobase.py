@@ -8,7 +8,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from tagorder.localize.base import Context, Localizer, NotLocatable
-from tagorder.localize.hologram import Problem, search
+from tagorder.localize.hologram import Combine, Problem, search
+from tagorder.localize.hologram.pairs import COSINE
+from tagorder.localize.hologram.pairsearch import pair_search
 from tagorder.localize.hologram.peak import Peak
 from tagorder.localize.preprocess import VirtualArray, virtual_array
 from tagorder.model import TagEstimate, TagReads
@@ -79,7 +81,15 @@ class HologramLocalizer(Localizer):
         return va, self.problem(va, tag, ctx), tag_region(tag, ctx)
 
     def _search(self, prob: Problem, region: np.ndarray) -> Peak:
-        """The coarse-to-fine peak search at this method's steps."""
+        """The coarse-to-fine peak search at this method's steps (for COSINE pair
+        problems compiled whole, :mod:`.hologram.pairsearch`: the same peaks without the
+        Python between grids)."""
+        ps = prob.pairs
+        if prob.combine is Combine.PAIRS and ps is not None and ps.mode == COSINE \
+                and ps.weight.sum() > 0:
+            return pair_search(prob.ant_xyz_m, prob.k_rad_m, ps, region,
+                               coarse_step_m=self.coarse_step_m,
+                               fine_step_m=self.fine_step_m)
         return search(prob, region, coarse_step_m=self.coarse_step_m,
                       fine_step_m=self.fine_step_m)
 

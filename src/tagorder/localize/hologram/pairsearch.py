@@ -1,0 +1,262 @@
+"""The coarse-to-fine peak search of :func:`.peak.search`, compiled whole for COSINE pair
+problems (the default method and AdaRF's L1).
+
+:func:`.peak.search` spends most of a tag's time in Python between kernel calls: about ten
+grids per tag, each built, laid out, evaluated and argmax-ed from Python, 2-4 ms of
+interpreter work per tag beside the kernel's own. Here the same schedule runs in one
+compiled call: the same grids (:meth:`.Grid.regular`, :meth:`.Grid.around`), the same
+lobes, sweep, refinement and parabolic sub-grid steps, and the same kernel
+(:func:`.pairs._cosine_tiles`). The one difference in arithmetic is the centre each grid is
+shifted to before the kernel (the mean of its axes rather than numpy's pairwise mean of its
+points), which moves image values by ~1e-15 relative; positions agree with
+:func:`.peak.search` to far below the grid step (``tests/test_pair_search.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from tagorder.localize.hologram.fast import TILE, TWO_PI, poly_tables
+from tagorder.localize.hologram.pairs import COSINE, PairSet, _cosine_tiles
+from tagorder.localize.hologram.peak import Peak
+
+__all__ = ["pair_search"]
+
+
+@nb.njit(cache=True, nogil=True)
+def _axis(lo, hi, st):  # pragma: no cover - compiled
+    """:meth:`.Grid._from_ranges` for one axis."""
+    n = int(math.floor((hi - lo) / st + 1e-9)) + 1
+    mid = 0.5 * (lo + hi)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = mid + (i - (n - 1) / 2.0) * st
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover - compiled
+    """Normalised pair image on the grid ``ax × ay × az`` (C order), shape (nx·ny·nz,)."""
+    nx, ny, nz = len(ax), len(ay), len(az)
+    n = nx * ny * nz
+    cx, cy, cz = ax.mean(), ay.mean(), az.mean()
+    n_pad = -(-n // TILE) * TILE
+    g = np.empty((3, n_pad))
+    p = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                g[0, p] = ax[i] - cx
+                g[1, p] = ay[j] - cy
+                g[2, p] = az[k] - cz
+                p += 1
+    for r in range(n, n_pad):
+        g[0, r] = g[0, n - 1]
+        g[1, r] = g[1, n - 1]
+        g[2, r] = g[2, n - 1]
+    a = np.empty((3, ant.shape[0]))
+    for i in range(ant.shape[0]):
+        a[0, i] = ant[i, 0] - cx
+        a[1, i] = ant[i, 1] - cy
+        a[2, i] = ant[i, 2] - cz
+    raw = _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q)
+    out = np.empty(n)
+    for r in range(n):
+        out[r] = raw[r] / wsum
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _subgrid(img, ax, ay, az, ix, iy, iz):  # pragma: no cover - compiled
+    """:func:`.peak._subgrid`: parabolic interpolation along each axis, shape (3,)."""
+    nx, ny, nz = len(ax), len(ay), len(az)
+    idx = (ix, iy, iz)
+    dims = (nx, ny, nz)
+    pos = np.array([ax[ix], ay[iy], az[iz]])
+    steps = np.array([ax[1] - ax[0] if nx > 1 else 0.0, ay[1] - ay[0] if ny > 1 else 0.0,
+                      az[1] - az[0] if nz > 1 else 0.0])
+    y1 = img[(ix * ny + iy) * nz + iz]
+    for d in range(3):
+        i = idx[d]
+        if dims[d] < 3 or i == 0 or i == dims[d] - 1:
+            continue
+        if d == 0:
+            lo = ((ix - 1) * ny + iy) * nz + iz
+            hi = ((ix + 1) * ny + iy) * nz + iz
+        elif d == 1:
+            lo = (ix * ny + iy - 1) * nz + iz
+            hi = (ix * ny + iy + 1) * nz + iz
+        else:
+            lo = (ix * ny + iy) * nz + iz - 1
+            hi = (ix * ny + iy) * nz + iz + 1
+        y0 = img[lo]
+        y2 = img[hi]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            off = 0.5 * (y0 - y2) / den
+            pos[d] += min(max(off, -0.5), 0.5) * steps[d]
+    return pos
+
+
+@nb.njit(cache=True, nogil=True)
+def _around(center, half, step, region):  # pragma: no cover - compiled
+    """:meth:`.Grid.around` clipped to ``region`` (3, 2): the three axes."""
+    axes = []
+    for d in range(3):
+        lo = max(center[d] - half[d], region[d, 0])
+        hi = min(center[d] + half[d], region[d, 1])
+        hi = max(hi, lo)
+        axes.append(_axis(lo, hi, step[d] if half[d] > 0 else 1.0))
+    return axes[0], axes[1], axes[2]
+
+
+@nb.njit(cache=True, nogil=True)
+def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover
+    """:func:`.peak.find_peak`: (position (3,), value, evaluations)."""
+    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum)
+    flat = int(np.argmax(img))
+    ny, nz = len(ay), len(az)
+    ix, rem = divmod(flat, ny * nz)
+    iy, iz = divmod(rem, nz)
+    pos = _subgrid(img, ax, ay, az, ix, iy, iz)
+    return pos, img[flat], len(img) * ant.shape[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
+            candidates, lobe_exclude, sweep_step, refine_ratio):  # pragma: no cover
+    """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
+    span = region[:, 1] - region[:, 0]
+    free = span > 0
+    collapsed = (coarse_step <= 0) & free
+    any_collapsed = collapsed.any()
+    creg = region.copy()
+    cst = np.empty(3)
+    for d in range(3):
+        if collapsed[d]:
+            m = 0.5 * (region[d, 0] + region[d, 1])
+            creg[d, 0] = m
+            creg[d, 1] = m
+        cst[d] = coarse_step[d] if coarse_step[d] > 0 else 1.0
+    ax = _axis(creg[0, 0], creg[0, 1], cst[0])
+    ay = _axis(creg[1, 0], creg[1, 1], cst[1])
+    az = _axis(creg[2, 0], creg[2, 1], cst[2])
+    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum)
+    evals = len(img) * ant.shape[0]
+    ny, nz = len(ay), len(az)
+    # lobes: the best points at least lobe_exclude apart along x, best first
+    order = np.argsort(img)[::-1][: max(50, candidates * 20)]
+    picks = np.empty(candidates, dtype=np.int64)
+    n_picks = 0
+    for r in range(len(order)):
+        xr = ax[order[r] // (ny * nz)]
+        ok = True
+        for t in range(n_picks):
+            if not abs(xr - ax[picks[t] // (ny * nz)]) > lobe_exclude:
+                ok = False
+                break
+        if ok:
+            picks[n_picks] = order[r]
+            n_picks += 1
+            if n_picks >= candidates:
+                break
+    # sharpness: 1 - (best farther than lobe_exclude along x) / peak
+    top = img[picks[0]]
+    x0 = ax[picks[0] // (ny * nz)]
+    sharp = 0.0
+    if top > 0:
+        other = -np.inf
+        for r in range(len(img)):
+            if abs(ax[r // (ny * nz)] - x0) > lobe_exclude and img[r] > other:
+                other = img[r]
+        sharp = 1.0 if other == -np.inf else min(max(1.0 - other / top, 0.0), 1.0)
+    start = np.empty(3)
+    for d in range(3):
+        start[d] = coarse_step[d] if coarse_step[d] > 0 else min(sweep_step, max(span[d], 1e-9))
+    best = np.zeros(3)
+    best_value = -np.inf
+    have = False
+    zero = np.zeros(3)
+    for t in range(n_picks):
+        fi = picks[t]
+        if t > 0 and img[fi] < top - 0.3 * abs(top):
+            continue
+        ix, rem = divmod(fi, ny * nz)
+        iy, iz = divmod(rem, nz)
+        center = _subgrid(img, ax, ay, az, ix, iy, iz)
+        value = img[fi]
+        if any_collapsed:
+            hw = span / 2.0
+            mid = np.empty(3)
+            for d in range(3):
+                mid[d] = 0.5 * (region[d, 0] + region[d, 1])
+            if not collapsed[0]:
+                hw[0] = 0.0
+                mid[0] = center[0]
+            gx, gy, gz = _around(mid, hw, start, region)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            evals += e
+        cur = start.copy()
+        while True:
+            coarse_left = False
+            for d in range(3):
+                if free[d] and cur[d] > fine_step + 1e-12:
+                    coarse_left = True
+            if not coarse_left:
+                break
+            new = np.minimum(cur, np.maximum(cur / refine_ratio, fine_step))
+            hw = np.where(free, cur, zero)
+            gx, gy, gz = _around(center, hw, new, region)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            evals += e
+            cur = new
+        if not have or value > best_value:
+            best = center
+            best_value = value
+            have = True
+    return best, best_value, sharp, evals
+
+
+def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
+                region_m: np.ndarray, *,
+                coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
+                fine_step_m: float = 0.002, candidates: int = 3,
+                lobe_exclude_m: float = 0.05, sweep_step_m: float = 0.05,
+                refine_ratio: float = 3.0, precision: str = "float32") -> Peak:
+    """:func:`.peak.search` of a COSINE pair problem in one compiled call.
+
+    Parameters
+    ----------
+    ant_xyz_m : ndarray, shape (K, 3)
+    k_rad_m : ndarray, shape (K,)
+    pairs : PairSet
+        COSINE pairs (raises ValueError otherwise) with a positive total weight.
+    region_m : ndarray, shape (3, 2)
+    coarse_step_m, fine_step_m, candidates, lobe_exclude_m, sweep_step_m, refine_ratio,
+    precision
+        As :func:`.peak.search`.
+
+    Returns
+    -------
+    Peak
+    """
+    if pairs.mode != COSINE:
+        raise ValueError("pair_search takes COSINE pairs (AdaRF L2 uses peak.search)")
+    if refine_ratio <= 1 or fine_step_m <= 0 or sweep_step_m <= 0 or candidates < 1:
+        raise ValueError("pair_search needs refine_ratio > 1, fine_step_m > 0, "
+                         "sweep_step_m > 0 and candidates >= 1")
+    wsum = float(pairs.weight.sum())
+    if not wsum > 0:
+        raise ValueError("pair_search needs pairs of positive total weight")
+    q = poly_tables(np.float32 if precision == "float32" else np.float64)
+    cd, sd = pairs.cos_sin
+    step = np.broadcast_to(np.asarray(coarse_step_m, dtype=np.float64), (3,)).copy()
+    xyz, value, sharp, evals = _search(
+        np.ascontiguousarray(ant_xyz_m, dtype=np.float64),
+        np.ascontiguousarray(k_rad_m / TWO_PI), pairs.a, pairs.b, cd, sd, pairs.weight, q,
+        wsum, np.ascontiguousarray(region_m, dtype=np.float64), step, float(fine_step_m),
+        int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio))
+    return Peak(np.asarray(xyz), float(value), float(sharp), int(evals))

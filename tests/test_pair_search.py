@@ -66,3 +66,57 @@ def test_pair_search_refuses_what_it_cannot_search():
     ref = search(prob, region)
     got = pair_search(ant, kk, cos, region)
     assert np.allclose(got.xyz_m, ref.xyz_m, atol=1e-9)
+
+
+@pytest.mark.parametrize(("preset", "overrides"), [
+    ("mobitagbot-prevalent", {"spacing_min_m": 0.01, "spacing_max_m": 0.03}),
+    ("stpp-home", {}),
+])
+def test_lean_schedule_climbs_the_same_peak_with_a_fraction_of_the_work(preset, overrides):
+    n = 0
+    work = []
+    for loc, (_va, prob, region) in _problems(preset, 4, **overrides):
+        assert loc.lean_search and loc.coarse_step_m == (0.04, 0.06, 0.0)
+        ref = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
+                          coarse_step_m=(0.02, 0.03, 0.0), fine_step_m=loc.fine_step_m)
+        got = loc._search(prob, region)
+        assert abs(got.xyz_m[0] - ref.xyz_m[0]) < 0.003
+        assert got.value >= ref.value - 1e-4
+        work.append(got.evaluations / ref.evaluations)
+        n += 1
+    assert n >= 15
+    assert np.median(work) < 0.4
+
+
+def test_lean_schedule_finds_the_global_maximum_of_a_two_lobed_image():
+    """Two rows on one straight path that see a tag at different places (as a strong
+    reflection would), paired 10 cm apart: the image's x profile has two local maxima
+    (0.29 and 0.89 m). The lean schedule returns the dense grid's global maximum."""
+    from tagorder.localize.hologram.pairs import PairSet, normalise, pair_kernel
+
+    rng = np.random.default_rng(1)
+    path = np.arange(0.0, 1.2, 0.01)
+    n = len(path)
+    ant = np.tile(np.c_[path, np.zeros(n), np.zeros(n)], (2, 1))
+    kk = np.full(2 * n, 4 * np.pi / 0.326)
+    sets = []
+    for r, (x, wt) in enumerate(((0.3, 1.0), (0.9, 1.3))):
+        a = ant[r * n:(r + 1) * n]
+        th = kk[:n] * np.linalg.norm(a - [x, 0.5, 0.0], axis=1) + rng.normal(0, 0.05, n)
+        p = make_pairs(np.angle(np.exp(1j * th)), path, np.array([0, n]), gap_m=0.1,
+                       weight=np.full(n, wt))
+        sets.append(PairSet(p.a + r * n, p.b + r * n, p.dtheta_rad, p.weight))
+    ps = PairSet(*(np.concatenate([getattr(q, f) for q in sets])
+                   for f in ("a", "b", "dtheta_rad", "weight")))
+    region = np.array([[-0.3, 1.5], [0.2, 1.0], [0.0, 0.0]])
+    xs, ys = np.arange(-0.3, 1.5, 0.002), np.arange(0.2, 1.0, 0.005)
+    grid = np.stack(np.meshgrid(xs, ys, [0.0], indexing="ij"), -1).reshape(-1, 3)
+    img = normalise(pair_kernel(grid, ps, ant, kk), ps)
+    best = grid[np.argmax(img)]
+    prof = img.reshape(len(xs), len(ys)).max(axis=1)
+    inner = (prof[1:-1] >= prof[:-2]) & (prof[1:-1] > prof[2:])
+    assert inner.sum() == 2  # two lobes
+    assert abs(best[0] - 0.9) < 0.02  # the stronger row's tag
+    pk = pair_search(ant, kk, ps, region, coarse_step_m=(0.04, 0.06, 0.0), lean=True)
+    assert abs(pk.xyz_m[0] - best[0]) < 0.004
+    assert pk.value >= img.max() - 1e-3

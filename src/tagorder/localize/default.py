@@ -26,7 +26,11 @@ order. So:
    (1 by default: no constant fitted to data). The 2 and 4 cm sets share antennas and
    their overlap is not discounted, so σ may be small by up to √2; on the real recordings
    the confidence it gives is calibrated to within 0.15 (``bench/results/real.md``).
-5. **Confidence** = the probability that the tag is on the right side of both its measured
+5. **Peak search**: the shared coarse-to-fine search compiled whole, on a coarser grid
+   and with local-maximum lobes and compass refinement, since pair images are smooth
+   (:mod:`.hologram.pairsearch`; 1/5.5 of the evaluations of the shared schedule, the same
+   orders on the development sets).
+6. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
 
@@ -51,6 +55,11 @@ from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x"]
+
+COARSE_STEP_M = (0.04, 0.06, 0.0)
+"""The default method's coarse grid (x, y, z), metres: twice the shared search's. Its pair
+images are smooth (no fringes at the wavelength), so the coarser grid found the same peaks
+on every development set (``bench/results/README.md``, "The compiled search")."""
 
 
 def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -147,6 +156,12 @@ class DefaultLocalizer(HologramLocalizer):
         Virtual-antenna weights (a pair's is the product of its two).
     sigma_scale : float
         Factor on the computed along-shelf σ.
+    search : {'lean', 'grid'}
+        The peak search: ``'lean'`` (default) is :mod:`~.hologram.pairsearch`'s schedule for
+        smooth pair images (lobes are local maxima, compass refinement) from a coarse grid
+        of ``coarse_step_m`` = (4, 6, 0) cm; ``'grid'`` is the shared
+        :func:`~.hologram.search` (pass ``coarse_step_m=(0.02, 0.03, 0.0)`` for its usual
+        grid). Both compiled; ``bench/results/README.md`` compares them.
     max_gap_m : float
         Longest pair: a virtual antenna is paired with the next one of its row at least a
         gap ahead if that one is within 1.5 times the row's revisit distance (in continuous
@@ -160,8 +175,12 @@ class DefaultLocalizer(HologramLocalizer):
     def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
                  weighting: Literal["rssi", "resultant", "none"] = "resultant",
                  sigma_scale: float = 1.0, max_gap_m: float = 0.25,
-                 **options: Any) -> None:
+                 search: Literal["lean", "grid"] = "lean", **options: Any) -> None:
+        options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
+        if search not in ("lean", "grid"):
+            raise ValueError(f"search must be 'lean' or 'grid', got {search!r}")
+        self.lean_search = search == "lean"
         gaps = tuple(float(g) for g in np.atleast_1d(gaps_m))
         if not gaps or min(gaps) <= 0:
             raise ValueError(f"gaps_m must be positive path distances, got {gaps_m!r}")

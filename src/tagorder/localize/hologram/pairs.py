@@ -134,53 +134,56 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)
-def _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q):  # pragma: no cover - compiled
-    """Σ_p w_p cos r_p on every tile of grid points ``g``, shape (N·TILE,).
+def _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q, tile_n):  # pragma: no cover - compiled
+    """Σ_p w_p cos r_p on every tile of ``tile_n`` grid points of ``g``, shape (N·tile_n,).
 
-    ``g`` (3, N·TILE) and ``a`` (3, K) float64, ``kk`` turns per metre; sin/cos by
+    ``g`` (3, N·tile_n) and ``a`` (3, K) float64, ``kk`` turns per metre; sin/cos by
     :mod:`.fast`'s vectorising polynomials in the precision of ``q``
     (:func:`~.fast.poly_tables`), sums in float64. One function, its scratch and output
     allocated here and its tile index running from 0: LLVM then vectorises the loops over
     a tile (a tile function taking the scratch as arguments, called from a ``prange``
     loop, or a loop over tiles from an argument ``t0``, whose indices might be negative,
-    ran 3.5–6× slower on one thread with identical sums).
+    ran 3.5–6× slower on one thread with identical sums). The tile width may be an
+    argument: :data:`~.fast.TILE` (64) runs as fast as the constant did, and the compiled
+    search (:mod:`.pairsearch`) passes 32 for its 27-point grids, which 64 would pad to
+    more than twice their size.
     """
     n_ant = a.shape[1]
     out = np.empty(g.shape[1])
-    re = np.empty((n_ant, TILE), dtype=q.dtype)
-    im = np.empty((n_ant, TILE), dtype=q.dtype)
-    rr = np.empty(TILE, dtype=q.dtype)
-    acc = np.zeros(TILE)
-    for tile in range(g.shape[1] // TILE):
-        base = tile * TILE
+    re = np.empty((n_ant, tile_n), dtype=q.dtype)
+    im = np.empty((n_ant, tile_n), dtype=q.dtype)
+    rr = np.empty(tile_n, dtype=q.dtype)
+    acc = np.zeros(tile_n)
+    for tile in range(g.shape[1] // tile_n):
+        base = tile * tile_n
         for i in range(n_ant):
             ax = a[0, i]
             ay = a[1, i]
             az = a[2, i]
             ki = kk[i]
-            for j in range(TILE):
+            for j in range(tile_n):
                 dx = g[0, base + j] - ax
                 dy = g[1, base + j] - ay
                 dz = g[2, base + j] - az
                 t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
                 rr[j] = t - np.floor(t + 0.5)  # turns in [-0.5, 0.5), cast to the scratch dtype
-            for j in range(TILE):
+            for j in range(tile_n):
                 c, s = _sincos_reduced(rr[j], q)
                 re[i, j] = c
                 im[i, j] = s
-        for j in range(TILE):
+        for j in range(tile_n):
             acc[j] = 0.0
         for p in range(pa.shape[0]):
             ia = pa[p]
             ib = pb[p]
             wc = w[p] * cd[p]
             ws = w[p] * sd[p]
-            for j in range(TILE):
+            for j in range(tile_n):
                 # Re[e^{jΔθ} e^{-j k d_b} e^{+j k d_a}]
                 xr = re[ib, j] * re[ia, j] + im[ib, j] * im[ia, j]
                 xi = re[ib, j] * im[ia, j] - im[ib, j] * re[ia, j]
                 acc[j] += wc * xr - ws * xi
-        for j in range(TILE):
+        for j in range(tile_n):
             out[base + j] = acc[j]
     return out
 
@@ -195,7 +198,7 @@ def _cosine_sums(g: np.ndarray, a: np.ndarray, kk: np.ndarray, pairs: PairSet,
     :data:`PARALLEL_TILES` tiles, contiguous copies of tile ranges on
     ``numba.get_num_threads()`` threads (the kernel releases the GIL). Shape (N·TILE,)."""
     n_tiles = g.shape[1] // TILE
-    rest = (a, kk, pairs.a, pairs.b, *pairs.cos_sin, pairs.weight, q)
+    rest = (a, kk, pairs.a, pairs.b, *pairs.cos_sin, pairs.weight, q, TILE)
     kernel = _cosine_tiles
     n_threads = min(nb.get_num_threads(), n_tiles // max(PARALLEL_TILES // 2, 1))
     if n_tiles < PARALLEL_TILES or n_threads < 2:

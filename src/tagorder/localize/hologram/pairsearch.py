@@ -1,15 +1,32 @@
 """The coarse-to-fine peak search of :func:`.peak.search`, compiled whole for COSINE pair
-problems (the default method and AdaRF's L1).
+problems (the default method and AdaRF's L1), and the default method's leaner schedule.
 
-:func:`.peak.search` spends most of a tag's time in Python between kernel calls: about ten
+:func:`.peak.search` spends much of a tag's time in Python between kernel calls: about ten
 grids per tag, each built, laid out, evaluated and argmax-ed from Python, 2-4 ms of
-interpreter work per tag beside the kernel's own. Here the same schedule runs in one
-compiled call: the same grids (:meth:`.Grid.regular`, :meth:`.Grid.around`), the same
-lobes, sweep, refinement and parabolic sub-grid steps, and the same kernel
-(:func:`.pairs._cosine_tiles`). The one difference in arithmetic is the centre each grid is
-shifted to before the kernel (the mean of its axes rather than numpy's pairwise mean of its
-points), which moves image values by ~1e-15 relative; positions agree with
-:func:`.peak.search` to far below the grid step (``tests/test_pair_search.py``).
+interpreter work per tag beside the kernel's own. :func:`pair_search` runs a schedule in one
+compiled call, on the same kernel (:func:`.pairs._cosine_tiles`):
+
+* ``lean=False``: :func:`.peak.search`'s schedule (its docstring): the same grids
+  (:meth:`.Grid.regular`, :meth:`.Grid.around`), lobes, sweep, refinement and parabolic
+  sub-grid steps. The one difference in arithmetic is the centre each grid is shifted to
+  before the kernel (the mean of its axes rather than numpy's pairwise mean of its points),
+  which moves image values by ~1e-15 relative; the peaks found are the same
+  (``tests/test_pair_search.py``).
+* ``lean=True`` (the default method's): the same coarse grid and sweep, with two changes
+  made for pair images, which are smooth (a pair's modelled difference k·Δd changes slowly
+  with the position: no fringes at the wavelength):
+
+  1. **Lobes are local maxima** of the coarse image's profile along x (its maximum over y
+     and z at each x), best first, at least ``lobe_exclude_m`` apart. The Python schedule
+     takes the best *points* 5 cm apart, which on a broad peak are that peak's own
+     shoulders: two of its three refinements climbed back to the same peak.
+  2. **Compass refinement**: grids of 3 points per free axis at ±step around the best point
+     (then the parabolic sub-grid step), the step halved from the coarse step down to
+     ``fine_step_m``: 27 points a level instead of 343.
+
+  On the development sets (``bench/results/README.md``, "The compiled search") this moved
+  `default`'s positions by at most 1.1 mm and changed no set's exact or ±1 order beyond
+  2 of 300 tags, with 1/5.5 of the kernel evaluations.
 """
 
 from __future__ import annotations
@@ -24,6 +41,10 @@ from tagorder.localize.hologram.pairs import COSINE, PairSet, _cosine_tiles
 from tagorder.localize.hologram.peak import Peak
 
 __all__ = ["pair_search"]
+
+SMALL_TILE = 32
+"""Tile width for grids of at most this many points (a compass step's 27), instead of
+:data:`~.fast.TILE`: padding 27 points to 64 more than doubled their cost."""
 
 
 @nb.njit(cache=True, nogil=True)
@@ -43,7 +64,8 @@ def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover
     nx, ny, nz = len(ax), len(ay), len(az)
     n = nx * ny * nz
     cx, cy, cz = ax.mean(), ay.mean(), az.mean()
-    n_pad = -(-n // TILE) * TILE
+    tile_n = SMALL_TILE if n <= SMALL_TILE else TILE
+    n_pad = -(-n // tile_n) * tile_n
     g = np.empty((3, n_pad))
     p = 0
     for i in range(nx):
@@ -62,7 +84,7 @@ def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover
         a[0, i] = ant[i, 0] - cx
         a[1, i] = ant[i, 1] - cy
         a[2, i] = ant[i, 2] - cz
-    raw = _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q)
+    raw = _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q, tile_n)
     out = np.empty(n)
     for r in range(n):
         out[r] = raw[r] / wsum
@@ -127,7 +149,7 @@ def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no c
 
 @nb.njit(cache=True, nogil=True)
 def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
-            candidates, lobe_exclude, sweep_step, refine_ratio):  # pragma: no cover
+            candidates, lobe_exclude, sweep_step, refine_ratio, lean):  # pragma: no cover
     """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
     span = region[:, 1] - region[:, 0]
     free = span > 0
@@ -147,8 +169,30 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
     img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum)
     evals = len(img) * ant.shape[0]
     ny, nz = len(ay), len(az)
-    # lobes: the best points at least lobe_exclude apart along x, best first
-    order = np.argsort(img)[::-1][: max(50, candidates * 20)]
+    # lobes: the best points at least lobe_exclude apart along x, best first; with
+    # ``lean``, only local maxima of the image's profile along x (its maximum over
+    # y and z per x): the best point 5 cm beside a broad peak is that peak's shoulder
+    if lean:
+        nx = len(ax)
+        arg = np.empty(nx, dtype=np.int64)
+        prof = np.empty(nx)
+        for i in range(nx):
+            b = i * ny * nz
+            arg[i] = b
+            for r in range(b, b + ny * nz):
+                if img[r] > img[arg[i]]:
+                    arg[i] = r
+            prof[i] = img[arg[i]]
+        peaks = []
+        for i in range(nx):
+            if (i == 0 or prof[i] >= prof[i - 1]) and (i == nx - 1 or prof[i] > prof[i + 1]):
+                peaks.append(arg[i])
+        if len(peaks) == 0:  # no strict maximum (NaN values): the best point
+            peaks.append(int(np.argmax(img)))
+        order = np.array(peaks, dtype=np.int64)
+        order = order[np.argsort(-img[order], kind="mergesort")]
+    else:
+        order = np.argsort(img)[::-1][: max(50, candidates * 20)]
     picks = np.empty(candidates, dtype=np.int64)
     n_picks = 0
     for r in range(len(order)):
@@ -200,7 +244,21 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
             evals += e
         cur = start.copy()
-        while True:
+        while lean:
+            # compass steps: 3 points per free axis at ±cur, then half the step, until
+            # fine_step
+            hw = np.where(free, cur, zero)
+            gx, gy, gz = _around(center, hw, cur, region)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            evals += e
+            coarse_left = False
+            for d in range(3):
+                if free[d] and cur[d] > fine_step + 1e-12:
+                    coarse_left = True
+            if not coarse_left:
+                break
+            cur = np.maximum(cur / 2.0, fine_step)
+        while not lean:
             coarse_left = False
             for d in range(3):
                 if free[d] and cur[d] > fine_step + 1e-12:
@@ -225,8 +283,9 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
                 coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
                 fine_step_m: float = 0.002, candidates: int = 3,
                 lobe_exclude_m: float = 0.05, sweep_step_m: float = 0.05,
-                refine_ratio: float = 3.0, precision: str = "float32") -> Peak:
-    """:func:`.peak.search` of a COSINE pair problem in one compiled call.
+                refine_ratio: float = 3.0, precision: str = "float32",
+                lean: bool = False) -> Peak:
+    """The coarse-to-fine search of a COSINE pair problem in one compiled call.
 
     Parameters
     ----------
@@ -238,6 +297,8 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
     coarse_step_m, fine_step_m, candidates, lobe_exclude_m, sweep_step_m, refine_ratio,
     precision
         As :func:`.peak.search`.
+    lean : bool
+        The default method's schedule (module docstring) instead of :func:`.peak.search`'s.
 
     Returns
     -------
@@ -258,5 +319,6 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         np.ascontiguousarray(ant_xyz_m, dtype=np.float64),
         np.ascontiguousarray(k_rad_m / TWO_PI), pairs.a, pairs.b, cd, sd, pairs.weight, q,
         wsum, np.ascontiguousarray(region_m, dtype=np.float64), step, float(fine_step_m),
-        int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio))
+        int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio),
+        bool(lean))
     return Peak(np.asarray(xyz), float(value), float(sharp), int(evals))

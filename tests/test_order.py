@@ -101,3 +101,44 @@ def test_p_out_of_place_is_the_gaussian_formula():
 
     with pytest.raises(ValueError, match="sure"):
         misplaced_report([], catalog(list("AB")), sure=1.5)
+
+
+def _lis_quadratic(seq, weight):
+    """The O(n²) dynamic programme that _weighted_lis replaced (reference)."""
+    n = len(seq)
+    best = [0.0] * n
+    prev = [-1] * n
+    for i in range(n):
+        best[i] = weight[i]
+        for j in range(i):
+            if seq[j] < seq[i] and best[j] + weight[i] > best[i]:
+                best[i] = best[j] + weight[i]
+                prev[i] = j
+    if n == 0:
+        return []
+    i = int(np.argmax(best))
+    out = []
+    while i >= 0:
+        out.append(i)
+        i = prev[i]
+    return out[::-1]
+
+
+def test_weighted_lis_equals_the_quadratic_programme_ties_included():
+    from tagorder.order.misplaced import _weighted_lis
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(0, 60))
+        seq = rng.permutation(n * 2)[:n].tolist()
+        if trial % 3 == 0:  # nearly sorted, as a shelf is
+            seq = sorted(seq)
+            for _ in range(int(rng.integers(0, 5))):
+                if n > 1:
+                    a, b = rng.integers(0, n, 2)
+                    seq[a], seq[b] = seq[b], seq[a]
+        weight = (rng.integers(1, 3, n).astype(float) if trial % 2
+                  else 1.0 + 1e-3 * rng.uniform(0, 1, n))
+        got = _weighted_lis(seq, weight)
+        assert got == _lis_quadratic(seq, weight)
+        assert all(seq[a] < seq[b] for a, b in zip(got, got[1:]))

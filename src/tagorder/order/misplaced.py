@@ -21,6 +21,7 @@ measurement swap of two close neighbours: it is ``uncertain``, not misplaced.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -31,24 +32,48 @@ from tagorder.normal import normal_cdf
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
-    """Indices of a maximum-weight strictly increasing subsequence of ``seq``
-    (O(n²), fine for a shelf; n is one shelf's books)."""
+    """Indices of a maximum-weight strictly increasing subsequence of ``seq``.
+
+    The dynamic programme best[i] = w_i + max{best[j] : j < i, seq[j] < seq[i]} with the
+    prefix maximum kept in a Fenwick tree over the ranks of ``seq``: O(n log n) (a 2 500-book
+    shelf level took ~6 s by the O(n²) double loop this replaces). Ties go to the earliest
+    j, and the subsequence ends at the first index of the largest total, as the double
+    loop's did (``tests/test_order.py`` compares the two).
+    """
     n = len(seq)
-    best = np.zeros(n)
-    prev = np.full(n, -1)
-    for i in range(n):
-        best[i] = weight[i]
-        for j in range(i):
-            if seq[j] < seq[i] and best[j] + weight[i] > best[i]:
-                best[i] = best[j] + weight[i]
-                prev[i] = j
     if n == 0:
         return []
+    values = np.asarray(seq)
+    rank = (np.unique(values, return_inverse=True)[1] + 1).tolist()  # 1-based
+    m = max(rank)
+    tree_best = [-math.inf] * (m + 1)  # prefix maxima of (best, -index)
+    tree_idx = [n] * (m + 1)
+    best = [0.0] * n
+    prev = [-1] * n
+    w = [float(v) for v in weight]
+    for i in range(n):
+        q_best, q_idx = -math.inf, n
+        k = rank[i] - 1  # values strictly below seq[i]
+        while k > 0:
+            b, j = tree_best[k], tree_idx[k]
+            if b > q_best or (b == q_best and j < q_idx):
+                q_best, q_idx = b, j
+            k -= k & -k
+        best[i] = w[i]
+        if q_idx < n and q_best + w[i] > w[i]:
+            best[i] = q_best + w[i]
+            prev[i] = q_idx
+        k = rank[i]
+        while k <= m:
+            b, j = tree_best[k], tree_idx[k]
+            if best[i] > b or (best[i] == b and i < j):
+                tree_best[k], tree_idx[k] = best[i], i
+            k += k & -k
     i = int(np.argmax(best))
     out = []
     while i >= 0:
         out.append(i)
-        i = int(prev[i])
+        i = prev[i]
     return out[::-1]
 
 

@@ -141,4 +141,4 @@ def test_weighted_lis_equals_the_quadratic_programme_ties_included():
                   else 1.0 + 1e-3 * rng.uniform(0, 1, n))
         got = _weighted_lis(seq, weight)
         assert got == _lis_quadratic(seq, weight)
-        assert all(seq[a] < seq[b] for a, b in zip(got, got[1:]))
+        assert all(seq[a] < seq[b] for a, b in zip(got, got[1:], strict=False))

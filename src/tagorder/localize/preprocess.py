@@ -12,8 +12,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from tagorder import C_M_S
@@ -84,12 +86,86 @@ class VirtualArray:
 
 def path_coordinate(xyz_m: np.ndarray, antenna: np.ndarray) -> np.ndarray:
     """Distance travelled by each read's antenna since its first read (time-ordered)."""
-    s = np.zeros(len(antenna))
-    for a in np.unique(antenna):
-        m = np.flatnonzero(antenna == a)
-        step = np.linalg.norm(np.diff(xyz_m[m], axis=0), axis=1)
-        s[m] = np.concatenate(([0.0], np.cumsum(step)))
+    ant = np.ascontiguousarray(antenna, dtype=np.int64)
+    return _path_coordinate(np.ascontiguousarray(xyz_m, dtype=np.float64), ant)
+
+
+@nb.njit(cache=True, nogil=True)
+def _path_coordinate(xyz, ant):  # pragma: no cover - compiled
+    """Per antenna, the running sum of the distances between its consecutive reads (the
+    same sums, in the same order, as numpy's norm of the differences and cumsum)."""
+    n = len(ant)
+    s = np.zeros(n)
+    done = np.zeros(n, dtype=np.bool_)
+    for i0 in range(n):
+        if done[i0]:
+            continue
+        a = ant[i0]
+        last = i0
+        total = 0.0
+        done[i0] = True
+        for i in range(i0 + 1, n):
+            if ant[i] == a:
+                dx = xyz[i, 0] - xyz[last, 0]
+                dy = xyz[i, 1] - xyz[last, 1]
+                dz = xyz[i, 2] - xyz[last, 2]
+                total += math.sqrt(dx * dx + dy * dy + dz * dz)
+                s[i] = total
+                done[i] = True
+                last = i
     return s
+
+
+@nb.njit(cache=True, nogil=True)
+def _unique_inverse(x):  # pragma: no cover - compiled
+    """``np.unique(x, return_inverse=True)`` of a 1-D array without NaN (sorted distinct
+    values, and each element's index among them), without numpy's per-call overhead
+    (~60-90 µs, five calls per tag)."""
+    n = len(x)
+    order = np.argsort(x, kind="mergesort")
+    inv = np.empty(n, dtype=np.int64)
+    m = -1
+    for r in range(n):
+        if r == 0 or x[order[r]] != x[order[r - 1]]:
+            m += 1
+        inv[order[r]] = m
+    uniq = np.empty(m + 1, dtype=x.dtype)
+    for i in range(n):
+        uniq[inv[i]] = x[i]
+    return uniq, inv
+
+
+@nb.njit(cache=True, nogil=True)
+def _bin_sums(key, cos, sin, xyz, s, rssi):  # pragma: no cover - compiled
+    """The bins of ``key`` (sorted distinct keys, read counts) and per bin the sums of
+    cos, sin, x, y, z, path, RSSI count and RSSI (finite ones), shape (8, M): what
+    ``np.unique`` and ``np.bincount`` gave, summed in the reads' order as bincount does."""
+    n = len(key)
+    order = np.argsort(key, kind="mergesort")
+    inv = np.empty(n, dtype=np.int64)
+    m = 0
+    for r in range(n):
+        if r > 0 and key[order[r]] != key[order[r - 1]]:
+            m += 1
+        inv[order[r]] = m
+    m = m + 1 if n else 0
+    uniq = np.empty(m, dtype=key.dtype)
+    cnt = np.zeros(m, dtype=np.int64)
+    sums = np.zeros((8, m))
+    for i in range(n):
+        b = inv[i]
+        uniq[b] = key[i]
+        cnt[b] += 1
+        sums[0, b] += cos[i]
+        sums[1, b] += sin[i]
+        sums[2, b] += xyz[i, 0]
+        sums[3, b] += xyz[i, 1]
+        sums[4, b] += xyz[i, 2]
+        sums[5, b] += s[i]
+        if np.isfinite(rssi[i]):
+            sums[6, b] += 1.0
+            sums[7, b] += rssi[i]
+    return uniq, cnt, sums
 
 
 def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarray, *,
@@ -152,8 +228,9 @@ def virtual_array(
     r = tag.reads
     xyz = r.antenna_xyz_m
     assert xyz is not None
-    freqs, ch = np.unique(r.frequency_hz, return_inverse=True)
-    ports, ant = np.unique(r.antenna, return_inverse=True)
+    freqs, ch = _unique_inverse(np.ascontiguousarray(r.frequency_hz, dtype=np.float64))
+    ports, ant = _unique_inverse(np.ascontiguousarray(r.antenna, dtype=np.int64))
+    ports = ports.astype(r.antenna.dtype)
     s = path_coordinate(xyz, r.antenna)
     sbin = np.floor(s / bin_m).astype(np.int64)
     n_ch = len(freqs)
@@ -163,22 +240,20 @@ def virtual_array(
     if pi_ambiguity is None:
         pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
     mult = 2 if pi_ambiguity else 1
-    uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    m = len(uniq)
     ph = mult * r.phase_rad
-    phasor = (np.bincount(inv, np.cos(ph), m) + 1j * np.bincount(inv, np.sin(ph), m)) / cnt
-    pos = np.stack([np.bincount(inv, xyz[:, j], m) for j in range(3)], axis=1) / cnt[:, None]
-    path = np.bincount(inv, s, m) / cnt
-    rssi_ok = np.isfinite(r.rssi_dbm)
-    n_rssi = np.bincount(inv, rssi_ok, m)
-    rssi = np.where(n_rssi > 0, np.bincount(inv, np.where(rssi_ok, r.rssi_dbm, 0.0), m)
-                    / np.maximum(n_rssi, 1), np.nan)
+    uniq, cnt, sums = _bin_sums(key, np.cos(ph), np.sin(ph), np.ascontiguousarray(xyz), s,
+                                np.asarray(r.rssi_dbm, dtype=np.float64))
+    phasor = (sums[0] + 1j * sums[1]) / cnt
+    pos = np.stack([sums[2], sums[3], sums[4]], axis=1) / cnt[:, None]
+    path = sums[5] / cnt
+    n_rssi = sums[6]
+    rssi = np.where(n_rssi > 0, sums[7] / np.maximum(n_rssi, 1), np.nan)
     vrow_full = uniq // nb_bins
-    rows_used, vrow = np.unique(vrow_full, return_inverse=True)
+    rows_used, vrow = _unique_inverse(vrow_full)
     row_start = np.concatenate(([0], np.cumsum(np.bincount(vrow, minlength=len(rows_used)))))
     loc_bin = np.floor(path / location_m).astype(np.int64)
     vant = (vrow_full // n_ch).astype(np.int64)
-    location = np.unique(vant * (int(loc_bin.max()) + 1) + loc_bin, return_inverse=True)[1]
+    location = _unique_inverse(vant * (int(loc_bin.max()) + 1) + loc_bin)[1]
     return VirtualArray(
         xyz_m=pos,
         freq_hz=freqs[vrow_full % n_ch],

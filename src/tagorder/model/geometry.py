@@ -48,6 +48,23 @@ def calibrated_poses(poses: Poses, survey: Survey) -> Poses:
     )
 
 
+_TRACK: list[tuple[Poses, Survey, Poses, np.ndarray]] = []
+
+
+def _calibrated_track(poses: Poses, survey: Survey) -> tuple[Poses, np.ndarray]:
+    """:func:`calibrated_poses` and its unwrapped heading, kept for the last (poses,
+    survey) pair: a stream resolves every tag of a survey against the same odometry, and
+    redoing both per tag cost more than the tag's own interpolation on a long aisle
+    (O(poses) per tag). The cache holds the objects themselves and matches them by
+    identity, so a new or changed Poses object is never served a stale track."""
+    if _TRACK and _TRACK[0][0] is poses and _TRACK[0][1] is survey:
+        return _TRACK[0][2], _TRACK[0][3]
+    p = calibrated_poses(poses, survey)
+    heading = np.unwrap(p.heading_rad) if len(p) > 1 else p.heading_rad
+    _TRACK[:] = [(poses, survey, p, heading)]
+    return p, heading
+
+
 def antenna_positions(
     poses: Poses, survey: Survey, time_s: np.ndarray, antenna: np.ndarray,
     *, speed_scale: float = 1.0,
@@ -68,8 +85,13 @@ def antenna_positions(
     -------
     ndarray, shape (n, 3)
     """
-    p = calibrated_poses(poses, survey)
-    pose = interpolate_poses(p, time_s)
+    p, heading = _calibrated_track(poses, survey)
+    t = np.asarray(time_s, dtype=np.float64)
+    if len(p) == 1:
+        pose = interpolate_poses(p, t)
+    else:
+        pose = np.stack([np.interp(t, p.time_s, c)
+                         for c in (p.x_m, p.y_m, p.z_m, heading)], axis=1)
     if speed_scale != 1.0:
         pose[:, 0] = p.x_m[0] + speed_scale * (pose[:, 0] - p.x_m[0])
         pose[:, 1] = p.y_m[0] + speed_scale * (pose[:, 1] - p.y_m[0])

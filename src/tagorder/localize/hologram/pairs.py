@@ -97,40 +97,61 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     """
     if not gap_m > tolerance_m >= 0:
         raise ValueError(f"gap_m must exceed tolerance_m ({tolerance_m:g} m), got {gap_m!r}")
-    path = np.asarray(path_m, dtype=np.float64)
-    rs = np.asarray(row_start, dtype=np.int64)
-    n_rows = len(rs) - 1
-    row = np.repeat(np.arange(n_rows), np.diff(rs))
-    reach = np.full(n_rows, 2.0 * gap_m)
-    if max_gap_m is not None and len(path) > 1:
-        # each row's typical revisit distance: the median of its steps longer than gap / 2
-        step = np.diff(path)
-        ok = (row[1:] == row[:-1]) & (step > 0.5 * gap_m)
-        if ok.any():
-            r_ok, s_ok = row[1:][ok], step[ok]
-            order = np.lexsort((s_ok, r_ok))
-            r_ok, s_ok = r_ok[order], s_ok[order]
-            first = np.searchsorted(r_ok, np.arange(n_rows), side="left")
-            cnt = np.bincount(r_ok, minlength=n_rows)
-            have = cnt > 0
-            lo_i = first[have] + (cnt[have] - 1) // 2
-            hi_i = first[have] + cnt[have] // 2
-            med = 0.5 * (s_ok[lo_i] + s_ok[hi_i])
-            reach[have] = np.maximum(reach[have], 1.5 * med)
-        reach = np.minimum(reach, max_gap_m)
-    # one search over (row, path) keys: rows sorted, paths sorted within a row
-    span = float(path.max() - path.min()) + 4.0 * gap_m + 1.0 if len(path) else 1.0
-    key = row * span + (path - (path.min() if len(path) else 0.0))
-    j = np.searchsorted(key, key + gap_m - tolerance_m, side="left")
-    i = np.arange(len(path))
-    ok = j < len(path)
-    i, j = i[ok], j[ok]
-    keep = (row[j] == row[i]) & (path[j] - path[i] <= reach[row[i]])
-    a = i[keep].astype(np.int64)
-    b = j[keep].astype(np.int64)
+    path = np.ascontiguousarray(path_m, dtype=np.float64)
+    rs = np.ascontiguousarray(row_start, dtype=np.int64)
+    a, b = _pair_indices(path, rs, float(gap_m), float(tolerance_m),
+                         -1.0 if max_gap_m is None else float(max_gap_m))
     d = np.angle(np.exp(1j * (theta_rad[b] - theta_rad[a])))
     w = np.ones(len(a)) if weight is None else weight[a] * weight[b]
     return PairSet(a, b, d, np.ascontiguousarray(w, dtype=np.float64), mode)
+
+
+@nb.njit(cache=True, nogil=True)
+def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
+    """The pairs of :func:`make_pairs` (its docstring), compiled: (a, b) int64 arrays.
+
+    The arithmetic is numpy's former one step by step (each row's reach from the median of
+    its steps longer than gap / 2, one sorted key per (row, path), the first key at least
+    gap − tolerance ahead), so the pairs are the same to the bit; ``max_gap`` < 0 means
+    none."""
+    n = len(path)
+    n_rows = len(rs) - 1
+    row = np.empty(n, dtype=np.int64)
+    for r in range(n_rows):
+        for i in range(rs[r], rs[r + 1]):
+            row[i] = r
+    reach = np.full(n_rows, 2.0 * gap)
+    if max_gap >= 0 and n > 1:
+        for r in range(n_rows):
+            steps = []
+            for i in range(rs[r], rs[r + 1] - 1):
+                st = path[i + 1] - path[i]
+                if st > 0.5 * gap:
+                    steps.append(st)
+            if len(steps):
+                srt = np.sort(np.array(steps))
+                c = len(srt)
+                med = 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
+                reach[r] = max(reach[r], 1.5 * med)
+        for r in range(n_rows):
+            reach[r] = min(reach[r], max_gap)
+    if n == 0:
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+    pmin = path.min()
+    span = (path.max() - pmin) + 4.0 * gap + 1.0
+    key = np.empty(n)
+    for i in range(n):
+        key[i] = row[i] * span + (path[i] - pmin)
+    a = np.empty(n, dtype=np.int64)
+    b = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        j = np.searchsorted(key, key[i] + gap - tol)
+        if j < n and row[j] == row[i] and path[j] - path[i] <= reach[row[i]]:
+            a[m] = i
+            b[m] = j
+            m += 1
+    return a[:m].copy(), b[:m].copy()
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)

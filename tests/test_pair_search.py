@@ -76,7 +76,7 @@ def test_lean_schedule_climbs_the_same_peak_with_a_fraction_of_the_work(preset, 
     n = 0
     work = []
     for loc, (_va, prob, region) in _problems(preset, 4, **overrides):
-        assert loc.lean_search and loc.coarse_step_m == (0.04, 0.06, 0.0)
+        assert loc.lean_search and loc.coarse_step_m == (0.06, 0.09, 0.0)
         ref = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
                           coarse_step_m=(0.02, 0.03, 0.0), fine_step_m=loc.fine_step_m)
         got = loc._search(prob, region)

@@ -2,6 +2,7 @@
 values to the bit (the virtual antennas, and so every method's positions, must not move)."""
 
 import numpy as np
+import pytest
 
 from tagorder.localize.hologram.pairs import _pair_indices
 from tagorder.localize.preprocess import _bin_sums, _path_coordinate, _unique_inverse
@@ -91,3 +92,29 @@ def test_pair_indices_are_the_numpy_pairs():
                 a, b = _pair_indices(path, rs, gap, 0.004, -1.0 if max_gap is None else max_gap)
                 ra, rb = _pairs_numpy(path, rs, gap, 0.004, max_gap)
                 assert np.array_equal(a, ra) and np.array_equal(b, rb)
+
+
+def test_correlation_factor_is_the_numpy_estimator():
+    from tagorder.localize.default import correlation_factor
+
+    def numpy_tau(r, seq, max_lag=60):
+        var = float((r ** 2).mean())
+        tau = 1.0
+        for lag in range(1, min(max_lag, len(r) - 1) + 1):
+            ok = seq[lag:] == seq[:-lag]
+            if ok.sum() < 3:
+                break
+            rho = float((r[lag:][ok] * r[:-lag][ok]).mean()) / var
+            if rho <= 0.05:
+                break
+            tau += 2.0 * rho
+        return tau
+
+    rng = np.random.default_rng(4)
+    for smooth in (0, 3, 30):
+        x = rng.normal(size=600)
+        r = np.convolve(x, np.ones(smooth) / smooth, "same") if smooth else x
+        seq = np.repeat(np.arange(6), 100)
+        assert correlation_factor(r, seq) == pytest.approx(numpy_tau(r, seq), rel=1e-12)
+    assert correlation_factor(np.zeros(10), np.zeros(10, dtype=int)) == 1.0
+    assert correlation_factor(np.ones(3), np.zeros(3, dtype=int)) == 1.0

@@ -28,7 +28,7 @@ order. So:
    the confidence it gives is calibrated to within 0.15 (``bench/results/real.md``).
 5. **Peak search**: the shared coarse-to-fine search compiled whole, on a coarser grid
    and with local-maximum lobes and compass refinement, since pair images are smooth
-   (:mod:`.hologram.pairsearch`; 1/5.5 of the evaluations of the shared schedule, the same
+   (:mod:`.hologram.pairsearch`; 1/8 of the evaluations of the shared schedule, the same
    orders on the development sets).
 6. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
@@ -44,6 +44,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any, Literal
 
+import numba as nb
 import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
@@ -56,8 +57,8 @@ from tagorder.model import TagEstimate, TagReads
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x"]
 
-COARSE_STEP_M = (0.04, 0.06, 0.0)
-"""The default method's coarse grid (x, y, z), metres: twice the shared search's. Its pair
+COARSE_STEP_M = (0.06, 0.09, 0.0)
+"""The default method's coarse grid (x, y, z), metres: three times the shared search's. Its pair
 images are smooth (no fringes at the wavelength), so the coarser grid found the same peaks
 on every development set (``bench/results/README.md``, "The compiled search")."""
 
@@ -83,16 +84,35 @@ def correlation_factor(residual_rad: np.ndarray, seq: np.ndarray, *,
     residuals give τ ≈ 1; a smooth error spanning the aperture gives τ of the order of
     the samples per row, so the σ it implies counts one look, not hundreds.
     """
-    r = np.asarray(residual_rad, dtype=np.float64)
-    var = float((r ** 2).mean()) if len(r) else 0.0
-    if var <= 0 or len(r) < 4:
+    r = np.ascontiguousarray(residual_rad, dtype=np.float64)
+    return float(_correlation_factor(r, np.ascontiguousarray(seq, dtype=np.int64),
+                                     int(max_lag)))
+
+
+@nb.njit(cache=True, nogil=True)
+def _correlation_factor(r, seq, max_lag):  # pragma: no cover - compiled
+    """:func:`correlation_factor`'s loop over lags, compiled (sums in sequence order: the
+    last bits of τ may differ from numpy's pairwise means)."""
+    n = len(r)
+    if n < 4:
+        return 1.0
+    var = 0.0
+    for i in range(n):
+        var += r[i] * r[i]
+    var /= n
+    if var <= 0:
         return 1.0
     tau = 1.0
-    for lag in range(1, min(max_lag, len(r) - 1) + 1):
-        ok = seq[lag:] == seq[:-lag]
-        if ok.sum() < 3:
+    for lag in range(1, min(max_lag, n - 1) + 1):
+        total = 0.0
+        cnt = 0
+        for i in range(n - lag):
+            if seq[i + lag] == seq[i]:
+                total += r[i + lag] * r[i]
+                cnt += 1
+        if cnt < 3:
             break
-        rho = float((r[lag:][ok] * r[:-lag][ok]).mean()) / var
+        rho = total / cnt / var
         if rho <= 0.05:
             break
         tau += 2.0 * rho
@@ -159,7 +179,7 @@ class DefaultLocalizer(HologramLocalizer):
     search : {'lean', 'grid'}
         The peak search: ``'lean'`` (default) is :mod:`~.hologram.pairsearch`'s schedule for
         smooth pair images (lobes are local maxima, compass refinement) from a coarse grid
-        of ``coarse_step_m`` = (4, 6, 0) cm; ``'grid'`` is the shared
+        of ``coarse_step_m`` = (6, 9, 0) cm; ``'grid'`` is the shared
         :func:`~.hologram.search` (pass ``coarse_step_m=(0.02, 0.03, 0.0)`` for its usual
         grid). Both compiled; ``bench/results/README.md`` compares them.
     max_gap_m : float

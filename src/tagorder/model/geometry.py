@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from tagorder.model.reads import Reads
@@ -48,21 +49,26 @@ def calibrated_poses(poses: Poses, survey: Survey) -> Poses:
     )
 
 
-_TRACK: list[tuple[Poses, Survey, Poses, np.ndarray]] = []
+_TRACK: list[tuple[Poses, Survey, tuple[Poses, np.ndarray, np.ndarray, np.ndarray]]] = []
 
 
-def _calibrated_track(poses: Poses, survey: Survey) -> tuple[Poses, np.ndarray]:
-    """:func:`calibrated_poses` and its unwrapped heading, kept for the last (poses,
-    survey) pair: a stream resolves every tag of a survey against the same odometry, and
-    redoing both per tag cost more than the tag's own interpolation on a long aisle
-    (O(poses) per tag). The cache holds the objects themselves and matches them by
-    identity, so a new or changed Poses object is never served a stale track."""
+def _calibrated_track(poses: Poses, survey: Survey
+                      ) -> tuple[Poses, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`calibrated_poses`, its unwrapped heading, the sorted ports and their body
+    offsets (P, 3), kept for the last (poses, survey) pair: a stream resolves every tag of
+    a survey against the same odometry, and redoing these per tag cost more than the
+    tag's own interpolation on a long aisle (O(poses) per tag). The cache holds the
+    objects themselves and matches them by identity, so a new Poses or Survey object is
+    never served a stale track."""
     if _TRACK and _TRACK[0][0] is poses and _TRACK[0][1] is survey:
-        return _TRACK[0][2], _TRACK[0][3]
+        return _TRACK[0][2]
     p = calibrated_poses(poses, survey)
     heading = np.unwrap(p.heading_rad) if len(p) > 1 else p.heading_rad
-    _TRACK[:] = [(poses, survey, p, heading)]
-    return p, heading
+    ports = np.array(sorted(survey.antennas), dtype=np.int64)
+    offsets = np.array([survey.antennas[int(k)].offset_m for k in ports], dtype=np.float64)
+    track = (p, heading, ports, offsets.reshape(len(ports), 3))
+    _TRACK[:] = [(poses, survey, track)]
+    return track
 
 
 def antenna_positions(
@@ -85,7 +91,7 @@ def antenna_positions(
     -------
     ndarray, shape (n, 3)
     """
-    p, heading = _calibrated_track(poses, survey)
+    p, heading, ports, offsets = _calibrated_track(poses, survey)
     t = np.asarray(time_s, dtype=np.float64)
     if len(p) == 1:
         pose = interpolate_poses(p, t)
@@ -95,16 +101,24 @@ def antenna_positions(
     if speed_scale != 1.0:
         pose[:, 0] = p.x_m[0] + speed_scale * (pose[:, 0] - p.x_m[0])
         pose[:, 1] = p.y_m[0] + speed_scale * (pose[:, 1] - p.y_m[0])
-    ports = np.array(sorted(survey.antennas), dtype=np.int64)
-    offsets = np.array([survey.antennas[int(k)].offset_m for k in ports], dtype=np.float64)
     idx = np.searchsorted(ports, antenna)
-    idx = np.clip(idx, 0, len(ports) - 1)
-    off = offsets[idx]
-    c, s = np.cos(pose[:, 3]), np.sin(pose[:, 3])
-    out = np.empty((len(time_s), 3))
-    out[:, 0] = pose[:, 0] + c * off[:, 0] - s * off[:, 1]
-    out[:, 1] = pose[:, 1] + s * off[:, 0] + c * off[:, 1]
-    out[:, 2] = pose[:, 2] + off[:, 2]
+    return _place(pose, np.cos(pose[:, 3]), np.sin(pose[:, 3]), idx, offsets)
+
+
+@nb.njit(cache=True, nogil=True)
+def _place(pose, c, s, idx, offsets):  # pragma: no cover - compiled
+    """Each read's pose plus its port's body offset rotated by the heading, shape (n, 3)
+    (the same operations in the same order as the numpy expression it replaced; ``idx``
+    is clipped to the table, as there)."""
+    n = pose.shape[0]
+    out = np.empty((n, 3))
+    last = offsets.shape[0] - 1
+    for i in range(n):
+        k = min(max(idx[i], 0), last)
+        ox, oy, oz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
+        out[i, 0] = pose[i, 0] + c[i] * ox - s[i] * oy
+        out[i, 1] = pose[i, 1] + s[i] * ox + c[i] * oy
+        out[i, 2] = pose[i, 2] + oz
     return out
 
 

@@ -24,9 +24,10 @@ compiled call, on the same kernel (:func:`.pairs._cosine_tiles`):
      (then the parabolic sub-grid step), the step halved from the coarse step down to
      ``fine_step_m``: 27 points a level instead of 343.
 
-  On the development sets (``bench/results/README.md``, "The compiled search") this moved
-  `default`'s positions by at most 1.1 mm and changed no set's exact or ±1 order beyond
-  2 of 300 tags, with 1/5.5 of the kernel evaluations.
+  On the development sets (``bench/results/README.md``, "The compiled search") this, from
+  the default method's coarser grid, moved `default`'s positions by at most 3.4 mm and
+  changed no set's exact or ±1 order beyond 2 of 300 tags, with 1/8 of the kernel
+  evaluations.
 """
 
 from __future__ import annotations

@@ -118,3 +118,35 @@ def test_correlation_factor_is_the_numpy_estimator():
         assert correlation_factor(r, seq) == pytest.approx(numpy_tau(r, seq), rel=1e-12)
     assert correlation_factor(np.zeros(10), np.zeros(10, dtype=int)) == 1.0
     assert correlation_factor(np.ones(3), np.zeros(3, dtype=int)) == 1.0
+
+
+def test_pi_statistics_are_numpys():
+    from tagorder.localize.preprocess import _pi_pair_stats
+
+    def numpy_stats(r, ph, s, max_step=0.03, reach=0.05, min_pairs=8):
+        step = np.abs(s[1:] - s[:-1])
+        same = r[1:] == r[:-1]
+        ok = same & (step < max_step)
+        if ok.sum() < min_pairs:
+            near = np.flatnonzero(same & (step < reach))
+            if len(near) < min_pairs:
+                return None
+            ok = np.zeros(len(step), dtype=bool)
+            ok[near[np.argsort(step[near], kind="stable")[:min_pairs]]] = True
+        d = (ph[1:] - ph[:-1])[ok]
+        return (abs(np.exp(1j * d).mean()), abs(np.exp(2j * d).mean()),
+                float(np.mean(np.abs(np.angle(np.exp(1j * d))) > np.pi / 2)))
+
+    rng = np.random.default_rng(6)
+    for trial in range(100):
+        n = int(rng.integers(2, 200))
+        r = np.sort(rng.integers(0, 6, n))
+        s = np.concatenate([np.sort(rng.uniform(0, 0.2 + trial * 0.02, (r == k).sum()))
+                            for k in range(6)])
+        ph = rng.uniform(0, 0.3, n) + np.pi * (rng.uniform(size=n) < 0.3 * (trial % 2))
+        got = _pi_pair_stats(r.astype(np.int64), ph, s, 0.03, 0.05, 8)
+        want = numpy_stats(r, ph, s)
+        if want is None:
+            assert got[0] < 0
+        else:
+            assert np.allclose(got, want, rtol=1e-12, atol=1e-14)

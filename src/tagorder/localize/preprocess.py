@@ -188,21 +188,57 @@ def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarr
     cart or a low read rate leaves few pairs under 1 cm, the threshold this used to have).
     """
     order = np.lexsort((path_m, row))
-    r, ph, s = row[order], phase_rad[order], path_m[order]
-    step = np.abs(s[1:] - s[:-1])
-    same = r[1:] == r[:-1]
-    ok = same & (step < max_step_m)
-    if ok.sum() < min_pairs:
-        near = np.flatnonzero(same & (step < reach_m))
-        if len(near) < min_pairs:
-            return False
-        ok = np.zeros(len(step), dtype=bool)
-        ok[near[np.argsort(step[near], kind="stable")[:min_pairs]]] = True
-    d = (ph[1:] - ph[:-1])[ok]
-    r1 = abs(np.exp(1j * d).mean())
-    r2 = abs(np.exp(2j * d).mean())
-    wide = float(np.mean(np.abs(np.angle(np.exp(1j * d))) > np.pi / 2))
+    got = _pi_pair_stats(np.ascontiguousarray(row[order], dtype=np.int64),
+                         np.ascontiguousarray(phase_rad[order], dtype=np.float64),
+                         np.ascontiguousarray(path_m[order], dtype=np.float64),
+                         float(max_step_m), float(reach_m), int(min_pairs))
+    if got[0] < 0:
+        return False
+    r1, r2, wide = got
     return bool(r1 < 0.7 * r2 or wide > max_wide)
+
+
+@nb.njit(cache=True, nogil=True)
+def _pi_pair_stats(r, ph, s, max_step, reach, min_pairs):  # pragma: no cover - compiled
+    """:func:`detect_pi_ambiguity`'s statistics of the reads sorted by (row, path):
+    (R(e^{jΔ}), R(e^{j2Δ}), share of |Δ| > π/2) over its pairs, or (-1, -1, -1) when
+    there are too few. The same pairs as the numpy expression it replaced; its sums run in
+    order (the last bits of R may differ from numpy's pairwise mean)."""
+    n = len(r)
+    m = max(n - 1, 0)
+    step = np.empty(m)
+    same = np.empty(m, dtype=np.bool_)
+    ok = np.zeros(m, dtype=np.bool_)
+    n_ok = 0
+    for i in range(m):
+        step[i] = abs(s[i + 1] - s[i])
+        same[i] = r[i + 1] == r[i]
+        if same[i] and step[i] < max_step:
+            ok[i] = True
+            n_ok += 1
+    if n_ok < min_pairs:
+        near = np.array([i for i in range(m) if same[i] and step[i] < reach], dtype=np.int64)
+        if len(near) < min_pairs:
+            return -1.0, -1.0, -1.0
+        ok[:] = False
+        pick = near[np.argsort(step[near], kind="mergesort")[:min_pairs]]
+        for i in pick:
+            ok[i] = True
+        n_ok = min_pairs
+    c1 = s1 = c2 = s2 = 0.0
+    wide = 0
+    half_pi = 0.5 * math.pi
+    for i in range(m):
+        if ok[i]:
+            d = ph[i + 1] - ph[i]
+            c, sn = math.cos(d), math.sin(d)
+            c1 += c
+            s1 += sn
+            c2 += math.cos(2.0 * d)
+            s2 += math.sin(2.0 * d)
+            if abs(math.atan2(sn, c)) > half_pi:
+                wide += 1
+    return (math.hypot(c1, s1) / n_ok, math.hypot(c2, s2) / n_ok, wide / n_ok)
 
 
 def virtual_array(

@@ -37,7 +37,8 @@ def test_bin_sums_are_bincounts_in_read_order():
     cols = [rng.normal(size=n) for _ in range(3)]
     xyz = rng.normal(size=(n, 3))
     rssi = np.where(rng.uniform(size=n) < 0.2, np.nan, rng.normal(-60, 5, n))
-    uniq, cnt, sums = _bin_sums(key, cols[0], cols[1], xyz, cols[2], rssi)
+    uniq, cnt, sums = _bin_sums(key, np.argsort(key, kind="stable"), cols[0], cols[1], xyz,
+                                cols[2], rssi)
     ru, inv, rc = np.unique(key, return_inverse=True, return_counts=True)
     m = len(ru)
     assert np.array_equal(uniq, ru) and np.array_equal(cnt, rc)

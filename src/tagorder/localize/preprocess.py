@@ -116,13 +116,19 @@ def _path_coordinate(xyz, ant):  # pragma: no cover - compiled
     return s
 
 
-@nb.njit(cache=True, nogil=True)
-def _unique_inverse(x):  # pragma: no cover - compiled
+def _unique_inverse(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(x, return_inverse=True)`` of a 1-D array without NaN (sorted distinct
     values, and each element's index among them), without numpy's per-call overhead
-    (~60-90 µs, five calls per tag)."""
+    (~60-90 µs, five calls per tag): numpy's stable argsort (radix sort for integers),
+    then one compiled pass."""
+    x = np.ascontiguousarray(x)
+    return _unique_sorted(x, np.argsort(x, kind="stable"))
+
+
+@nb.njit(cache=True, nogil=True)
+def _unique_sorted(x, order):  # pragma: no cover - compiled
+    """:func:`_unique_inverse` given the stable order of ``x``."""
     n = len(x)
-    order = np.argsort(x, kind="mergesort")
     inv = np.empty(n, dtype=np.int64)
     m = -1
     for r in range(n):
@@ -136,12 +142,12 @@ def _unique_inverse(x):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
-def _bin_sums(key, cos, sin, xyz, s, rssi):  # pragma: no cover - compiled
-    """The bins of ``key`` (sorted distinct keys, read counts) and per bin the sums of
+def _bin_sums(key, order, cos, sin, xyz, s, rssi):  # pragma: no cover - compiled
+    """The bins of ``key`` (``order``: its stable argsort; sorted distinct keys, read
+    counts) and per bin the sums of
     cos, sin, x, y, z, path, RSSI count and RSSI (finite ones), shape (8, M): what
     ``np.unique`` and ``np.bincount`` gave, summed in the reads' order as bincount does."""
     n = len(key)
-    order = np.argsort(key, kind="mergesort")
     inv = np.empty(n, dtype=np.int64)
     m = 0
     for r in range(n):
@@ -277,7 +283,8 @@ def virtual_array(
         pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
     mult = 2 if pi_ambiguity else 1
     ph = mult * r.phase_rad
-    uniq, cnt, sums = _bin_sums(key, np.cos(ph), np.sin(ph), np.ascontiguousarray(xyz), s,
+    uniq, cnt, sums = _bin_sums(key, np.argsort(key, kind="stable"), np.cos(ph), np.sin(ph),
+                                np.ascontiguousarray(xyz), s,
                                 np.asarray(r.rssi_dbm, dtype=np.float64))
     phasor = (sums[0] + 1j * sums[1]) / cnt
     pos = np.stack([sums[2], sums[3], sums[4]], axis=1) / cnt[:, None]

@@ -68,7 +68,7 @@ READ_HEADER = ",".join(READ_COLUMNS) + "\n"
 POSE_HEADER = ",".join(POSE_COLUMNS) + "\n"
 INDEX = "chunks.jsonl"
 FINISHED = "finished.json"
-_locks: dict[int, threading.Lock] = {}
+_locks: dict[int, list[Any]] = {}  # survey id -> [its lock, threads holding or awaiting it]
 _locks_guard = threading.Lock()
 
 
@@ -112,20 +112,33 @@ def _dir(request: Request, survey_id: int) -> Path:
 @contextlib.contextmanager
 def _locked(folder: Path, survey_id: int) -> Iterator[None]:
     """One writer per live survey: a thread lock, and a file lock for other processes
-    sharing the data folder."""
+    sharing the data folder.
+
+    The thread locks are counted: a survey's entry in ``_locks`` lives while some thread
+    holds or awaits its lock and is removed by the last one out, so the table holds only
+    the surveys with a request in flight (not every survey ever opened). Taking and
+    leaving happen under ``_locks_guard``, so two requests for one survey always share
+    one lock: an entry is never removed while another thread counts on it."""
     with _locks_guard:
-        lock = _locks.setdefault(survey_id, threading.Lock())
-    with lock, open(folder / ".lock", "a+b") as f:
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - not POSIX: the thread lock only
-            yield
-            return
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        entry = _locks.setdefault(survey_id, [threading.Lock(), 0])
+        entry[1] += 1
+    try:
+        with entry[0], open(folder / ".lock", "a+b") as f:
+            try:
+                import fcntl
+            except ImportError:  # pragma: no cover - not POSIX: the thread lock only
+                yield
+                return
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    finally:
+        with _locks_guard:
+            entry[1] -= 1
+            if entry[1] == 0:
+                del _locks[survey_id]
 
 
 def _index(folder: Path) -> list[dict[str, Any]]:

@@ -1,0 +1,121 @@
+"""A live survey's life on the service, without the emulators: the per-survey locks,
+the finish's one load of the bundle, and the expiry of abandoned surveys (an injected
+clock, no sleeping)."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+from conftest import bearer, make_token
+from fastapi.testclient import TestClient
+
+from tagorder.service import Settings, create_app
+from tagorder.service import live as live_mod
+
+HEAD_R = "time_s,epc,antenna,frequency_hz,phase_rad,rssi_dbm,channel,doppler_hz\n"
+HEAD_P = "time_s,x_m,y_m,z_m,heading_rad\n"
+SURVEY = json.dumps({"format": "tagorder-survey/1", "antennas": {
+    "1": {"offset_m": [0, 0, 0.3], "boresight": [0, 1, 0]}}})
+C0 = {"reads": HEAD_R + "0.5,E1,1,9.2e8,1.0,-50,1,0\n",
+      "poses": HEAD_P + "0.0,0,0,0,0\n1.0,0.1,0,0,0\n"}
+C1 = {"reads": "1.5,E1,1,9.2e8,1.1,-50,1,0\n", "poses": "2.0,0.2,0,0,0\n"}
+
+
+def _app(tmp_path, **kw):
+    return create_app(Settings(db_url=f"sqlite:///{tmp_path / 'db'}",
+                               data_dir=tmp_path / "data", workers=0, **kw))
+
+
+def _open(c, h) -> int:
+    r = c.post("/api/surveys/live", headers=h, json={"survey_json": SURVEY})
+    assert r.status_code == 201, r.json()
+    return r.json()["id"]
+
+
+# ------------------------------------------------------------------ locks
+def test_a_surveys_lock_is_shared_while_in_use_and_then_forgotten(tmp_path):
+    """Two requests for one survey always get the same lock: the entry outlives the
+    holder while another waits, and goes once nobody holds or awaits it."""
+    sid = 7
+    inside, seen = threading.Event(), []
+    release = [threading.Event() for _ in range(3)]
+
+    def hold(i: int) -> None:
+        with live_mod._locked(tmp_path, sid):
+            seen.append((i, live_mod._locks[sid][0]))
+            inside.set()
+            release[i].wait(10)
+
+    a = threading.Thread(target=hold, args=(0,))
+    a.start()
+    assert inside.wait(10)
+    inside.clear()
+    b = threading.Thread(target=hold, args=(1,))
+    b.start()
+    for _ in range(1000):  # b is waiting on a's lock
+        with live_mod._locks_guard:
+            if live_mod._locks[sid][1] == 2:
+                break
+        threading.Event().wait(0.005)
+    assert live_mod._locks[sid][1] == 2
+    release[0].set()
+    a.join(10)
+    assert inside.wait(10)  # b holds it now; the entry was not dropped under it
+    c = threading.Thread(target=hold, args=(2,))
+    c.start()
+    release[1].set()
+    b.join(10)
+    release[2].set()
+    c.join(10)
+    assert [i for i, _ in seen] == [0, 1, 2]
+    assert len({id(lk) for _, lk in seen}) == 1  # one lock for the survey, throughout
+    assert sid not in live_mod._locks
+
+
+def test_locks_do_not_pile_up_over_many_surveys(tmp_path):
+    app = _app(tmp_path)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        for i in range(5):  # the last one is the first's bundle again: removed at finish
+            sid = _open(c, h)
+            body = {**C0, "reads": C0["reads"].replace("1.0,", f"1.{i % 4},")}
+            for _ in range(2):
+                assert c.put(f"/api/surveys/{sid}/chunks/0", headers=h,
+                             json=body).status_code == 200
+            r = c.post(f"/api/surveys/{sid}/finish", headers=h,
+                       json={"chunks": 1, "survey_json": SURVEY})
+            assert r.status_code == (200 if i == 4 else 202), r.json()
+        assert live_mod._locks == {}
+
+
+def test_concurrent_chunks_of_one_survey_are_appended_once_each(tmp_path):
+    app = _app(tmp_path)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        sid = _open(c, h)
+        chunks = [C0] + [{"reads": f"{1 + i}.5,E1,1,9.2e8,1.1,-50,1,0\n",
+                          "poses": f"{2 + i}.0,0.2,0,0,0\n"} for i in range(6)]
+        errors: list[str] = []
+
+        def sender() -> None:  # every thread sends every chunk in order, as retries do
+            for seq, body in enumerate(chunks):
+                while True:
+                    r = c.put(f"/api/surveys/{sid}/chunks/{seq}", headers=h, json=body)
+                    if r.status_code == 200:
+                        break
+                    if r.status_code != 409 or "next_seq" not in r.json():
+                        errors.append(r.text)
+                        return
+
+        ts = [threading.Thread(target=sender) for _ in range(4)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join(60)
+        assert not errors
+        st = c.get(f"/api/surveys/{sid}/live").json()
+        assert st["next_seq"] == len(chunks) and st["reads_received"] == len(chunks)
+        folder = tmp_path / "data" / "live" / str(sid)
+        assert (folder / "reads.csv").read_text().count("\n") == len(chunks) + 1
+        assert live_mod._locks == {}

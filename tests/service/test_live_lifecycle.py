@@ -119,3 +119,46 @@ def test_concurrent_chunks_of_one_survey_are_appended_once_each(tmp_path):
         folder = tmp_path / "data" / "live" / str(sid)
         assert (folder / "reads.csv").read_text().count("\n") == len(chunks) + 1
         assert live_mod._locks == {}
+
+
+# ------------------------------------------------------------------ finish
+def test_finish_loads_the_bundle_once(tmp_path, monkeypatch):
+    import tagorder.io
+
+    calls = []
+    real = tagorder.io.load_bundle
+
+    def counting(root, **kw):
+        calls.append(sorted(p.name for p in root.iterdir()))
+        return real(root, **kw)
+
+    monkeypatch.setattr(tagorder.io, "load_bundle", counting)
+    app = _app(tmp_path)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        sid = _open(c, h)
+        for seq, body in enumerate((C0, C1)):
+            assert c.put(f"/api/surveys/{sid}/chunks/{seq}", headers=h,
+                         json=body).status_code == 200
+        r = c.post(f"/api/surveys/{sid}/finish", headers=h,
+                   json={"chunks": 2, "survey_json": SURVEY})
+        assert r.status_code == 202, r.json()
+        assert calls == [["poses.csv", "reads.parquet", "survey.json"]]  # once, as stored
+
+
+def test_a_refused_finish_names_the_journals_row(tmp_path, monkeypatch):
+    app = _app(tmp_path)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        sid = _open(c, h)
+        bad = {"reads": "1.5,E1,1,9.2e8,7.5,-50,1,0\n", "poses": "2.0,0.2,0,0,0\n"}
+        for seq, body in enumerate((C0, bad)):
+            assert c.put(f"/api/surveys/{sid}/chunks/{seq}", headers=h,
+                         json=body).status_code == 200
+        r = c.post(f"/api/surveys/{sid}/finish", headers=h,
+                   json={"chunks": 2, "survey_json": SURVEY})
+        assert r.status_code == 422
+        j = r.json()
+        assert (j["file"], j["row"], j["column"]) == ("reads.csv", 3, "phase_rad"), j
+        assert c.get(f"/api/surveys/{sid}").json()["status"] == "receiving"
+        assert not list((tmp_path / "data" / "incoming").iterdir())

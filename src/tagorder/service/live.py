@@ -314,7 +314,12 @@ def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
                   summary="Finish a live survey: the bundle rebuilt, checked and queued")
 def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload) -> Any:
     """A bundle the loader refuses is answered 422 and the survey stays ``receiving``
-    with everything it was sent (nothing is dropped)."""
+    with everything it was sent (nothing is dropped).
+
+    The rebuilt bundle is loaded once, as an upload is (:func:`storage.place`); only when
+    it is refused is the journal as sent loaded too, so that the error names the row and
+    column of ``reads.csv`` that the client wrote (its error when it has one, else the
+    rebuilt bundle's)."""
     folder = _live_folder(request, survey_id)
     db: Database = request.app.state.db
     settings = request.app.state.settings
@@ -332,18 +337,16 @@ def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload)
         (data_dir / "incoming").mkdir(parents=True, exist_ok=True)
         work = Path(tempfile.mkdtemp(dir=data_dir / "incoming"))
         try:
-            root = work / "bundle"
-            root.mkdir()
-            for name in (READS_CSV, POSES_FILE):
-                shutil.copyfile(folder / name, root / name)
-            (root / SURVEY_FILE).write_bytes(body.survey_json.encode())
-            if body.catalog_csv is not None:
-                (root / CATALOG_FILE).write_bytes(body.catalog_csv.encode())
-            validate(root)  # the journal as sent: the loader's file/row/column errors
+            root = _journal_bundle(folder, work / "bundle", body)
             blocks = [c["rows"] for c in idx if c["rows"]]
-            if blocks:
-                journal_to_parquet(root, blocks)
-            stored, notes = place(root, data_dir)
+            try:
+                if blocks:
+                    journal_to_parquet(root, blocks)
+                stored, notes = place(root, data_dir)  # the one load: the bundle as stored
+            except Exception:
+                if blocks:  # refused as rebuilt: the journal as sent says where, when it can
+                    validate(_journal_bundle(folder, work / "journal", body))
+                raise
         finally:
             shutil.rmtree(work, ignore_errors=True)
         matches = None if body.digest is None else body.digest == stored.digest
@@ -359,6 +362,18 @@ def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload)
             (folder / name).unlink(missing_ok=True)
     request.app.state.workers.wake.set()
     return JSONResponse(answer, status_code=code)
+
+
+def _journal_bundle(folder: Path, root: Path, body: LiveFinish) -> Path:
+    """The live survey's journals with the finish's ``survey.json`` and ``catalog.csv``, as
+    a bundle folder ``root`` (reads as ``reads.csv``)."""
+    root.mkdir()
+    for name in (READS_CSV, POSES_FILE):
+        shutil.copyfile(folder / name, root / name)
+    (root / SURVEY_FILE).write_bytes(body.survey_json.encode())
+    if body.catalog_csv is not None:
+        (root / CATALOG_FILE).write_bytes(body.catalog_csv.encode())
+    return root
 
 
 def _file(db: Database, survey_id: int, digest: str, size: int, notes: list[str]

@@ -256,3 +256,40 @@ def test_aisle_target_is_copied_from_the_speed_benchmark(tmp_path):
     assert (t["value"], t["ok"], t["command"], t["load_average_1min"]) == (
         321.5, False, "c --only aisle", 2.5)
     assert aisle_target(tmp_path / "missing.json")["value"] is None
+
+
+def test_track_known_prepares_the_bundle_once_and_notes_stray_tags(monkeypatch):
+    """One preparation per bundle (the source's), stray EPCs still noted, the same
+    tracks as from the bundle prepared beforehand."""
+    import dataclasses
+
+    import tagorder.pipeline.sources as sources
+    import tagorder.track.known as known
+    from tagorder.model import Catalog
+    from tagorder.pipeline import prepare
+
+    sim = run(scene_for("tagoram-linear", seed=5, known_track=False, multipath=False,
+                        n_tags=3))
+    c = sim.bundle.catalog
+    keep = c.epc != c.epc[0]  # the first tag is a stray one now
+    b = dataclasses.replace(sim.bundle, catalog=Catalog(
+        c.epc[keep], c.shelf[keep], c.position[keep], c.label[keep]))
+    calls = []
+
+    def counting(bundle):
+        calls.append(bundle)
+        return prepare(bundle)
+
+    monkeypatch.setattr(sources, "prepare", counting)
+    monkeypatch.setattr(known, "prepare", counting)
+    tr = make_track("linear", speed_m_s=sim.scene.speed_m_s)
+    res = track_known(b, tr, method="tagorder-grouped")
+    assert len(calls) == 1
+    assert res.notes == [f"{c.epc[0]}: not in the catalogue (ignored)"]
+    assert len(res.tags) == 2
+    monkeypatch.undo()
+    work, _ = known.fixed_antenna_reads(b)  # the former path: prepared, then again
+    ref = track_known(work, tr, method="tagorder-grouped")
+    for a, r in zip(res.tags, ref.tags, strict=True):
+        assert a.epc == r.epc and np.array_equal(a.start_m, r.start_m)
+        assert np.array_equal(a.xyz_m, r.xyz_m) and np.array_equal(a.sigma_m, r.sigma_m)

@@ -87,8 +87,21 @@ class Tracks:
 
 
 def fixed_antenna_reads(bundle: Bundle) -> tuple[Bundle, list[str]]:
-    """The bundle with antenna positions resolved, checked to be written in the world
-    frame (fixed antennas, tags moving): poses.csv must not move.
+    """The bundle with antenna positions resolved (:func:`tagorder.pipeline.prepare`),
+    checked to be written in the world frame (:func:`check_world_frame`).
+
+    Raises
+    ------
+    TagorderError
+        The poses move.
+    """
+    check_world_frame(bundle)
+    return prepare(bundle)
+
+
+def check_world_frame(bundle: Bundle) -> None:
+    """Check that ``bundle`` is written in the world frame (fixed antennas, tags moving):
+    poses.csv must not move.
 
     Raises
     ------
@@ -106,7 +119,6 @@ def fixed_antenna_reads(bundle: Bundle) -> tuple[Bundle, list[str]]:
             "tracking wants fixed antennas and moving tags in the world frame (poses.csv "
             "one still row). A bundle written in the belt's frame already holds the "
             "virtual antennas: locate it with `tagorder locate`.")
-    return prepare(bundle)
 
 
 def start_covariance(reads: TagReads, start_m: np.ndarray, free: np.ndarray, *,
@@ -195,8 +207,9 @@ def track_known(bundle: Bundle, track: Track, *, method: str = "tagoram-dah",
     -------
     Tracks
     """
-    work, ignored = fixed_antenna_reads(bundle)
-    source = MemorySource(work)
+    check_world_frame(bundle)
+    source = MemorySource(bundle)  # prepares it: antenna positions, stray EPCs dropped
+    ignored = source.ignored
     job = TrackJob(method, dict(options or {}), source.context(), track, step_s)
     outputs, _ = run_job(source, job, executor, progress=progress)
     tags = [t for tracked, _ in outputs for t in tracked]

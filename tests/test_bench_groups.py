@@ -39,3 +39,32 @@ def test_merge_replaces_rerun_settings_in_place_and_keeps_the_full_runs_keys(tmp
     assert (out["command"], out["wall_s"]) == ("full", 100.0)
     again = merge_previous({**fresh, "settings": []}, path, command="x")
     assert again["settings"] == prev["settings"]
+
+
+def test_select_groups_by_key_names_what_it_selects():
+    parts = [("k", 1), ("a", 2)]
+    assert select_groups(parts, ["a"], key=lambda p: p[0], what="parts") == [("a", 2)]
+    with pytest.raises(ValueError, match=r"unknown parts \['x'\]; parts: \['a', 'k'\]"):
+        select_groups(parts, ["x"], key=lambda p: p[0], what="parts")
+
+
+def test_bench_speed_only_is_checked_before_anything_runs_and_its_help_is_true(tmp_path):
+    import re
+
+    from typer.testing import CliRunner
+
+    from tagorder.bench.speed import PARTS, select_parts
+    from tagorder.cli import app
+
+    assert select_parts(None) == list(PARTS)
+    assert select_parts(["aisle", "kernel"]) == ["kernel", "aisle"]  # in run order
+    r = CliRunner().invoke(app, ["bench", "speed", "--out", str(tmp_path), "--only",
+                                 "kernel", "--only", "nope"])
+    assert r.exit_code == 2
+    assert "unknown parts ['nope']; parts: [" in " ".join(r.output.split())
+    assert not list(tmp_path.iterdir())  # nothing ran, nothing written
+    help_text = CliRunner().invoke(app, ["bench", "speed", "--help"],
+                                   env={"COLUMNS": "200"}).output
+    listed = re.search(r"\(([a-z_0-9, ]+)\), keeping", " ".join(
+        help_text.replace("│", " ").split()))
+    assert listed and listed.group(1).split(", ") == list(PARTS)

@@ -348,8 +348,12 @@ def bench_speed(
     """Kernel vs numpy reference, end-to-end locate time, cost growth, streaming aisle
     (whole process, Parquet and CSV), real-time updates and Dask workers; writes
     speed.json and prints it."""
-    from tagorder.bench.speed import run
+    from tagorder.bench.speed import run, select_parts
 
+    try:
+        select_parts(only or None)  # an unknown part is an error before anything runs
+    except ValueError as exc:
+        _fail(exc)
     console.print_json(json.dumps(run(out, quick=quick, only=only or None)))
 
 

@@ -1,31 +1,36 @@
 """``--only GROUP``: rerun some groups of a settings benchmark and merge them into its
-previous report (shared by ``bench accuracy`` and ``bench stpp``)."""
+previous report (shared by ``bench accuracy`` and ``bench stpp``; ``bench speed`` selects
+its parts with :func:`select_groups` too)."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 S = TypeVar("S")
 
 
-def select_groups(sets: Sequence[S], only: Sequence[str] | None) -> list[S]:
-    """The settings whose ``group`` is in ``only`` (all when ``only`` is empty).
+def select_groups(sets: Sequence[S], only: Sequence[str] | None, *,
+                  key: Callable[[S], str] | None = None, what: str = "groups") -> list[S]:
+    """The settings whose ``group`` (or ``key(setting)``) is in ``only`` (all when
+    ``only`` is empty), in their order.
 
     Raises
     ------
     ValueError
-        ``only`` names a group no setting has (the message lists the groups).
+        ``only`` names a group no setting has (the message lists the ``what``: groups,
+        or parts for ``bench speed``).
     """
     if not only:
         return list(sets)
-    groups = {s.group for s in sets}  # type: ignore[attr-defined]
+    name = key or (lambda s: s.group)  # type: ignore[attr-defined]
+    groups = {name(s) for s in sets}
     unknown = set(only) - groups
     if unknown:
-        raise ValueError(f"unknown groups {sorted(unknown)}; groups: {sorted(groups)}")
-    return [s for s in sets if s.group in only]  # type: ignore[attr-defined]
+        raise ValueError(f"unknown {what} {sorted(unknown)}; {what}: {sorted(groups)}")
+    return [s for s in sets if name(s) in only]
 
 
 def merge_previous(report: dict[str, Any], previous: Path, *, command: str,

@@ -28,11 +28,15 @@ from typing import Any
 import numpy as np
 
 from tagorder import C_M_S
+from tagorder.bench._groups import select_groups
 from tagorder.localize.hologram import Combine, Grid, Problem, fast, image, image_reference
 from tagorder.localize.hologram import kernels as legacy
 
 COMMAND = "python -m tagorder.bench.speed bench/results"
 """What made the committed results (the same run as ``tagorder bench speed``)."""
+PARTS = ("kernel", "float32", "end_to_end", "growth", "coarse_to_fine", "realtime", "aisle",
+         "distributed")
+"""The benchmark's parts, in the order they run (``--only PART``)."""
 CHINA_HZ = 920.625e6 + 0.25e6 * np.arange(16)
 
 
@@ -583,6 +587,17 @@ def aisle_500(aisle: dict[str, Any]) -> dict[str, Any]:
     return {"value": st["tags_per_s"], "peak_rss_mb": st["peak_rss_mb"], "ok": ok}
 
 
+def select_parts(only: list[str] | None) -> list[str]:
+    """The parts to run, in :data:`PARTS` order: all, or those in ``only``.
+
+    Raises
+    ------
+    ValueError
+        ``only`` names a part there is not (the message lists the parts).
+    """
+    return select_groups(PARTS, only, key=str, what="parts")
+
+
 def run(out_dir: Path, *, quick: bool = False, only: list[str] | None = None
         ) -> dict[str, Any]:
     """Run every part (or the parts in ``only``), write ``out_dir/speed.json`` and return
@@ -590,8 +605,11 @@ def run(out_dir: Path, *, quick: bool = False, only: list[str] | None = None
 
     ``quick`` shrinks every part (a smoke test, minutes → seconds); the committed results
     are from a full run. With ``only``, the other parts and their targets are kept from
-    the existing ``speed.json`` and the parts run are listed in ``reruns``.
+    the existing ``speed.json`` and the parts run are listed in ``reruns``. A part
+    ``only`` names that there is not is a ValueError (:func:`select_parts`) before
+    anything runs.
     """
+    names = select_parts(only)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -612,12 +630,8 @@ def run(out_dir: Path, *, quick: bool = False, only: list[str] | None = None
         ("aisle", lambda tmp: bench_aisle(tmp, quick)),
         ("distributed", lambda tmp: bench_distributed(tmp, quick)),
     ]
-    if only:
-        unknown = set(only) - {n for n, _ in parts}
-        if unknown:
-            raise ValueError(f"unknown part(s) {sorted(unknown)}; parts: "
-                             f"{', '.join(n for n, _ in parts)}")
-        parts = [(n, f) for n, f in parts if n in only]
+    assert [n for n, _ in parts] == list(PARTS)
+    parts = [(n, f) for n, f in parts if n in names]
     with tempfile.TemporaryDirectory(prefix="tagorder-bench-speed-") as td:
         for name, fn in parts:
             print(f"[{time.perf_counter() - t0:7.1f} s] {name}", file=sys.stderr, flush=True)
@@ -645,6 +659,11 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover
         only.append(args[i + 1])
         del args[i:i + 2]
     out = Path(args[0]) if args else Path("bench/results")
+    try:
+        select_parts(only or None)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     r = run(out, quick=quick, only=only or None)
     print(json.dumps(r["targets"], indent=2))
     return 0
@@ -654,4 +673,4 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["COMMAND", "kernel_grid", "kernel_problem", "run", "stats"]
+__all__ = ["COMMAND", "PARTS", "kernel_grid", "kernel_problem", "run", "select_parts", "stats"]

@@ -4,9 +4,11 @@ clock, no sleeping)."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import threading
 
+import pytest
 from conftest import bearer, make_token
 from fastapi.testclient import TestClient
 
@@ -162,3 +164,150 @@ def test_a_refused_finish_names_the_journals_row(tmp_path, monkeypatch):
         assert (j["file"], j["row"], j["column"]) == ("reads.csv", 3, "phase_rad"), j
         assert c.get(f"/api/surveys/{sid}").json()["status"] == "receiving"
         assert not list((tmp_path / "data" / "incoming").iterdir())
+
+
+# ------------------------------------------------------------------ expiry
+T0 = dt.datetime(2030, 5, 1, 8, 0, tzinfo=dt.UTC)
+
+
+class Clock:
+    """The service's time, moved by the test."""
+
+    def __init__(self) -> None:
+        self.t = T0
+
+    def __call__(self) -> dt.datetime:
+        return self.t
+
+    def at(self, **delta) -> None:
+        self.t = T0 + dt.timedelta(**delta)
+
+
+def test_a_silent_live_survey_is_abandoned_kept_and_refused(tmp_path, db_url):
+    clock = Clock()
+    app = create_app(Settings(db_url=db_url, data_dir=tmp_path / "data", workers=0,
+                              abandon_after_s=3600), clock=clock)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        admin = bearer(make_token(c.app, "admin"))
+        sid = _open(c, h)
+        quiet = _open(c, h)  # opened, never sent a chunk: counted from its opening
+        busy = _open(c, h)
+        clock.at(minutes=10)
+        assert c.put(f"/api/surveys/{sid}/chunks/0", headers=h, json=C0).status_code == 200
+        sweep = c.app.state.workers.abandon_stale
+        clock.at(minutes=59)
+        assert c.put(f"/api/surveys/{busy}/chunks/0", headers=h, json=C0).status_code == 200
+        clock.at(minutes=65)
+        assert sweep() == [quiet]
+        clock.at(minutes=69)
+        assert sweep() == []  # sid's last chunk is 59 min old
+        clock.at(minutes=71)
+        assert sweep() == [sid]
+        assert sweep() == []
+        j = c.get(f"/api/surveys/{sid}").json()
+        assert j["status"] == "abandoned" and j["reads_received"] == 1
+        assert j["last_chunk_at"] == "2030-05-01T08:10:00+00:00"
+        assert "no chunk for over 1 h (the last at 2030-05-01T08:10:00+00:00)" in j["error"]
+        listed = {s["id"]: s["status"] for s in c.get("/api/surveys").json()}
+        assert listed == {sid: "abandoned", quiet: "abandoned", busy: "receiving"}
+        assert c.get(f"/api/surveys/{sid}/live").json()["status"] == "abandoned"
+        # no more chunks, nor a finish: 410 with the reason
+        r = c.put(f"/api/surveys/{sid}/chunks/1", headers=h, json=C1)
+        assert r.status_code == 410
+        assert r.json()["detail"].startswith(f"survey {sid} was abandoned: no chunk for "
+                                             "over 1 h")
+        assert "kept until it is deleted" in r.json()["detail"]
+        # a chunk it has, sent again (its answer lost), is still answered as the same
+        assert c.put(f"/api/surveys/{sid}/chunks/0", headers=h, json=C0).json() == {
+            "id": sid, "status": "abandoned", "next_seq": 1, "reads_received": 1}
+        r = c.post(f"/api/surveys/{sid}/finish", headers=h,
+                   json={"chunks": 1, "survey_json": SURVEY})
+        assert r.status_code == 410 and "abandoned" in r.json()["detail"]
+        # what it was sent is kept
+        folder = tmp_path / "data" / "live" / str(sid)
+        assert (folder / "reads.csv").read_text() == C0["reads"]
+        assert (folder / "poses.csv").read_text() == C0["poses"]
+        # until an admin deletes it
+        assert c.delete(f"/api/surveys/{sid}", headers=h).status_code == 403
+        assert c.delete(f"/api/surveys/{busy}", headers=admin).status_code == 409
+        r = c.delete(f"/api/surveys/{sid}", headers=admin)
+        assert r.status_code == 200 and r.json()["next_seq"] == 1
+        assert not folder.exists()
+        assert c.get(f"/api/surveys/{sid}").status_code == 404
+        assert c.put(f"/api/surveys/{sid}/chunks/1", headers=h, json=C1).status_code == 404
+        assert c.delete(f"/api/surveys/{sid}", headers=admin).status_code == 404
+        assert c.get(f"/api/surveys/{busy}").json()["status"] == "receiving"
+        assert live_mod._locks == {}
+
+
+def test_the_workers_abandon_on_their_own_and_zero_means_never(tmp_path):
+    clock = Clock()
+    app = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'db'}",
+                              data_dir=tmp_path / "data", poll_s=0.05,
+                              abandon_after_s=600), clock=clock)
+    with TestClient(app) as c:
+        h = bearer(make_token(c.app, "upload"))
+        sid = _open(c, h)
+        clock.at(minutes=11)
+        workers = c.app.state.workers
+        workers._next_sweep = 0.0  # the next sweep now, not a minute after the last
+        workers.wake.set()
+        for _ in range(400):
+            if c.get(f"/api/surveys/{sid}").json()["status"] == "abandoned":
+                break
+            threading.Event().wait(0.025)
+        assert c.get(f"/api/surveys/{sid}").json()["status"] == "abandoned"
+    never = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'db2'}",
+                                data_dir=tmp_path / "data2", workers=0, abandon_after_s=0),
+                       clock=clock)
+    with TestClient(never) as c:
+        h = bearer(make_token(c.app, "upload"))
+        sid = _open(c, h)
+        clock.at(days=400)
+        assert c.app.state.workers.abandon_stale() == []
+        assert c.put(f"/api/surveys/{sid}/chunks/0", headers=h, json=C0).status_code == 200
+
+
+def test_survey_upload_sends_the_whole_bundle_when_the_live_survey_was_abandoned(
+        tmp_path, shelves):
+    import shutil
+
+    from tagorder.acquire.live_upload import (
+        LiveUpload,
+        UploadFailed,
+        resume_upload,
+        send_survey,
+    )
+
+    clock = Clock()
+    app = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'db'}",
+                              data_dir=tmp_path / "data", workers=0,
+                              abandon_after_s=3600), clock=clock)
+    bundle = tmp_path / "shelf"
+    shutil.copytree(shelves[0], bundle)
+    with TestClient(app) as c:
+        tok = make_token(c.app, "upload")
+        up = LiveUpload("", tok, client=c)
+        up.start(bundle)
+        try:
+            up.add(C0["reads"], C0["poses"])
+            for _ in range(400):
+                if up.acked == 1:
+                    break
+                threading.Event().wait(0.025)
+            assert up.acked == 1
+        finally:
+            up.close()
+        # the survey went on after the link dropped: one more chunk spooled
+        (bundle / ".upload" / "chunk-000001.json").write_text(json.dumps(C1))
+        clock.at(hours=2)
+        sid = up.survey_id
+        assert c.app.state.workers.abandon_stale() == [sid]
+        with pytest.raises(UploadFailed) as exc:
+            resume_upload(bundle, "", tok, client=c, timeout_s=30)
+        assert exc.value.gone and "410" in str(exc.value)
+        ans, note = send_survey(bundle, "", tok, client=c, timeout_s=30)
+        assert ans["status"] == "queued" and ans["id"] != sid
+        assert note and "abandoned the live survey" in note
+        assert c.get(f"/api/surveys/{sid}").json()["status"] == "abandoned"  # still kept

@@ -107,6 +107,25 @@ def test_dashboard(browser, shelves, server_factory, tmp_path):
     second.locator("button.resolve").click()
     page.wait_for_function(f"!document.querySelector('#alerts li[data-alert=\"{aid2}\"]')")
     assert aid2 in [a["id"] for a in srv.get("/api/alerts?status=resolved").json()]
+    # the survey goes silent: the service's maintenance (here with a clock 25 h on)
+    # marks it abandoned, and the page says so, with the reads it kept
+    import datetime as dt
+
+    from tagorder.service import Settings
+    from tagorder.service.db import Database
+    from tagorder.service.models import now
+    from tagorder.service.worker import Workers
+
+    db = Database(db_url)
+    try:
+        later = now() + dt.timedelta(hours=25)
+        sweep = Workers(db, Settings(db_url=db_url, workers=0), clock=lambda: later)
+        assert sweep.abandon_stale() == [live]
+    finally:
+        db.dispose()
+    page.wait_for_selector(f"{item}.abandoned")
+    text = page.inner_text(item)
+    assert "aisle-3: abandoned, no chunk since" in text and "3 reads kept" in text, text
     assert not errors
     # every asset from the app itself: no CDN
     assert requests and all(u.startswith(srv.url) for u in requests), requests

@@ -336,19 +336,19 @@ def survey_upload(
     wait: Annotated[float, typer.Option(help="How long to keep trying, s.")] = 120.0,
 ) -> None:
     """Finish sending a survey to the service: the live upload that `tagorder survey
-    --upload` left unfinished (BUNDLE/.upload), or else the whole bundle (resumable)."""
+    --upload` left unfinished (BUNDLE/.upload), or else the whole bundle (resumable; also
+    when the service has abandoned the live survey, which had no chunk for too long)."""
     import httpx
 
-    from tagorder.acquire.live_upload import SPOOL, UploadFailed, resume_upload
-    from tagorder.acquire.upload import upload_bundle
+    from tagorder.acquire.live_upload import UploadFailed, send_survey
 
     try:
-        if (bundle / SPOOL).is_dir():
-            ans = resume_upload(bundle, upload, token, timeout_s=wait)
-        else:
-            ans = upload_bundle(bundle, upload, token)
+        ans, note = send_survey(bundle, upload, token, timeout_s=wait)
     except (UploadFailed, httpx.HTTPError, OSError) as exc:
         _fail(f"upload of {bundle} to {upload} failed (the bundle is kept): {exc}")
+    if note:
+        console.print("[yellow]note:[/] ", end="")
+        console.print(note, markup=False, highlight=False)
     console.print(f"uploaded to {upload}: survey {ans['id']} ({ans['status']}"
                   f"{', already there' if ans.get('duplicate') else ''})")
 

@@ -34,7 +34,13 @@ STATE = "state.json"
 
 class UploadFailed(RuntimeError):
     """The service refused the live upload for good (a 4xx other than a conflict), or the
-    spool did not empty in time; the bundle and the spool are kept."""
+    spool did not empty in time; the bundle and the spool are kept. ``gone``: the service
+    abandoned the live survey (410: no chunk for too long); the finished bundle can still
+    be uploaded whole (:func:`send_survey` does)."""
+
+    def __init__(self, message: str, *, gone: bool = False) -> None:
+        super().__init__(message)
+        self.gone = gone
 
 
 def _write_synced(p: Path, text: str) -> None:
@@ -84,6 +90,7 @@ class LiveUpload:
         self._stop = threading.Event()
         self._finish: dict[str, Any] | None = None
         self._fatal: str | None = None
+        self._gone = False
         self._done = threading.Event()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -144,7 +151,7 @@ class LiveUpload:
                                f"({self.acked} of {self.n_chunks} chunks acknowledged; "
                                f"last error: {self.last_error})")
         if self._fatal is not None:
-            raise UploadFailed(self._fatal)
+            raise UploadFailed(self._fatal, gone=self._gone)
         assert self.answer is not None
         for p in self.spool.iterdir():
             p.unlink()
@@ -177,6 +184,7 @@ class LiveUpload:
         if r.status_code >= 500:
             r.raise_for_status()
         if r.status_code >= 400 and r.status_code != 409:
+            self._gone = r.status_code == 410
             self._fatal = (f"{method} {path}: {r.status_code} "
                            f"{r.text[:500]} (the bundle and its spool are kept)")
         return r
@@ -284,3 +292,31 @@ def resume_upload(bundle_dir: str | Path, base_url: str, token: str, *,
         return up.finish(timeout_s)
     finally:
         up.close()
+
+
+def send_survey(bundle_dir: str | Path, base_url: str, token: str, *,
+                client: httpx.Client | None = None, timeout_s: float = 120.0
+                ) -> tuple[dict[str, Any], str | None]:
+    """``tagorder survey-upload``: finish the live upload left in ``bundle_dir/.upload``
+    (:func:`resume_upload`), or else upload the whole bundle (resumable,
+    :func:`tagorder.acquire.upload.upload_bundle`); the whole bundle too when the service
+    has abandoned the live survey (no chunk for too long). Returns the service's answer
+    and, after that fallback, a note saying so.
+
+    Raises
+    ------
+    UploadFailed, httpx.HTTPError, OSError
+    """
+    from tagorder.acquire.upload import upload_bundle
+
+    note = None
+    if (Path(bundle_dir) / SPOOL).is_dir():
+        try:
+            return resume_upload(bundle_dir, base_url, token, client=client,
+                                 timeout_s=timeout_s), None
+        except UploadFailed as exc:
+            if not exc.gone:
+                raise
+            note = (f"the service abandoned the live survey ({exc}); the whole bundle was "
+                    "uploaded instead")
+    return upload_bundle(bundle_dir, base_url, token, client=client), note

@@ -69,13 +69,14 @@ class SurveyAccepted(BaseModel):
 
 class SurveyOut(BaseModel):
     id: int
-    status: Literal["receiving", "queued", "running", "done", "failed"]
+    status: Literal["receiving", "abandoned", "queued", "running", "done", "failed"]
     error: str | None
     filename: str
     size_bytes: int
     method: str
     attempts: int
     reads_received: int | None = None
+    last_chunk_at: str | None = None
     created_at: str | None
     started_at: str | None
     finished_at: str | None
@@ -98,7 +99,7 @@ class CatalogLoaded(BaseModel):
 def _survey_out(s: Survey) -> SurveyOut:
     return SurveyOut(id=s.id, status=s.status, error=s.error, filename=s.filename,  # type: ignore[arg-type]
                      size_bytes=s.size_bytes, method=s.method, attempts=s.attempts,
-                     reads_received=s.reads_received,
+                     reads_received=s.reads_received, last_chunk_at=_iso(s.last_chunk_at),
                      created_at=_iso(s.created_at), started_at=_iso(s.started_at),
                      finished_at=_iso(s.finished_at), notes=json.loads(s.notes_json),
                      result=None if s.result_json is None else json.loads(s.result_json))

@@ -7,7 +7,8 @@ and the workers (:mod:`tagorder.service.worker`), started and stopped with the a
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+import datetime as dt
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from fastapi.staticfiles import StaticFiles
 
 from tagorder.errors import BundleError
 from tagorder.service.db import Database, upgrade
+from tagorder.service.models import now
 from tagorder.service.settings import Settings
 from tagorder.service.storage import BadUpload, UploadTooLarge
 from tagorder.service.worker import Workers
@@ -52,8 +54,12 @@ class BodyLimit:
         await self.app(scope, receive, send)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The service for ``settings`` (defaults: SQLite in ``./tagorder-data``)."""
+def create_app(settings: Settings | None = None, *,
+               clock: Callable[[], dt.datetime] = now) -> FastAPI:
+    """The service for ``settings`` (defaults: SQLite in ``./tagorder-data``).
+
+    ``clock`` gives the time (timezone-aware) by which live surveys' chunks are stamped
+    and abandoned (``Settings.abandon_after_s``); tests pass their own."""
     from tagorder.service.api import router
     from tagorder.service.live import OPENAPI_TAG, live_router
     from tagorder.service.uploads import uploads_router
@@ -65,7 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         Path(settings.data_dir).mkdir(parents=True, exist_ok=True)
         db = Database(settings.url())
         upgrade(db.engine)
-        workers = Workers(db, settings)
+        workers = Workers(db, settings, clock=clock)
         app.state.db = db
         app.state.workers = workers
         workers.start()
@@ -80,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "over tagorder's pipeline.", lifespan=lifespan,
                   openapi_tags=[OPENAPI_TAG])
     app.state.settings = settings
+    app.state.clock = clock
     app.add_middleware(BodyLimit, limit_bytes=settings.max_upload_bytes)
     app.include_router(router)
     app.include_router(uploads_router)

@@ -33,6 +33,10 @@ def serve(
     max_upload_mb: Annotated[float, typer.Option(help="Upload size limit, MiB.")] = 200.0,
     lease_s: Annotated[float, typer.Option(
         help="A running survey not heard of for this long is taken up again.")] = 60.0,
+    abandon_after_h: Annotated[float, typer.Option(
+        min=0, help="A live survey with no chunk for this long is marked abandoned: it "
+                    "takes no more chunks, what it was sent is kept until an admin "
+                    "deletes it (0: never).")] = 24.0,
     webhook_url: Annotated[str | None, typer.Option(help="POST alerts here as JSON.")] = None,
     smtp_host: Annotated[str | None, typer.Option(help="E-mail alerts via this SMTP server.")]
     = None,
@@ -46,6 +50,7 @@ def serve(
     from tagorder.service import create_app
 
     settings = _settings(db, data_dir, workers=workers, lease_s=lease_s,
+                         abandon_after_s=abandon_after_h * 3600.0,
                          max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                          webhook_url=webhook_url, smtp_host=smtp_host, smtp_port=smtp_port,
                          smtp_to=tuple(smtp_to or ()))

@@ -22,6 +22,16 @@ The journals live in ``data_dir/live/<id>/`` (``reads.csv``, ``poses.csv`` and
 ``chunks.jsonl``, one line per chunk written after the journals are synced), so a live
 survey survives a restart of the service: journal bytes beyond the last chunk line
 (a crash mid-chunk) are cut off before the next chunk is appended.
+
+A live survey that receives no chunk for ``Settings.abandon_after_s`` (24 h; counted from
+its opening before the first) is marked ``abandoned`` by the workers
+(:meth:`~tagorder.service.worker.Workers.abandon_stale`): its chunks and finish are then
+answered 410 with the reason, and everything it was sent stays in its folder, listed with
+the survey, until an admin deletes it (``DELETE /api/surveys/{id}``, which removes the
+row and the folder). Nothing a client sent is dropped by the expiry itself; the finished
+bundle uploaded (``tagorder survey-upload``) is the same survey's content, as a new
+survey. Each chunk stamps ``last_chunk_at`` (conditionally on the survey still
+receiving) before it is appended, so a chunk and the expiry never both win.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, BinaryIO
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi import Path as PathParam
@@ -50,7 +60,7 @@ from tagorder.errors import BundleError
 from tagorder.io.bundle import CATALOG_FILE, POSES_FILE, READS_CSV, SURVEY_FILE
 from tagorder.service.api import MAX_ID, Id, SurveyAccepted, require
 from tagorder.service.db import Database
-from tagorder.service.models import Survey, Token, now
+from tagorder.service.models import Survey, Token
 from tagorder.service.storage import UploadTooLarge, place, validate
 
 live_router = APIRouter(prefix="/api/surveys", tags=["live surveys"])
@@ -61,8 +71,11 @@ OPENAPI_TAG = {"name": "live surveys", "description": (
     "answer and `GET .../live` give), then finish it (`POST .../finish`): the bundle is "
     "rebuilt as the client wrote it (the same content digest as the finished bundle "
     "uploaded) and queued. Until then `GET /api/surveys/{id}` shows it `receiving` with "
-    "`reads_received`.")}
+    "`reads_received`. One that sends no chunk for the service's `abandon_after_s` (24 h) "
+    "is `abandoned`: further chunks and its finish are 410, its chunks are kept until an "
+    "admin deletes it (`DELETE /api/surveys/{id}`).")}
 Upload = Annotated[Token, Depends(require("upload"))]
+Admin = Annotated[Token, Depends(require("admin"))]
 Seq = Annotated[int, PathParam(ge=0, le=MAX_ID)]
 READ_HEADER = ",".join(READ_COLUMNS) + "\n"
 POSE_HEADER = ",".join(POSE_COLUMNS) + "\n"
@@ -123,7 +136,7 @@ def _locked(folder: Path, survey_id: int) -> Iterator[None]:
         entry = _locks.setdefault(survey_id, [threading.Lock(), 0])
         entry[1] += 1
     try:
-        with entry[0], open(folder / ".lock", "a+b") as f:
+        with entry[0], _open_lock(folder, survey_id) as f:
             try:
                 import fcntl
             except ImportError:  # pragma: no cover - not POSIX: the thread lock only
@@ -139,6 +152,13 @@ def _locked(folder: Path, survey_id: int) -> Iterator[None]:
             entry[1] -= 1
             if entry[1] == 0:
                 del _locks[survey_id]
+
+
+def _open_lock(folder: Path, survey_id: int) -> BinaryIO:
+    try:
+        return open(folder / ".lock", "a+b")
+    except FileNotFoundError:  # deleted while this request waited for it
+        raise HTTPException(404, f"survey {survey_id} was deleted") from None
 
 
 def _index(folder: Path) -> list[dict[str, Any]]:
@@ -196,6 +216,14 @@ def _state(survey_id: int, status: str, idx: list[dict[str, Any]]) -> LiveState:
                      reads_received=sum(c["rows"] for c in idx))
 
 
+def _not_receiving(survey_id: int, row: Survey) -> HTTPException:
+    """The refusal of a chunk or a finish for a survey that is not receiving: 410 with
+    the reason when it was abandoned, else 409."""
+    if row.status == "abandoned":
+        return HTTPException(410, f"survey {survey_id} was {row.error or 'abandoned'}")
+    return HTTPException(409, f"survey {survey_id} is {row.status}, not receiving")
+
+
 def _check_survey_json(text: str) -> None:
     try:
         doc = json.loads(text)
@@ -226,11 +254,12 @@ def open_live(body: LiveOpen, request: Request, _tok: Upload) -> LiveState:
     """The survey shows as ``receiving`` with its reads so far until it is finished."""
     _check_survey_json(body.survey_json)
     db: Database = request.app.state.db
+    at = request.app.state.clock()
     with db.session() as s:
         row = Survey(digest=f"live-{uuid.uuid4().hex}", status="receiving",
                      filename=body.name or "live survey", size_bytes=0,
                      method=request.app.state.settings.method, notes_json="[]",
-                     reads_received=0, created_at=now())
+                     reads_received=0, created_at=at, last_chunk_at=at)
         s.add(row)
         s.flush()
         sid = row.id
@@ -258,6 +287,9 @@ def live_state(survey_id: Id, request: Request) -> LiveState:
                  responses={409: {"description": "not the next chunk, a different chunk "
                                                  "under a sequence number the server has, "
                                                  "or the survey is no longer receiving"},
+                            410: {"description": "the survey was abandoned (no chunk for "
+                                                 "the service's abandon_after_s): the "
+                                                 "reason"},
                             413: {"description": "over the upload limit"},
                             422: {"description": "not whole CSV rows"}},
                  summary="Append one chunk of a live survey (idempotent per seq)")
@@ -278,9 +310,10 @@ def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
             if idx[seq]["sha256"] != sha:
                 raise HTTPException(409, f"chunk {seq} is here with other content")
             return _state(survey_id, _survey(db, survey_id).status, idx)
-        status = _survey(db, survey_id).status
+        row = _survey(db, survey_id)
+        status = row.status
         if status != "receiving":
-            raise HTTPException(409, f"survey {survey_id} is {status}, not receiving")
+            raise _not_receiving(survey_id, row)
         if seq > len(idx):
             return JSONResponse({"detail": f"the server has chunks 0..{len(idx) - 1}; "
                                            f"send {len(idx)} next",
@@ -291,6 +324,12 @@ def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
         if have + len(reads) + len(poses) > limit:
             raise UploadTooLarge(f"live survey {survey_id} is over the upload limit of "
                                  f"{limit} bytes")
+        with db.session() as s:  # stamped first: the expiry cannot take it meanwhile
+            n = s.execute(update(Survey).where(Survey.id == survey_id,
+                                               Survey.status == "receiving")
+                          .values(last_chunk_at=request.app.state.clock())).rowcount
+        if n != 1:  # abandoned (or filed) since it was read
+            raise _not_receiving(survey_id, _survey(db, survey_id))
         entry = {"seq": seq, "rows": rows, "sha256": sha,
                  "reads_end": _append(folder / READS_CSV, reads),
                  "poses_end": _append(folder / POSES_FILE, poses)}
@@ -309,6 +348,7 @@ def put_chunk(survey_id: Id, seq: Seq, chunk: LiveChunk, request: Request,
                                    "description": "finished already, or the same survey "
                                                   "was uploaded before (its id)"},
                              409: {"description": "chunks are missing"},
+                             410: {"description": "the survey was abandoned: the reason"},
                              422: {"description": "not a readable bundle: the loader's "
                                                   "file/row/column message"}},
                   summary="Finish a live survey: the bundle rebuilt, checked and queued")
@@ -326,6 +366,9 @@ def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload)
     with _locked(folder, survey_id):
         if (folder / FINISHED).is_file():
             return JSONResponse(json.loads((folder / FINISHED).read_text()), status_code=200)
+        row = _survey(db, survey_id)
+        if row.status == "abandoned":
+            raise _not_receiving(survey_id, row)
         idx = _index(folder)
         if body.chunks != len(idx):
             return JSONResponse({"detail": f"the server has {len(idx)} of {body.chunks} "
@@ -364,6 +407,29 @@ def finish_live(survey_id: Id, body: LiveFinish, request: Request, _tok: Upload)
     return JSONResponse(answer, status_code=code)
 
 
+@live_router.delete("/{survey_id}", status_code=200, response_model=LiveState,
+                    responses={409: {"description": "the survey is not abandoned"}},
+                    summary="Delete an abandoned live survey and what it was sent (admin)")
+def delete_abandoned(survey_id: Id, request: Request, _tok: Admin) -> LiveState:
+    """Only an ``abandoned`` live survey can be deleted: its row and its folder (the
+    chunks) go. The answer is its state just before."""
+    folder = _live_folder(request, survey_id)
+    db: Database = request.app.state.db
+    with _locked(folder, survey_id):
+        row = _survey(db, survey_id)
+        if row.status != "abandoned":
+            raise HTTPException(409, f"survey {survey_id} is {row.status}; only an "
+                                     "abandoned live survey can be deleted")
+        state = _state(survey_id, row.status, _index(folder))
+        with db.session() as s:
+            n = s.execute(delete(Survey).where(Survey.id == survey_id,
+                                               Survey.status == "abandoned")).rowcount
+        if n != 1:  # pragma: no cover - abandoned rows change only here
+            raise HTTPException(409, f"survey {survey_id} changed meanwhile")
+        shutil.rmtree(folder)
+    return state
+
+
 def _journal_bundle(folder: Path, root: Path, body: LiveFinish) -> Path:
     """The live survey's journals with the finish's ``survey.json`` and ``catalog.csv``, as
     a bundle folder ``root`` (reads as ``reads.csv``)."""
@@ -379,12 +445,13 @@ def _journal_bundle(folder: Path, root: Path, body: LiveFinish) -> Path:
 def _file(db: Database, survey_id: int, digest: str, size: int, notes: list[str]
           ) -> tuple[dict[str, Any], int]:
     """The live survey becomes the stored bundle's survey, queued; or, when that bundle
-    is a survey already, the live one is removed and that one is the answer."""
+    is a survey already, the live one is removed and that one is the answer. (A finish
+    under way when the survey is found abandoned wins: it has every chunk.)"""
     try:
         with db.session() as s:
             s.execute(update(Survey).where(Survey.id == survey_id).values(
                 digest=digest, status="queued", size_bytes=size,
-                notes_json=json.dumps(notes)))
+                notes_json=json.dumps(notes), error=None, finished_at=None))
         return SurveyAccepted(id=survey_id, status="queued").model_dump(), 202
     except IntegrityError:
         with db.session() as s:

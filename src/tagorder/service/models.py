@@ -65,11 +65,14 @@ class Survey(Base):
     """An uploaded survey bundle and its processing state.
 
     ``status`` is one of receiving (a live survey still streaming its reads:
-    :mod:`tagorder.service.live`), queued, running, done, failed. ``digest`` is the
-    SHA-256 of the bundle's files (names and contents), so the same survey uploaded twice,
-    even archived differently or streamed live, is one survey; while a survey is
-    receiving it is ``live-<hex>``, a placeholder. ``reads_received`` counts a live
-    survey's reads so far (None for an uploaded bundle).
+    :mod:`tagorder.service.live`), abandoned (a live survey that sent no chunk for
+    ``Settings.abandon_after_s``: it takes no more, its chunks are kept until it is
+    deleted), queued, running, done, failed. ``digest`` is the SHA-256 of the bundle's
+    files (names and contents), so the same survey uploaded twice, even archived
+    differently or streamed live, is one survey; while a survey is receiving (or
+    abandoned) it is ``live-<hex>``, a placeholder. ``reads_received`` counts a live
+    survey's reads so far (None for an uploaded bundle); ``last_chunk_at`` is when it
+    last received a chunk (when it was opened, before the first).
     """
 
     __tablename__ = "surveys"
@@ -84,6 +87,8 @@ class Survey(Base):
     notes_json: Mapped[str] = mapped_column(Text, default="[]")
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     reads_received: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    last_chunk_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True),
+                                                              nullable=True)
     worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
     heartbeat_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True),
                                                              nullable=True)

@@ -36,6 +36,12 @@ class Settings:
         A survey interrupted this many times is failed, not retried forever.
     poll_s : float
         How often idle workers look for queued surveys.
+    abandon_after_s : float
+        A live survey that has received no chunk for this long (24 h) is marked
+        abandoned by the workers' maintenance (at most a minute late; none runs with
+        ``workers`` 0): it refuses further chunks and its finish (410), and its chunks
+        stay in ``data_dir/live/<id>/`` until it is deleted (``DELETE /api/surveys/{id}``,
+        admin). 0: never.
     webhook_url : str or None
         Alerts are POSTed here as JSON.
     smtp_host, smtp_port, smtp_from, smtp_to : str, int, str, tuple of str
@@ -54,6 +60,7 @@ class Settings:
     lease_s: float = 60.0
     max_attempts: int = 3
     poll_s: float = 0.5
+    abandon_after_s: float = 24 * 3600.0
     webhook_url: str | None = None
     smtp_host: str | None = None
     smtp_port: int = 25

@@ -8,6 +8,11 @@ The claiming worker writes a heartbeat every ``lease_s / 4``; a running survey w
 heartbeat is older than ``lease_s`` belonged to a process that died and is claimed again
 (after ``max_attempts`` such claims it is failed with the reason). A failure is recorded
 with its error, never dropped.
+
+Between claims the workers also look after live surveys (:meth:`Workers.abandon_stale`,
+at most once a minute per process): one that has received no chunk for
+``abandon_after_s`` is marked abandoned, each by a conditional UPDATE that a chunk
+arriving meanwhile defeats. Its chunks stay on disk until it is deleted.
 """
 
 from __future__ import annotations
@@ -18,10 +23,12 @@ import logging
 import os
 import socket
 import threading
+import time
 import traceback
 import uuid
+from collections.abc import Callable
 
-from sqlalchemy import or_, select, update
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 
 from tagorder.errors import BundleError, TagorderError
@@ -33,11 +40,21 @@ log = logging.getLogger("tagorder.service")
 
 
 class Workers:
-    """``settings.workers`` survey threads and one notification thread."""
+    """``settings.workers`` survey threads and one notification thread.
 
-    def __init__(self, db: Database, settings: Settings) -> None:
+    ``clock`` is the service's time (:func:`~tagorder.service.models.now`; tests pass
+    their own), the one the live API stamps chunks with."""
+
+    SWEEP_S = 60.0
+    """How often (at most) a process looks for abandoned live surveys."""
+
+    def __init__(self, db: Database, settings: Settings,
+                 clock: Callable[[], dt.datetime] = now) -> None:
         self.db = db
         self.settings = settings
+        self.clock = clock
+        self._sweep_lock = threading.Lock()
+        self._next_sweep = 0.0
         self.stop = threading.Event()
         self.wake = threading.Event()
         self.threads: list[threading.Thread] = []
@@ -65,6 +82,7 @@ class Workers:
 
     def _loop(self) -> None:
         while not self.stop.is_set():
+            self._maintain()
             try:
                 sid = self.claim()
             except Exception:  # the database is away for a moment: try again later
@@ -75,6 +93,53 @@ class Workers:
                 self.wake.clear()
                 continue
             self.process(sid)
+
+    def _maintain(self) -> None:
+        """:meth:`abandon_stale`, by one worker thread at a time, at most every
+        ``SWEEP_S`` seconds."""
+        if not self.settings.abandon_after_s or not self._sweep_lock.acquire(blocking=False):
+            return
+        try:
+            if time.monotonic() < self._next_sweep:
+                return
+            self._next_sweep = time.monotonic() + min(self.SWEEP_S,
+                                                      self.settings.abandon_after_s / 4)
+            self.abandon_stale()
+        except Exception:  # the database is away for a moment: the next sweep will do
+            log.exception("looking for abandoned live surveys failed")
+        finally:
+            self._sweep_lock.release()
+
+    def abandon_stale(self) -> list[int]:
+        """Mark abandoned every live survey that has received no chunk (or, before its
+        first, was opened) more than ``abandon_after_s`` ago by :attr:`clock`; returns
+        their ids. Each is one conditional UPDATE (still receiving, still stale), so a
+        chunk stamped meanwhile keeps its survey receiving. The error says since when and
+        that the chunks are kept."""
+        limit = self.settings.abandon_after_s
+        if not limit:
+            return []
+        at = self.clock()
+        cutoff = at - dt.timedelta(seconds=limit)
+        last = func.coalesce(Survey.last_chunk_at, Survey.created_at)
+        with self.db.session() as session:
+            cands = session.execute(select(Survey.id, last).where(
+                Survey.status == "receiving", last < cutoff).order_by(Survey.id)).all()
+        done = []
+        for sid, since in cands:
+            with self.db.session() as session:
+                n = session.execute(update(Survey).where(
+                    Survey.id == sid, Survey.status == "receiving", last < cutoff).values(
+                    status="abandoned", finished_at=at,
+                    error=f"abandoned: no chunk for over {_duration(limit)} (the last at "
+                          f"{_utc(since)}); it takes no more chunks. What it was sent is "
+                          f"kept until it is deleted (DELETE /api/surveys/{sid}, admin); "
+                          "upload the finished bundle as a new survey "
+                          "(tagorder survey-upload)")).rowcount
+            if n == 1:
+                log.info("live survey %s abandoned (no chunk since %s)", sid, _utc(since))
+                done.append(int(sid))
+        return done
 
     def claim(self) -> int | None:
         """Take the oldest queued survey, or a running one whose worker died."""
@@ -178,6 +243,20 @@ class Workers:
                     raise
                 log.info("survey %s: an alert was opened meanwhile; recording again", sid)
         raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _duration(seconds: float) -> str:
+    """``24 h``, ``90 min``, ``30 s``."""
+    for unit, n in (("h", 3600), ("min", 60)):
+        if seconds >= n and seconds % n == 0:
+            return f"{seconds / n:g} {unit}"
+    return f"{seconds:g} s"
+
+
+def _utc(t: dt.datetime) -> str:
+    """An ISO time in UTC (SQLite hands back naive times, which are UTC)."""
+    t = t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
+    return t.isoformat(timespec="seconds")
 
 
 def _digest(db: Database, sid: int) -> str:

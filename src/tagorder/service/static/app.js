@@ -69,12 +69,22 @@ async function loadAlerts() {
 }
 
 async function loadLive() {
-  // live surveys still streaming their reads (tagorder survey --upload)
-  const surveys = (await api("/api/surveys?limit=50")).filter((s) => s.status === "receiving");
+  // live surveys still streaming their reads (tagorder survey --upload), and those that
+  // stopped sending (abandoned: their reads are kept until an admin deletes them)
+  const surveys = (await api("/api/surveys?limit=50")).filter(
+    (s) => s.status === "receiving" || s.status === "abandoned");
   const ul = $("#live");
   ul.replaceChildren();
   if (!surveys.length) ul.append(el("li", { class: "hint" }, "none"));
   for (const s of surveys) {
+    if (s.status === "abandoned") {
+      ul.append(el("li", { class: "live abandoned", "data-survey": s.id, title: s.error || "" },
+        el("b", {}, `survey ${s.id}`), ` ${s.filename}: `,
+        el("span", { class: "badge abandoned" }, "abandoned"), ", no chunk since ",
+        el("span", { class: "since" }, s.last_chunk_at || s.created_at), ", ",
+        el("span", { class: "reads" }, `${s.reads_received} reads`), " kept"));
+      continue;
+    }
     ul.append(el("li", { class: "live", "data-survey": s.id },
       el("b", {}, `survey ${s.id}`), ` ${s.filename}: receiving, `,
       el("span", { class: "reads" }, `${s.reads_received} reads`), " so far"));

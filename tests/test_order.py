@@ -130,7 +130,7 @@ def test_weighted_lis_equals_the_quadratic_programme_ties_included():
     rng = np.random.default_rng(5)
     for trial in range(300):
         n = int(rng.integers(0, 60))
-        seq = rng.permutation(n * 2)[:n].tolist()
+        seq = (rng.permutation(n * 2)[:n] if trial % 5 else rng.integers(0, 8, n)).tolist()
         if trial % 3 == 0:  # nearly sorted, as a shelf is
             seq = sorted(seq)
             for _ in range(int(rng.integers(0, 5))):

@@ -32,7 +32,7 @@ def _problems(preset: str, seed: int, **overrides):
 def test_compiled_search_finds_the_python_schedules_peaks(preset, overrides):
     n = 0
     for loc, (_va, prob, region) in _problems(preset, 3, **overrides):
-        for steps in (loc.coarse_step_m, (0.04, 0.06, 0.0)):
+        for steps in ((0.02, 0.03, 0.0), loc.coarse_step_m):  # adarf-l1's, default's
             ref = search(prob, region, coarse_step_m=steps, fine_step_m=loc.fine_step_m)
             got = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
                               coarse_step_m=steps, fine_step_m=loc.fine_step_m)

@@ -151,3 +151,29 @@ def test_pi_statistics_are_numpys():
             assert got[0] < 0
         else:
             assert np.allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
+def test_antenna_positions_see_a_survey_changed_in_place():
+    """The track cache of antenna_positions keys the (mutable) survey by value."""
+    from dataclasses import replace
+
+    from tagorder.model.geometry import antenna_positions
+    from tagorder.model.survey import SpeedCalibration
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=0)
+    t, ant = b.reads.time_s[:50], b.reads.antenna[:50]
+    before = antenna_positions(b.poses, b.survey, t, ant)
+    b.survey.speed_calibration = SpeedCalibration(0.1, 10.0, 1.1)
+    scaled = antenna_positions(b.poses, b.survey, t, ant)
+    assert not np.array_equal(before, scaled)
+    b.survey.speed_calibration = None
+    port = int(ant[0])
+    a = b.survey.antennas[port]
+    b.survey.antennas[port] = replace(a, offset_m=np.asarray(a.offset_m) + [0.0, 0.0, 0.1])
+    moved = antenna_positions(b.poses, b.survey, t, ant)
+    sel = ant == port
+    assert np.allclose(moved[sel, 2] - before[sel, 2], 0.1)
+    b.survey.antennas.clear()
+    with pytest.raises(ValueError, match="no antennas"):
+        antenna_positions(b.poses, b.survey, t, ant)

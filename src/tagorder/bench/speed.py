@@ -462,9 +462,11 @@ def bench_realtime(quick: bool) -> dict[str, Any]:
 # ------------------------------------------------------------------------ coarse to fine
 def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
     """The hologram methods' coarse-to-fine ``search`` against the full grid at 5 mm over
-    the same region, on every simulated tag's first problem (the default method's).
+    the same region, on every simulated tag's grouped problem (``tagorder-grouped``'s, at
+    its steps), and the default method's lean pair search (:mod:`.hologram.pairsearch`)
+    against the full grid of its own pair image (``pairs_lean``).
 
-    ``search``: the search's own peak; ``search_polished``: after the default method's
+    ``search``: the search's own peak; ``search_polished``: after ``tagorder-grouped``'s
     continuous refinement from it, against the same refinement from the full grid's peak.
     Same peak: within 1 cm in 3D, or a value at least the full grid's maximum (− 1e-4;
     on the flat ridge in height two points of equal value can be centimetres apart).
@@ -479,16 +481,23 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
     from tagorder.pipeline import prepare, search_region
     from tagorder.sim import simulate
 
-    loc = get_method("default")
+    loc = get_method("tagorder-grouped")
+    lean = get_method("default")
     surveys = [simulate("mobitagbot-prevalent", seed=s) for s in range(1 if quick else 6)]
     surveys += [simulate("mobitagbot-low", seed=s) for s in range(0 if quick else 4)]
     surveys.append(load_bundle(write_aisle_bundle(tmp / "c2f-aisle", 40 if quick else 100,
                                                   reads_per_tag=500, seed=7)))
-    rows: dict[str, list[list[float]]] = {"search": [], "search_polished": []}
+    rows: dict[str, list[list[float]]] = {"search": [], "search_polished": [],
+                                          "pairs_lean": []}
+    lean_full_work: list[float] = []
+    lean_source: list[str] = []
     source: list[str] = []
     full_work, fine_work, times = [], [], []
+    lean_aisle_stop = 10**9
     for b in surveys:
         kind = "aisle" if b.truth is not None and len(b.truth.epc) >= 40 else "mobitagbot"
+        if kind == "aisle":
+            lean_aisle_stop = len(lean_full_work) + (2 if quick else 10)
         work, _ = prepare(b)
         ctx = Context(work.survey, work.poses,
                       search_region(work.survey, work.poses, work.reads.antenna_xyz_m))
@@ -512,6 +521,18 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
                 rows[name].append([float(np.linalg.norm(got - want)),
                                    abs(float(got[0] - want[0])), float(v) - want_v,
                                    pk.evaluations])
+            # the pair kernel on a full 3D aisle grid takes ~40 s a tag: 10 are enough
+            if kind != "aisle" or len(lean_full_work) < lean_aisle_stop:
+                _, pprob, _ = lean._prepare(tag, ctx)
+                pimg = image(pprob, full, precision="float32").reshape(full.shape)
+                pidx = full.unravel(int(np.argmax(pimg)))
+                pref, pref_value = _subgrid(pimg, full, pidx), float(pimg[pidx])
+                ppk = lean._search(pprob, region)
+                rows["pairs_lean"].append([float(np.linalg.norm(ppk.xyz_m - pref)),
+                                           abs(float(ppk.xyz_m[0] - pref[0])),
+                                           float(ppk.value) - pref_value, ppk.evaluations])
+                lean_full_work.append(full.size * pprob.n_virtual)
+                lean_source.append(kind)
             source.append(kind)
             full_work.append(full.size * prob.n_virtual)
             span = region[:, 1] - region[:, 0]
@@ -522,8 +543,8 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
                            "same_peak": "within 1 cm in 3D, or a value at least the full "
                                         "grid's maximum - 1e-4 (a flat ridge in height)",
                            "seconds_per_tag": stats(times, 5)}
-    src = np.array(source)
     for name, r in rows.items():
+        src = np.array(lean_source if name == "pairs_lean" else source)
         a = np.array(r)
         same = (a[:, 0] <= 0.01) | (a[:, 2] >= -1e-4)
         out[name] = {
@@ -539,6 +560,10 @@ def bench_coarse_to_fine(tmp: Path, quick: bool) -> dict[str, Any]:
     out["evaluations_per_tag_median"] = float(np.median(ev))
     out["work_ratio_vs_5mm_grid"] = round(float(np.sum(full_work) / ev.sum()), 1)
     out["work_ratio_vs_2mm_grid"] = round(float(np.sum(fine_work) / ev.sum()), 1)
+    lev = np.array(rows["pairs_lean"])[:, 3]
+    out["pairs_lean"]["evaluations_per_tag_median"] = float(np.median(lev))
+    out["pairs_lean"]["work_ratio_vs_5mm_grid"] = round(float(np.sum(lean_full_work)
+                                                              / lev.sum()), 1)
     return out
 
 
@@ -562,6 +587,11 @@ def targets(r: dict[str, Any]) -> dict[str, Any]:
                       r["coarse_to_fine"]["work_ratio_vs_5mm_grid"]],
             "ok": r["coarse_to_fine"]["search"]["same_peak_fraction"] >= 0.99
             and r["coarse_to_fine"]["work_ratio_vs_5mm_grid"] >= 10},
+        "pair_search_lean_same_peak_ge_99pct_and_10x_less_work": {
+            "value": [r["coarse_to_fine"]["pairs_lean"]["same_peak_fraction"],
+                      r["coarse_to_fine"]["pairs_lean"]["work_ratio_vs_5mm_grid"]],
+            "ok": r["coarse_to_fine"]["pairs_lean"]["same_peak_fraction"] >= 0.99
+            and r["coarse_to_fine"]["pairs_lean"]["work_ratio_vs_5mm_grid"] >= 10},
         "realtime_per_read_le_2_ms": {
             "value": {m: min(v["serial"]["median"], v["parallel"]["median"])
                       for m, v in r["realtime"]["plain"].items()},

@@ -28,8 +28,9 @@ order. So:
    the confidence it gives is calibrated to within 0.15 (``bench/results/real.md``).
 5. **Peak search**: the shared coarse-to-fine search compiled whole, on a coarser grid
    and with local-maximum lobes and compass refinement, since pair images are smooth
-   (:mod:`.hologram.pairsearch`; 1/8 of the evaluations of the shared schedule, the same
-   orders on the development sets).
+   (:mod:`.hologram.pairsearch`; 1/8 of the evaluations of the shared schedule; on the
+   development sets positions within 3.4 mm of it, every real set's orders unchanged, 2 of
+   300 aisle tags swapped).
 6. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
@@ -59,8 +60,9 @@ __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma
 
 COARSE_STEP_M = (0.06, 0.09, 0.0)
 """The default method's coarse grid (x, y, z), metres: three times the shared search's. Its pair
-images are smooth (no fringes at the wavelength), so the coarser grid found the same peaks
-on every development set (``bench/results/README.md``, "The compiled search")."""
+images are smooth (no fringes at the wavelength): with the lean schedule it moved positions
+by at most 3.4 mm on the development sets, left every real set's orders unchanged and
+swapped 2 of 300 aisle tags (``bench/results/README.md``, "The compiled search")."""
 
 
 def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:

@@ -83,9 +83,9 @@ class HologramLocalizer(Localizer):
         return va, self.problem(va, tag, ctx), tag_region(tag, ctx)
 
     def _search(self, prob: Problem, region: np.ndarray) -> Peak:
-        """The coarse-to-fine peak search at this method's steps (for COSINE pair
-        problems compiled whole, :mod:`.hologram.pairsearch`: the same peaks without the
-        Python between grids)."""
+        """The coarse-to-fine peak search at this method's steps. COSINE pair problems run
+        compiled whole (:mod:`.hologram.pairsearch`): the shared schedule's peaks, or with
+        :attr:`lean_search` the lean schedule's."""
         ps = prob.pairs
         if prob.combine is Combine.PAIRS and ps is not None and ps.mode == COSINE \
                 and ps.weight.sum() > 0:

@@ -119,8 +119,7 @@ def _path_coordinate(xyz, ant):  # pragma: no cover - compiled
 def _unique_inverse(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(x, return_inverse=True)`` of a 1-D array without NaN (sorted distinct
     values, and each element's index among them), without numpy's per-call overhead
-    (~60-90 µs, five calls per tag): numpy's stable argsort (radix sort for integers),
-    then one compiled pass."""
+    (~60-90 µs, five calls per tag): numpy's stable argsort, then one compiled pass."""
     x = np.ascontiguousarray(x)
     return _unique_sorted(x, np.argsort(x, kind="stable"))
 
@@ -270,7 +269,10 @@ def virtual_array(
     r = tag.reads
     xyz = r.antenna_xyz_m
     assert xyz is not None
-    freqs, ch = _unique_inverse(np.ascontiguousarray(r.frequency_hz, dtype=np.float64))
+    f_hz = np.ascontiguousarray(r.frequency_hz, dtype=np.float64)
+    if not np.isfinite(f_hz).all():  # the loaders refuse these; a channel per NaN otherwise
+        raise ValueError(f"tag {tag.epc}: a read's frequency is not finite")
+    freqs, ch = _unique_inverse(f_hz)
     ports, ant = _unique_inverse(np.ascontiguousarray(r.antenna, dtype=np.int64))
     ports = ports.astype(r.antenna.dtype)
     s = path_coordinate(xyz, r.antenna)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba as nb
 import numpy as np
 
@@ -49,25 +51,48 @@ def calibrated_poses(poses: Poses, survey: Survey) -> Poses:
     )
 
 
-_TRACK: list[tuple[Poses, Survey, tuple[Poses, np.ndarray, np.ndarray, np.ndarray]]] = []
+_TRACK: list[tuple[Poses, tuple[Any, ...], tuple[Poses, np.ndarray, np.ndarray, np.ndarray]]] = []
+
+
+def _survey_key(survey: Survey) -> tuple[Any, ...]:
+    """What of a (mutable) Survey the track depends on: the speed calibration and every
+    port's body offset, by value."""
+    cal = survey.speed_calibration
+    return (None if cal is None else cal.scale,
+            tuple((int(k), np.asarray(a.offset_m, dtype=np.float64).tobytes())
+                  for k, a in sorted(survey.antennas.items())))
 
 
 def _calibrated_track(poses: Poses, survey: Survey
                       ) -> tuple[Poses, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`calibrated_poses`, its unwrapped heading, the sorted ports and their body
-    offsets (P, 3), kept for the last (poses, survey) pair: a stream resolves every tag of
-    a survey against the same odometry, and redoing these per tag cost more than the
-    tag's own interpolation on a long aisle (O(poses) per tag). The cache holds the
-    objects themselves and matches them by identity, so a new Poses or Survey object is
-    never served a stale track."""
-    if _TRACK and _TRACK[0][0] is poses and _TRACK[0][1] is survey:
-        return _TRACK[0][2]
+    offsets (P, 3), kept for the last (poses, survey): a stream resolves every tag of a
+    survey against the same odometry, and redoing these per tag cost more than the tag's
+    own interpolation on a long aisle (O(poses) per tag).
+
+    The cache matches the Poses object by identity (it is frozen; its arrays are never
+    written in place by tagorder) and the survey by the values the track depends on
+    (:func:`_survey_key`: a Survey is mutable, so a calibration or an offset changed in
+    place is seen). One entry, read once per call, so a thread that replaces it never
+    hands another its half. It keeps the last poses alive until the next survey.
+
+    Raises
+    ------
+    ValueError
+        The survey has no antennas.
+    """
+    if not survey.antennas:
+        raise ValueError("the survey has no antennas: no read can be placed")
+    key = _survey_key(survey)
+    hit = _TRACK[0] if _TRACK else None
+    if hit is not None and hit[0] is poses and hit[1] == key:
+        return hit[2]
     p = calibrated_poses(poses, survey)
     heading = np.unwrap(p.heading_rad) if len(p) > 1 else p.heading_rad
     ports = np.array(sorted(survey.antennas), dtype=np.int64)
     offsets = np.array([survey.antennas[int(k)].offset_m for k in ports], dtype=np.float64)
     track = (p, heading, ports, offsets.reshape(len(ports), 3))
-    _TRACK[:] = [(poses, survey, track)]
+    _TRACK[:] = [(poses, key, track)]
     return track
 
 

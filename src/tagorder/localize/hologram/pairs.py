@@ -97,6 +97,8 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     """
     if not gap_m > tolerance_m >= 0:
         raise ValueError(f"gap_m must exceed tolerance_m ({tolerance_m:g} m), got {gap_m!r}")
+    if max_gap_m is not None and not max_gap_m >= 0:
+        raise ValueError(f"max_gap_m must be a non-negative path distance, got {max_gap_m!r}")
     path = np.ascontiguousarray(path_m, dtype=np.float64)
     rs = np.ascontiguousarray(row_start, dtype=np.int64)
     a, b = _pair_indices(path, rs, float(gap_m), float(tolerance_m),

@@ -28,6 +28,11 @@ compiled call, on the same kernel (:func:`.pairs._cosine_tiles`):
   the default method's coarser grid, moved `default`'s positions by at most 3.4 mm and
   changed no set's exact or ±1 order beyond 2 of 300 tags, with 1/8 of the kernel
   evaluations.
+
+Numba's cache checks only the calling function's own file: after editing the kernel
+(:func:`.pairs._cosine_tiles`, :mod:`.fast`'s polynomials or ``TILE``), clear the
+``__pycache__`` ``*.nbi``/``*.nbc`` files, or this module keeps the old kernel compiled in
+(a fresh clone, as CI runs, has no cache).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import math
 import numba as nb
 import numpy as np
 
+from tagorder.localize.hologram.engine import PRECISIONS
 from tagorder.localize.hologram.fast import TILE, TWO_PI, poly_tables
 from tagorder.localize.hologram.pairs import COSINE, PairSet, _cosine_tiles
 from tagorder.localize.hologram.peak import Peak
@@ -149,6 +155,15 @@ def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no c
 
 
 @nb.njit(cache=True, nogil=True)
+def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
+    """Whether a free axis's step is still above ``fine_step``."""
+    for d in range(3):
+        if free[d] and cur[d] > fine_step + 1e-12:
+            return True
+    return False
+
+
+@nb.njit(cache=True, nogil=True)
 def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             candidates, lobe_exclude, sweep_step, refine_ratio, lean):  # pragma: no cover
     """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
@@ -192,8 +207,8 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             peaks.append(int(np.argmax(img)))
         order = np.array(peaks, dtype=np.int64)
         order = order[np.argsort(-img[order], kind="mergesort")]
-    else:
-        order = np.argsort(img)[::-1][: max(50, candidates * 20)]
+    else:  # stable, as peak._lobes: ties rank as numpy ranks them
+        order = np.argsort(img, kind="mergesort")[::-1][: max(50, candidates * 20)]
     picks = np.empty(candidates, dtype=np.int64)
     n_picks = 0
     for r in range(len(order)):
@@ -252,19 +267,11 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             gx, gy, gz = _around(center, hw, cur, region)
             center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
             evals += e
-            coarse_left = False
-            for d in range(3):
-                if free[d] and cur[d] > fine_step + 1e-12:
-                    coarse_left = True
-            if not coarse_left:
+            if not _coarser_than(cur, free, fine_step):
                 break
             cur = np.maximum(cur / 2.0, fine_step)
         while not lean:
-            coarse_left = False
-            for d in range(3):
-                if free[d] and cur[d] > fine_step + 1e-12:
-                    coarse_left = True
-            if not coarse_left:
+            if not _coarser_than(cur, free, fine_step):
                 break
             new = np.minimum(cur, np.maximum(cur / refine_ratio, fine_step))
             hw = np.where(free, cur, zero)
@@ -307,6 +314,8 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
     """
     if pairs.mode != COSINE:
         raise ValueError("pair_search takes COSINE pairs (AdaRF L2 uses peak.search)")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if refine_ratio <= 1 or fine_step_m <= 0 or sweep_step_m <= 0 or candidates < 1:
         raise ValueError("pair_search needs refine_ratio > 1, fine_step_m > 0, "
                          "sweep_step_m > 0 and candidates >= 1")

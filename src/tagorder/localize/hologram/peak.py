@@ -70,7 +70,7 @@ def _lobes(img: np.ndarray, grid: Grid, n: int, exclude_m: float) -> list[tuple[
     """The ``n`` highest grid points at least ``exclude_m`` apart along x, best first."""
     picks: list[tuple[int, int, int]] = []
     flat = img.ravel()
-    top = np.argsort(flat)[::-1][: max(50, n * 20)]
+    top = np.argsort(flat, kind="stable")[::-1][: max(50, n * 20)]
     ix = np.unravel_index(top, grid.shape)
     xs = grid.axes[0][ix[0]]
     taken: list[float] = []

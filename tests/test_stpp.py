@@ -338,3 +338,62 @@ def test_scan_candidates_only_for_sparse_profiles():
     assert STPP._sparse(profile(smooth), few, 1.0)
     jumpy = smooth + np.where(np.arange(30) % 2 == 1, 2.0, 0.0)  # every step ambiguous
     assert STPP._sparse(profile(jumpy), whole, 1.0)
+
+
+def _dense_pass(noise_rad: float, seed: int = 0) -> tuple[Profile, float]:
+    """One dense single-channel profile: the antenna moves 1 m at 0.1 m/s past a tag at
+    x = 0.3 m, 0.9 m from its path (2000 reads, Gaussian phase noise)."""
+    rng = np.random.default_rng(seed)
+    lam = C_M_S / F0
+    t = np.linspace(0.0, 10.0, 2000)
+    s = 0.1 * t
+    phase = 4 * np.pi / lam * np.hypot(0.9, s - 0.3) + 1.3 + rng.normal(0, noise_rad, len(t))
+    return Profile(antenna=1, time_s=t, phase_rad=np.mod(phase, 2 * np.pi), path_m=s,
+                   yz_m=np.zeros((len(t), 2)), freq_hz=F0, n_channels=1), 0.3
+
+
+@pytest.mark.parametrize("noise_rad", [0.1, 0.9])
+def test_scan_competes_on_dense_profiles_when_the_reads_refute_dtw(monkeypatch, noise_rad):
+    """A dense profile (not sparse) where DTW's only candidate is a stretch 50 cm from the
+    V-zone (as on the real D1 recordings, stop-and-go with ~30 000 reads per profile). With
+    clean reads the reference fits them at the true nadir (peak ~1) and hardly at DTW's,
+    so the scan's candidates compete and win; the gate of session 4 (``'sparse'``) kept
+    DTW's. With reads the reference fits nowhere well (0.9 rad noise: peak ~0.67, as in
+    the prevalent room) the peak is no evidence, and DTW's candidate stays."""
+    from tagorder.localize.stpp import core
+    from tagorder.localize.stpp.vzone import VZone
+
+    profile, x_true = _dense_pass(noise_rad)
+    ref = build_reference(distance_m=0.9, speed_m_s=0.1, wavelength_m=C_M_S / F0,
+                          dt_s=0.005, periods=4, n_offsets=8, window=5,
+                          fit_rise_rad=np.pi)
+    s = profile.path_m
+    wrong = VZone(lo=int(np.searchsorted(s, 0.7)), hi=int(np.searchsorted(s, 0.9)),
+                  bottom=int(np.searchsorted(s, 0.8)), cost=0.5, offset_index=0)
+    monkeypatch.setattr(core, "vzone_candidates", lambda *a, **k: [wrong])
+    x = {}
+    for mode in core.SCAN_COMPETE:
+        loc = core.STPP(scan_compete=mode)
+        assert not loc._sparse(profile, loc._scan_candidate(profile, ref, [wrong]), 1.0)
+        best = loc._candidates(profile, ref)
+        assert best is not None
+        x[mode] = float(np.interp(best[2].time_s, profile.time_s, s))
+    assert abs(x["sparse"] - x_true) > 0.3  # the old gate: DTW's wrong stretch
+    if noise_rad < 0.5:
+        assert abs(x["sparse-or-refuted"] - x_true) < 0.02
+        assert abs(x["always"] - x_true) < 0.02
+    else:
+        assert x["sparse-or-refuted"] == x["sparse"]
+
+
+def test_refuted_needs_a_good_peak_and_dtw_outside_its_main_lobe():
+    from tagorder.localize.stpp.core import GOOD_FIT_RAD, STPP
+
+    good = np.exp(-0.5 * GOOD_FIT_RAD ** 2) + 0.01
+    score = np.array([0.5, 0.9, -1.0])  # the second is DTW's choice; the third failed
+    assert STPP._refuted(score, np.array([0.9, 0.3, 0.95]), 0.95)
+    assert not STPP._refuted(score, np.array([0.1, 0.6, 0.1]), 0.95)  # inside the lobe
+    assert not STPP._refuted(score, np.array([0.9, 0.1, 0.95]), good - 0.02)  # poor peak
+    assert STPP._refuted(np.array([-1.0]), np.array([0.0]), good)  # DTW has nothing
+    with pytest.raises(ValueError):
+        STPP(scan_compete="never")

@@ -60,7 +60,10 @@ them off:
 * **scan**: two more candidates: the nadir where that coherence peaks along the path,
   fitted with the same quadratic (§3.1.2), and that peak itself (its residual the reads'
   circular spread about the reference), for profiles too sparse to unwrap (2θ at a fast
-  cart); they compete with DTW's;
+  cart); they compete with DTW's on sparse profiles (:meth:`STPP._sparse`) and on dense
+  ones only when the reads refute DTW's choice (:meth:`STPP._refuted`: the reference fits
+  the reads well at the scan's nadir and at under half that coherence at DTW's), since on
+  dense profiles in strong multipath the scan's nadir is biased (``scan_compete``);
 * **refine_channels**: the channel offsets are re-estimated on the first pass's V-zones
   (an angular synchronisation of tags and channels against the reference) and STPP runs
   again on the re-stitched profiles;
@@ -105,6 +108,12 @@ SPARSE_READS = 12
 """Fewer reads than this in the scan's core make a profile sparse (:meth:`STPP._sparse`):
 four per parameter of the quadratic. Measured: ~6 reads at STPP's cart speed with a third
 of the read rate (home ground), ~24 on the library shelf."""
+GOOD_FIT_RAD = 0.6
+"""A fit whose residual (rad, times the phase scale) is under this explains the reads: a
+nadir fitted worse gets half the confidence (:meth:`STPP._finish`), and a reference-scan
+peak fitted worse is no evidence against DTW's choice (:meth:`STPP._refuted`)."""
+SCAN_COMPETE = ("sparse-or-refuted", "sparse", "always")
+"""When the reference scan's candidates compete with DTW's (``STPP(scan_compete=...)``)."""
 __all__ = ["MAX_CELLS", "MAX_REF_HALF", "STPP", "Reference", "VZone", "build_reference",
            "detect_vzone", "vzone_candidates"]
 
@@ -160,6 +169,14 @@ class STPP(Localizer):
         Hopping readers: rounds of channel-offset refinement on the first pass's V-zones
         (:mod:`tagorder.localize.stpp.refine`), each followed by a new pass; 0 keeps the
         offsets from the channel changes alone.
+    verify : float
+        Exponent of the reference coherence in a candidate's score (0: off).
+    scan : bool
+        The reference scan's two candidates (module docstring); False: DTW's alone.
+    scan_compete : {'sparse-or-refuted', 'sparse', 'always'}
+        When the scan's candidates compete with DTW's: on sparse profiles
+        (:meth:`_sparse`) and on dense ones whose reads refute DTW's choice
+        (:meth:`_refuted`); on sparse profiles only; or always.
 
     Notes
     -----
@@ -193,6 +210,7 @@ class STPP(Localizer):
         refine_channels: int = 1,
         verify: float = 2.0,
         scan: bool = True,
+        scan_compete: str = "sparse-or-refuted",
         **options: Any,
     ) -> None:
         super().__init__(**options)
@@ -240,6 +258,9 @@ class STPP(Localizer):
             raise ValueError(f"verify must be >= 0, got {verify}")
         self.verify = float(verify)
         self.scan = bool(scan)
+        if scan_compete not in SCAN_COMPETE:
+            raise ValueError(f"scan_compete must be one of {SCAN_COMPETE}, got {scan_compete!r}")
+        self.scan_compete = scan_compete
         self._scans = {}
         self._moving = True
 
@@ -315,12 +336,15 @@ class STPP(Localizer):
                                  distance=self.seg_distance, circular=self.circular)
         cands = cands[: self.candidates]
         scale = ref.phase_scale
-        scanned = False
+        n_dtw = len(cands)
+        scanned = gated = False
         if self.scan and len(profile) >= 4:
             sc = self._scan_candidate(profile, ref, cands)
-            if self._sparse(profile, sc, scale):
-                cands.append(sc)
-                scanned = True
+            scanned = True
+            # the scan's candidates compete on sparse profiles at once; on dense ones only
+            # when the reads refute DTW's choice (:meth:`_refuted`, tested after scoring)
+            gated = self.scan_compete != "always" and not self._sparse(profile, sc, scale)
+            cands.append(sc)
         if not cands:
             return None
         fits = fit_many(profile, np.array([v.lo for v in cands]),
@@ -344,13 +368,18 @@ class STPP(Localizer):
                                                                         1.0)))), 0.0)
         score = np.where(ok > 0, 1.0, 0.2) * np.exp(-rms / (0.5 * scale)) * plaus
         score *= np.exp(-cost / (0.5 * scale))
-        if self.verify > 0:
+        if self.verify > 0 or gated:
             half = float(ref.time_s[-1]) * ref.speed_m_s
             coh = reference_coherence(profile, t_min, distance_m=ref.distance_m,
                                       speed_m_s=ref.speed_m_s,
                                       wavelength_m=ref.wavelength_m, phase_scale=scale,
                                       half_m=half, moving=self._moving)
-            score *= coh ** self.verify
+            if self.verify > 0:
+                score *= coh ** self.verify
+        if gated:
+            dtw = np.where(n_fit[:n_dtw] > 0, score[:n_dtw], -1.0)
+            if (self.scan_compete == "sparse" or not self._refuted(dtw, coh[:n_dtw], r_n)):
+                score[n_dtw:] = -1.0
         score = np.where(n_fit > 0, score, -1.0)
         i = int(np.argmax(score))
         if score[i] < 0:
@@ -358,6 +387,34 @@ class STPP(Localizer):
         fit = Fit(time_s=float(t_min[i]), rms_rad=float(rms[i]), n=int(n_fit[i]),
                   ok=bool(ok[i] > 0), t_ref=float(t_min[i]), curvature=float(curv[i]))
         return float(score[i]), cands[i], fit, i
+
+    @staticmethod
+    def _refuted(score: np.ndarray, coh: np.ndarray, peak: float) -> bool:
+        """Whether the reads refute DTW's choice on a dense profile, so that the reference
+        scan's candidates compete after all. Both must hold:
+
+        - the reference explains the reads at the scan's nadir: their circular spread
+          about it, ``sqrt(−2 ln peak)``, is under ``GOOD_FIT_RAD`` (a good fit; ``peak``
+          is the scan's coherence there);
+        - DTW's choice, the best-scoring DTW candidate (``score``, negative where its fit
+          failed), lies outside the main lobe of that coherence: its own coherence ``coh``
+          is under half the peak (full width at half maximum). True also when DTW has no
+          candidate at all.
+
+        Inside the main lobe the scan's nadir is no better evidence than DTW's (the peak of
+        an ideal path at the assumed distance, which multipath biases by a few cm); where
+        the reference fits nowhere well (strong multipath) its peak is no evidence at all
+        (library shelf in the prevalent room: peaks of 0.55–0.75, and the scan's nadir up
+        to 65 cm off where it won). Measured on the real D1 recordings (stop-and-go, three
+        tags 20 cm apart at 0.9 m, ~30 000 reads per profile): where DTW's nadir was
+        14–56 cm off, its coherence was 0.02–0.32 of the scan's peak and the peak 0.82–0.99;
+        where it was under 6 cm off, 0.76–1.00 of the peak."""
+        if peak < np.exp(-0.5 * GOOD_FIT_RAD ** 2):
+            return False
+        ok = score >= 0
+        if not ok.any():
+            return True
+        return bool(coh[int(np.argmax(np.where(ok, score, -np.inf)))] < 0.5 * peak)
 
     @staticmethod
     def _sparse(profile: Profile, vz: VZone, scale: float) -> bool:
@@ -451,7 +508,7 @@ class STPP(Localizer):
         typical tag, → 0 for a doubtful match), less with few reads or a failed fit."""
         score, vz, fit, rank = best
         scale = ref.phase_scale
-        good = fit.ok and fit.rms_rad < 0.6 * scale
+        good = fit.ok and fit.rms_rad < GOOD_FIT_RAD * scale
         path = float(np.interp(fit.time_s, profile.time_s, profile.path_m))
         conf = score / (score + 0.5 * typical) if score + typical > 0 else 0.0
         conf *= min(1.0, fit.n / 12.0)

@@ -124,6 +124,8 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
     lines = ["# Real recordings (AdaRF, development sets)", "",
              f"Command: `{res['command']}`  ", f"Machine: {res['machine']}; "
              f"{res['seconds']:.0f} s.", "",
+             *[f"Rerun since: {r}  " for r in res.get("reruns", [])],
+             *([""] if res.get("reruns") else []),
              "Pooled over each set's tags: exact / ±1 order accuracy (%), runs ordered "
              "entirely right (%), along-shelf error median / p90 (cm), misplaced items "
              "reported per run (every one a false alarm: the shelves are in catalogue "

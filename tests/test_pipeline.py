@@ -150,3 +150,38 @@ def test_whole_survey_methods_run_in_process_only(survey):
     _same(locate(open_source(survey["parquet"]), "stpp"), ref)
     with pytest.raises(ValueError, match="compares tags"):
         locate(open_source(survey["parquet"]), "stpp", executor=Processes(2))
+
+
+def test_parquet_reads_may_be_read_by_threads_at_once(tmp_path):
+    """A Dask cluster of threads reads several partitions of one reads.parquet at once
+    through one ParquetReads: every pass gets all its rows (a shared ParquetFile failed
+    in pyarrow's read cache, 'ReadRangeCache did not find matching cache entry')."""
+    import threading
+
+    from tagorder.bench.aisle import write_aisle_bundle
+    from tagorder.pipeline.files import ParquetReads
+
+    root = write_aisle_bundle(tmp_path / "a", 200, reads_per_tag=500, row_group_rows=5000)
+    reads = ParquetReads(root / "reads.parquet", batch_rows=1000)
+    cols = ["epc", "time_s", "antenna", "frequency_hz", "phase_rad"]
+    n_groups = 100_000 // 5000
+    want = {k: sum(b.num_rows for _, b, _ in reads.batches(cols, range(k, n_groups, 4)))
+            for k in range(4)}
+    got: dict[int, list[int]] = {k: [] for k in range(4)}
+    errors: list[str] = []
+
+    def work(k: int) -> None:
+        try:
+            for _ in range(5):
+                got[k].append(sum(b.num_rows for _, b, _ in
+                                  reads.batches(cols, range(k, n_groups, 4))))
+        except Exception as exc:  # recorded: the assertion below names it
+            errors.append(repr(exc))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert got == {k: [want[k]] * 5 for k in range(4)}

@@ -65,27 +65,22 @@ class ParquetReads(BatchFile):
         self.path = Path(path)
         self.batch_rows = batch_rows
         try:
-            self._pf = pq.ParquetFile(self.path, read_dictionary=["epc"])
+            names = pq.ParquetFile(self.path, read_dictionary=["epc"]).schema_arrow.names
         except (pa.ArrowInvalid, OSError) as e:
             raise BundleError(f"not a readable Parquet file ({e})",
                               file=str(self.path)) from None
-        names = self._pf.schema_arrow.names
         missing = [c for c in ("epc", *NUMERIC) if c not in names]
         if missing:
             raise BundleError(f"missing required column(s): {', '.join(missing)}",
                               file=str(self.path), row=1, column=missing[0])
         self.columns = [c for c in names if c in READS_SPEC]
 
-    def __getstate__(self) -> dict:
-        return {"path": self.path, "batch_rows": self.batch_rows, "columns": self.columns}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self._pf = pq.ParquetFile(self.path, read_dictionary=["epc"])
-
     def batches(self, columns: list[str], groups: range | None = None
                 ) -> Iterator[tuple[int, pa.RecordBatch, int]]:
-        pf = self._pf
+        # a ParquetFile of its own per pass: one shared by threads (a Dask cluster of
+        # threads reads several partitions of this file at once) fails in pyarrow's read
+        # cache ("ReadRangeCache did not find matching cache entry")
+        pf = pq.ParquetFile(self.path, read_dictionary=["epc"])
         groups = groups if groups is not None else range(pf.num_row_groups)
         row0 = sum(pf.metadata.row_group(g).num_rows for g in range(groups.start))
         for rg in groups:

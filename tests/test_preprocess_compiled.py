@@ -177,3 +177,130 @@ def test_antenna_positions_see_a_survey_changed_in_place():
     b.survey.antennas.clear()
     with pytest.raises(ValueError, match="no antennas"):
         antenna_positions(b.poses, b.survey, t, ant)
+
+
+def _virtual_array_numpy(tag, bin_m=0.005, location_m=0.05, pi_ambiguity=None):
+    """virtual_array's former body (numpy between the compiled steps; reference)."""
+    from tagorder.localize.preprocess import VirtualArray, detect_pi_ambiguity, path_coordinate
+
+    r = tag.reads
+    xyz = r.antenna_xyz_m
+    f_hz = np.ascontiguousarray(r.frequency_hz, dtype=np.float64)
+    freqs, ch = _unique_inverse(f_hz)
+    ports, ant = _unique_inverse(np.ascontiguousarray(r.antenna, dtype=np.int64))
+    ports = ports.astype(r.antenna.dtype)
+    s = path_coordinate(xyz, r.antenna)
+    sbin = np.floor(s / bin_m).astype(np.int64)
+    n_ch = len(freqs)
+    row = ant * n_ch + ch
+    nb_bins = int(sbin.max()) + 1 if len(sbin) else 1
+    key = row.astype(np.int64) * nb_bins + sbin
+    if pi_ambiguity is None:
+        pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
+    mult = 2 if pi_ambiguity else 1
+    ph = mult * r.phase_rad
+    uniq, cnt, sums = _bin_sums(key, np.argsort(key, kind="stable"), np.cos(ph), np.sin(ph),
+                                np.ascontiguousarray(xyz), s,
+                                np.asarray(r.rssi_dbm, dtype=np.float64))
+    phasor = (sums[0] + 1j * sums[1]) / cnt
+    pos = np.stack([sums[2], sums[3], sums[4]], axis=1) / cnt[:, None]
+    path = sums[5] / cnt
+    n_rssi = sums[6]
+    rssi = np.where(n_rssi > 0, sums[7] / np.maximum(n_rssi, 1), np.nan)
+    vrow_full = uniq // nb_bins
+    rows_used, vrow = _unique_inverse(vrow_full)
+    row_start = np.concatenate(([0], np.cumsum(np.bincount(vrow, minlength=len(rows_used)))))
+    loc_bin = np.floor(path / location_m).astype(np.int64)
+    vant = (vrow_full // n_ch).astype(np.int64)
+    location = _unique_inverse(vant * (int(loc_bin.max()) + 1) + loc_bin)[1]
+    return VirtualArray(xyz_m=pos, freq_hz=freqs[vrow_full % n_ch], phasor=phasor, count=cnt,
+                        row=vrow, row_start=row_start, row_antenna=ports[rows_used // n_ch],
+                        row_freq_hz=freqs[rows_used % n_ch], location=location, path_m=path,
+                        mult=mult, rssi_dbm=rssi)
+
+
+@pytest.mark.parametrize("preset", ["mobitagbot-prevalent", "stpp-home-pi", "tagoram-linear",
+                                    "adarf-d2"])
+def test_virtual_array_is_the_numpy_binning(preset):
+    """The compiled virtual antennas equal the former numpy binning field by field, to the
+    bit, π detection included (stop-and-go and continuous motion, one and two antennas,
+    flipped phases, RSSI with gaps)."""
+    from dataclasses import fields, replace
+
+    from tagorder.localize.preprocess import virtual_array
+    from tagorder.model.geometry import resolve_antenna_positions
+    from tagorder.sim import simulate
+
+    b = simulate(preset, seed=3)
+    reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
+    rng = np.random.default_rng(4)
+    rssi = np.where(rng.uniform(size=len(reads)) < 0.1, np.nan, reads.rssi_dbm)
+    reads = replace(reads, rssi_dbm=rssi)
+    n = 0
+    for tag in list(reads.by_tag())[:12]:
+        for pi in (None, True, False):
+            got = virtual_array(tag, pi_ambiguity=pi)
+            want = _virtual_array_numpy(tag, pi_ambiguity=pi)
+            for f in fields(got):
+                g, w = getattr(got, f.name), getattr(want, f.name)
+                if isinstance(w, np.ndarray):
+                    assert g.dtype == w.dtype and g.shape == w.shape, f.name
+                    assert np.array_equal(g, w, equal_nan=True), f.name
+                else:
+                    assert g == w, f.name
+            n += 1
+    assert n >= 12
+
+
+def test_make_pairs_of_several_gaps_are_each_gaps_pairs_in_turn():
+    """Pairs of gaps (2, 4 cm) in one call: each gap's numpy pairs in turn, differences as
+    np.angle(np.exp(1j·Δθ)) and weights as products, to the bit."""
+    from tagorder.localize.hologram.pairs import make_pairs
+
+    rng = np.random.default_rng(5)
+    rs = np.array([0, 180, 181, 400, 650])
+    path = np.concatenate([np.sort(rng.uniform(0, 1.5, n)) for n in np.diff(rs)])
+    theta = rng.uniform(-np.pi, np.pi, rs[-1])
+    w = rng.uniform(0, 1, rs[-1])
+    ps = make_pairs(theta, path, rs, gap_m=(0.02, 0.04), weight=w, max_gap_m=0.25)
+    a = np.concatenate([_pairs_numpy(path, rs, g, 0.004, 0.25)[0] for g in (0.02, 0.04)])
+    b = np.concatenate([_pairs_numpy(path, rs, g, 0.004, 0.25)[1] for g in (0.02, 0.04)])
+    assert len(a) > 300
+    assert np.array_equal(ps.a, a) and np.array_equal(ps.b, b)
+    assert np.array_equal(ps.dtheta_rad, np.angle(np.exp(1j * (theta[b] - theta[a]))))
+    assert np.array_equal(ps.weight, w[a] * w[b])
+    one = make_pairs(theta, path, rs, gap_m=0.04, weight=w, max_gap_m=0.25)
+    assert np.array_equal(one.a, ps.a[len(ps) - len(one):])
+    with pytest.raises(ValueError, match="gap_m"):
+        make_pairs(theta, path, rs, gap_m=(0.02, 0.003))
+
+
+def test_pair_residuals_and_sigma_are_the_numpy_expressions():
+    """default's residuals at the peak equal the former numpy expression to the bit, its
+    σ_x to the last bits (sums in pair order instead of numpy's pairwise ones)."""
+    from tagorder.localize.default import correlation_factor, pair_residuals, pair_sigma_x
+    from tagorder.localize.registry import get_method
+    from tagorder.model.geometry import resolve_antenna_positions
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=1)
+    reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
+    m = get_method("default")
+    for tag in list(reads.by_tag())[:6]:
+        va = m.virtual_antennas(tag)
+        prob = m.problem(va, tag, None)
+        ps = prob.pairs
+        xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 0.8, 0.1])
+        d = np.linalg.norm(prob.ant_xyz_m - xyz[None, :], axis=1)
+        ph = prob.k_rad_m * d
+        want = np.angle(np.exp(1j * (ps.dtheta_rad - (ph[ps.b] - ph[ps.a]))))
+        r = pair_residuals(prob, xyz)
+        assert np.array_equal(r, want)
+        v = xyz[None, :] - prob.ant_xyz_m
+        ux = v[:, 0] / np.maximum(np.linalg.norm(v, axis=1), 1e-6)
+        g = prob.k_rad_m[ps.b] * ux[ps.b] - prob.k_rad_m[ps.a] * ux[ps.a]
+        var = max(float((ps.weight * r ** 2).sum() / ps.weight.sum()), 1e-8)
+        info = float((ps.weight * g ** 2).sum()) / var
+        seq = np.concatenate(([0], np.cumsum(ps.a[1:] != ps.a[:-1] + 1)))
+        sigma = np.sqrt(correlation_factor(r, seq) / info)
+        assert pair_sigma_x(prob, xyz, r) == pytest.approx(sigma, rel=1e-12)

@@ -42,6 +42,7 @@ curves correlate only 0.15–0.4).
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any, Literal
 
@@ -52,7 +53,7 @@ from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
-from tagorder.localize.hologram.pairs import COSINE, PairSet, make_pairs
+from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
@@ -66,13 +67,34 @@ swapped 2 of 300 aisle tags (``bench/results/README.md``, "The compiled search")
 
 
 def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
-    """wrap(Δθ_meas − k·(d_b − d_a)) of every pair at ``xyz_m``, shape (P,)."""
+    """wrap(Δθ_meas − k·(d_b − d_a)) of every pair at ``xyz_m``, shape (P,) (the same
+    values as ``np.angle(np.exp(1j·r))`` of numpy's norms: a compiled pass, then numpy's
+    arctan2 of the cosines and sines)."""
     ps = prob.pairs
     assert ps is not None
-    d = np.linalg.norm(prob.ant_xyz_m - np.asarray(xyz_m)[None, :], axis=1)
-    ph = prob.k_rad_m * d
-    r = ps.dtheta_rad - (ph[ps.b] - ph[ps.a])
-    return np.angle(np.exp(1j * r))
+    c, s = _residual_cos_sin(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.dtheta_rad,
+                             np.ascontiguousarray(xyz_m, dtype=np.float64))
+    return np.arctan2(s, c)
+
+
+@nb.njit(cache=True, nogil=True)
+def _residual_cos_sin(ant, k, a, b, dtheta, xyz):  # pragma: no cover - compiled
+    """cos and sin of r = Δθ − (k_b d_b − k_a d_a), d as numpy's norm sums (x² + y²) + z²."""
+    n_ant = ant.shape[0]
+    ph = np.empty(n_ant)
+    for i in range(n_ant):
+        dx = ant[i, 0] - xyz[0]
+        dy = ant[i, 1] - xyz[1]
+        dz = ant[i, 2] - xyz[2]
+        ph[i] = k[i] * math.sqrt(dx * dx + dy * dy + dz * dz)
+    n = len(a)
+    c = np.empty(n)
+    s = np.empty(n)
+    for p in range(n):
+        r = dtheta[p] - (ph[b[p]] - ph[a[p]])
+        c[p] = math.cos(r)
+        s[p] = math.sin(r)
+    return c, s
 
 
 def correlation_factor(residual_rad: np.ndarray, seq: np.ndarray, *,
@@ -150,21 +172,42 @@ def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> 
     """
     ps = prob.pairs
     assert ps is not None
-    v = np.asarray(xyz_m)[None, :] - prob.ant_xyz_m
-    d = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
-    ux = v[:, 0] / d  # ∂d/∂x
-    g = prob.k_rad_m[ps.b] * ux[ps.b] - prob.k_rad_m[ps.a] * ux[ps.a]
-    w = ps.weight
-    wsum = float(w.sum())
-    if wsum <= 0:
-        return float("inf")
-    var = max(float((w * residual_rad ** 2).sum() / wsum), 1e-8)
-    info = float((w * g ** 2).sum()) / var
+    return float(_pair_sigma(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight,
+                             np.ascontiguousarray(xyz_m, dtype=np.float64),
+                             np.ascontiguousarray(residual_rad, dtype=np.float64), 60))
+
+
+@nb.njit(cache=True, nogil=True)
+def _pair_sigma(ant, k, a, b, w, xyz, r, max_lag):  # pragma: no cover - compiled
+    """:func:`pair_sigma_x` compiled: g = k_b ∂d_b/∂x − k_a ∂d_a/∂x, σ_r² and Σ w g² summed
+    in pair order (the last bits differ from numpy's pairwise sums), the pairs' sequences
+    (a new one wherever ``a`` does not step by one: pairs run in (gap, row, path) order)
+    for :func:`correlation_factor`."""
+    n_ant = ant.shape[0]
+    ux = np.empty(n_ant)
+    for i in range(n_ant):
+        vx = xyz[0] - ant[i, 0]
+        vy = xyz[1] - ant[i, 1]
+        vz = xyz[2] - ant[i, 2]
+        ux[i] = vx / max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+    n = len(a)
+    wsum = 0.0
+    wr2 = 0.0
+    wg2 = 0.0
+    seq = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        g = k[b[p]] * ux[b[p]] - k[a[p]] * ux[a[p]]
+        wsum += w[p]
+        wr2 += w[p] * r[p] * r[p]
+        wg2 += w[p] * g * g
+        seq[p] = 0 if p == 0 else seq[p - 1] + (a[p] != a[p - 1] + 1)
+    if not wsum > 0:
+        return np.inf
+    var = max(wr2 / wsum, 1e-8)
+    info = wg2 / var
     if not info > 0:
-        return float("inf")
-    # pairs run in (gap, row, path) order: a new sequence wherever a does not step by one
-    seq = np.concatenate(([0], np.cumsum(ps.a[1:] != ps.a[:-1] + 1)))
-    return float(np.sqrt(correlation_factor(residual_rad, seq) / info))
+        return np.inf
+    return math.sqrt(_correlation_factor(r, seq, max_lag) / info)
 
 
 class DefaultLocalizer(HologramLocalizer):
@@ -234,11 +277,8 @@ class DefaultLocalizer(HologramLocalizer):
 
     def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
         base = va.problem(Combine.GROUPED)
-        w = self.weights(va)
-        sets = [make_pairs(base.theta_rad, va.path_m, va.row_start, gap_m=g, weight=w,
-                           max_gap_m=self.max_gap_m) for g in self.gaps_m]
-        ps = PairSet(*(np.concatenate([getattr(p, f) for p in sets])
-                       for f in ("a", "b", "dtheta_rad", "weight")), COSINE)
+        ps = make_pairs(base.theta_rad, va.path_m, va.row_start, gap_m=self.gaps_m,
+                        weight=self.weights(va), max_gap_m=self.max_gap_m)
         if len(ps) == 0 or not ps.weight.sum() > 0:
             raise NotLocatable("no two reads of one channel a pair's gap apart "
                                f"({', '.join(f'{g:g}' for g in self.gaps_m)} m)")

@@ -197,9 +197,20 @@ def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarr
                          np.ascontiguousarray(phase_rad[order], dtype=np.float64),
                          np.ascontiguousarray(path_m[order], dtype=np.float64),
                          float(max_step_m), float(reach_m), int(min_pairs))
-    if got[0] < 0:
+    return _pi_declared(got, max_wide)
+
+
+PI_MAX_STEP_M = 0.03
+PI_REACH_M = 0.05
+PI_MIN_PAIRS = 8
+""":func:`detect_pi_ambiguity`'s defaults (:func:`virtual_array` detects with them)."""
+
+
+def _pi_declared(stats: tuple[float, float, float], max_wide: float = 0.2) -> bool:
+    """:func:`detect_pi_ambiguity`'s decision from :func:`_pi_pair_stats`' statistics."""
+    r1, r2, wide = stats
+    if r1 < 0:
         return False
-    r1, r2, wide = got
     return bool(r1 < 0.7 * r2 or wide > max_wide)
 
 
@@ -246,6 +257,127 @@ def _pi_pair_stats(r, ph, s, max_step, reach, min_pairs):  # pragma: no cover - 
     return (math.hypot(c1, s1) / n_ok, math.hypot(c2, s2) / n_ok, wide / n_ok)
 
 
+@nb.njit(cache=True, nogil=True)
+def _va_keys(f_hz, antenna, xyz, phase, bin_m, detect, max_step, reach,
+             min_pairs):  # pragma: no cover - compiled
+    """:func:`virtual_array`'s first half: the distinct frequencies and ports, the path
+    coordinate, each read's bin key (row · bins + path bin) and its stable order, and
+    (``detect``) :func:`_pi_pair_stats` of the reads in (row, path) order, as
+    :func:`detect_pi_ambiguity` takes them (its lexsort is a stable sort by path, then a
+    stable sort by row). The same operations as the numpy steps they replaced."""
+    freqs, ch = _unique_few(f_hz)
+    ports, ant = _unique_few(antenna)
+    s = _path_coordinate(xyz, antenna)
+    n_ch = len(freqs)
+    sbin = np.floor(s / bin_m).astype(np.int64)
+    nb_bins = sbin.max() + 1
+    row = ant * n_ch + ch
+    key = row * nb_bins + sbin
+    # s runs up along each antenna's reads in their order, so within a row the bins (and
+    # s) never step down: the stable order by key, and by (row, s), is the stable
+    # counting sort by row
+    order = _stable_by(row, len(ports) * n_ch)
+    stats = (-1.0, -1.0, -1.0)
+    if detect:
+        stats = _pi_pair_stats(row[order], phase[order], s[order], max_step, reach,
+                               min_pairs)
+    return freqs, ports, n_ch, nb_bins, s, key, order, stats
+
+
+@nb.njit(cache=True, nogil=True)
+def _unique_few(x, limit=64):  # pragma: no cover - compiled
+    """``np.unique(x, return_inverse=True)`` for an array of few distinct values (channels,
+    ports): a table of the values seen, sorted, then a binary search per element; with more
+    than ``limit`` values, a stable argsort (:func:`_unique_sorted`). (500 reads: one numpy
+    sort of them costs ~40 µs here.)"""
+    vals = np.empty(limit, dtype=x.dtype)
+    m = 0
+    last = 0
+    for i in range(len(x)):
+        v = x[i]
+        if m and vals[last] == v:
+            continue
+        found = False
+        for j in range(m):
+            if vals[j] == v:
+                found = True
+                last = j
+                break
+        if not found:
+            if m == limit:
+                return _unique_sorted(x, np.argsort(x, kind="mergesort"))
+            vals[m] = v
+            last = m
+            m += 1
+    uniq = np.sort(vals[:m])
+    return uniq, np.searchsorted(uniq, x).astype(np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _stable_by(code, n_codes):  # pragma: no cover - compiled
+    """The stable argsort of non-negative integer ``code`` < ``n_codes`` (a counting sort)."""
+    start = np.zeros(n_codes + 1, dtype=np.int64)
+    for i in range(len(code)):
+        start[code[i] + 1] += 1
+    for c in range(n_codes):
+        start[c + 1] += start[c]
+    out = np.empty(len(code), dtype=np.int64)
+    for i in range(len(code)):
+        out[start[code[i]]] = i
+        start[code[i]] += 1
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _va_bins(key, order, cos, sin, xyz, s, rssi, freqs, nb_bins, n_ch,
+             location_m):  # pragma: no cover - compiled
+    """:func:`virtual_array`'s second half: the bins' sums (:func:`_bin_sums`) turned into
+    the virtual antennas. The arithmetic is numpy's: the phasor divided as numpy divides a
+    complex by a real count (Smith's formula with a zero imaginary part: times 1/n), the
+    positions, path and RSSI by true division; rows and locations numbered as
+    ``np.unique`` numbers them."""
+    uniq, cnt, sums = _bin_sums(key, order, cos, sin, xyz, s, rssi)
+    m = len(uniq)
+    phasor = np.empty(m, dtype=np.complex128)
+    pos = np.empty((m, 3))
+    path = np.empty(m)
+    mean_rssi = np.empty(m)
+    vrow_full = np.empty(m, dtype=np.int64)
+    for b in range(m):
+        c = float(cnt[b])
+        rat = 0.0 / c
+        scl = 1.0 / (c + 0.0 * rat)
+        phasor[b] = complex((sums[0, b] + sums[1, b] * rat) * scl,
+                            (sums[1, b] - sums[0, b] * rat) * scl)
+        pos[b, 0] = sums[2, b] / c
+        pos[b, 1] = sums[3, b] / c
+        pos[b, 2] = sums[4, b] / c
+        path[b] = sums[5, b] / c
+        mean_rssi[b] = sums[7, b] / max(sums[6, b], 1.0) if sums[6, b] > 0 else np.nan
+        vrow_full[b] = uniq[b] // nb_bins
+    rows_used, vrow = _unique_sorted(vrow_full, np.arange(m))  # vrow_full is sorted
+    row_start = np.zeros(len(rows_used) + 1, dtype=np.int64)
+    for b in range(m):
+        row_start[vrow[b] + 1] += 1
+    for r in range(len(rows_used)):
+        row_start[r + 1] += row_start[r]
+    loc_bin = np.floor(path / location_m).astype(np.int64)
+    loc_key = (vrow_full // n_ch) * (loc_bin.max() + 1) + loc_bin
+    n_keys = loc_key.max() + 1
+    if 0 <= loc_key.min() and n_keys <= 16 * m + 1024:  # ranks through a table
+        seen = np.zeros(n_keys, dtype=np.int64)
+        for b in range(m):
+            seen[loc_key[b]] = 1
+        rank = np.cumsum(seen) - 1
+        location = np.empty(m, dtype=np.int64)
+        for b in range(m):
+            location[b] = rank[loc_key[b]]
+    else:
+        location = _unique_sorted(loc_key, np.argsort(loc_key, kind="mergesort"))[1]
+    return (phasor, cnt, pos, path, mean_rssi, vrow, row_start, rows_used, location,
+            freqs[vrow_full % n_ch], freqs[rows_used % n_ch])
+
+
 def virtual_array(
     tag: TagReads,
     *,
@@ -270,44 +402,33 @@ def virtual_array(
     xyz = r.antenna_xyz_m
     assert xyz is not None
     f_hz = np.ascontiguousarray(r.frequency_hz, dtype=np.float64)
+    if not len(f_hz):
+        raise ValueError(f"tag {tag.epc}: no reads")
     if not np.isfinite(f_hz).all():  # the loaders refuse these; a channel per NaN otherwise
         raise ValueError(f"tag {tag.epc}: a read's frequency is not finite")
-    freqs, ch = _unique_inverse(f_hz)
-    ports, ant = _unique_inverse(np.ascontiguousarray(r.antenna, dtype=np.int64))
-    ports = ports.astype(r.antenna.dtype)
-    s = path_coordinate(xyz, r.antenna)
-    sbin = np.floor(s / bin_m).astype(np.int64)
-    n_ch = len(freqs)
-    row = ant * n_ch + ch
-    nb_bins = int(sbin.max()) + 1 if len(sbin) else 1
-    key = row.astype(np.int64) * nb_bins + sbin
+    phase = np.ascontiguousarray(r.phase_rad, dtype=np.float64)
+    freqs, ports, n_ch, nb_bins, s, key, order, stats = _va_keys(
+        f_hz, np.ascontiguousarray(r.antenna, dtype=np.int64),
+        np.ascontiguousarray(xyz, dtype=np.float64), phase, float(bin_m),
+        pi_ambiguity is None, PI_MAX_STEP_M, PI_REACH_M, PI_MIN_PAIRS)
     if pi_ambiguity is None:
-        pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
+        pi_ambiguity = _pi_declared(stats)
     mult = 2 if pi_ambiguity else 1
-    ph = mult * r.phase_rad
-    uniq, cnt, sums = _bin_sums(key, np.argsort(key, kind="stable"), np.cos(ph), np.sin(ph),
-                                np.ascontiguousarray(xyz), s,
-                                np.asarray(r.rssi_dbm, dtype=np.float64))
-    phasor = (sums[0] + 1j * sums[1]) / cnt
-    pos = np.stack([sums[2], sums[3], sums[4]], axis=1) / cnt[:, None]
-    path = sums[5] / cnt
-    n_rssi = sums[6]
-    rssi = np.where(n_rssi > 0, sums[7] / np.maximum(n_rssi, 1), np.nan)
-    vrow_full = uniq // nb_bins
-    rows_used, vrow = _unique_inverse(vrow_full)
-    row_start = np.concatenate(([0], np.cumsum(np.bincount(vrow, minlength=len(rows_used)))))
-    loc_bin = np.floor(path / location_m).astype(np.int64)
-    vant = (vrow_full // n_ch).astype(np.int64)
-    location = _unique_inverse(vant * (int(loc_bin.max()) + 1) + loc_bin)[1]
+    ph = mult * phase
+    (phasor, cnt, pos, path, rssi, vrow, row_start, rows_used, location, freq_hz,
+     row_freq_hz) = _va_bins(key, order, np.cos(ph), np.sin(ph),
+                             np.ascontiguousarray(xyz, dtype=np.float64), s,
+                             np.ascontiguousarray(r.rssi_dbm, dtype=np.float64), freqs,
+                             nb_bins, n_ch, float(location_m))
     return VirtualArray(
         xyz_m=pos,
-        freq_hz=freqs[vrow_full % n_ch],
+        freq_hz=freq_hz,
         phasor=phasor,
         count=cnt,
         row=vrow,
         row_start=row_start,
-        row_antenna=ports[rows_used // n_ch],
-        row_freq_hz=freqs[rows_used % n_ch],
+        row_antenna=ports.astype(r.antenna.dtype)[rows_used // n_ch],
+        row_freq_hz=row_freq_hz,
         location=location,
         path_m=path,
         mult=mult,

@@ -77,8 +77,9 @@ class PairSet:
 
 
 def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray, *,
-               gap_m: float, tolerance_m: float = 0.004, weight: np.ndarray | None = None,
-               mode: int = COSINE, max_gap_m: float | None = None) -> PairSet:
+               gap_m: float | tuple[float, ...] | list[float], tolerance_m: float = 0.004,
+               weight: np.ndarray | None = None, mode: int = COSINE,
+               max_gap_m: float | None = None) -> PairSet:
     """Pair each virtual antenna with the first one of its row at least ``gap_m`` (less
     ``tolerance_m``) further along the path, provided it is within reach: 2·``gap_m`` (a
     hole in the coverage makes no pair), or, with ``max_gap_m``, up to 1.5 times the row's
@@ -92,20 +93,52 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
     theta_rad, path_m : ndarray, shape (K,)
         Phase and path coordinate of each virtual antenna (sorted by path within a row).
     row_start : ndarray, shape (R + 1,)
+    gap_m : float or sequence of float
+        One gap, or several: the pairs of each gap in turn, in one set (one compiled call).
     weight : ndarray, shape (K,), optional
         Per virtual antenna; a pair's weight is the product of its two (default 1).
     """
-    if not gap_m > tolerance_m >= 0:
+    gaps = np.atleast_1d(np.asarray(gap_m, dtype=np.float64))
+    if not len(gaps) or not np.all(gaps > tolerance_m) or not tolerance_m >= 0:
         raise ValueError(f"gap_m must exceed tolerance_m ({tolerance_m:g} m), got {gap_m!r}")
     if max_gap_m is not None and not max_gap_m >= 0:
         raise ValueError(f"max_gap_m must be a non-negative path distance, got {max_gap_m!r}")
-    path = np.ascontiguousarray(path_m, dtype=np.float64)
-    rs = np.ascontiguousarray(row_start, dtype=np.int64)
-    a, b = _pair_indices(path, rs, float(gap_m), float(tolerance_m),
-                         -1.0 if max_gap_m is None else float(max_gap_m))
-    d = np.angle(np.exp(1j * (theta_rad[b] - theta_rad[a])))
-    w = np.ones(len(a)) if weight is None else weight[a] * weight[b]
-    return PairSet(a, b, d, np.ascontiguousarray(w, dtype=np.float64), mode)
+    theta = np.ascontiguousarray(theta_rad, dtype=np.float64)
+    w_ant = (np.ones(len(theta)) if weight is None
+             else np.ascontiguousarray(weight, dtype=np.float64))
+    a, b, cos_x, sin_x, w = _pair_set(
+        theta, np.ascontiguousarray(path_m, dtype=np.float64),
+        np.ascontiguousarray(row_start, dtype=np.int64), w_ant, gaps, float(tolerance_m),
+        -1.0 if max_gap_m is None else float(max_gap_m))
+    # wrap(θ_b − θ_a) as np.angle(np.exp(1j·x)) gives it (numpy's exp of 1j·x is
+    # (cos x, sin x) exactly; numpy's arctan2 is kept: libm's differs in the last bit)
+    return PairSet(a, b, np.arctan2(sin_x, cos_x), w, mode)
+
+
+@nb.njit(cache=True, nogil=True)
+def _pair_set(theta, path, rs, w_ant, gaps, tol, max_gap):  # pragma: no cover - compiled
+    """:func:`make_pairs` for each gap in turn: (a, b, cos x, sin x, weight), x = θ_b − θ_a
+    and weight = w_a · w_b."""
+    parts = [_pair_indices(path, rs, gaps[g], tol, max_gap) for g in range(len(gaps))]
+    n = 0
+    for pa, _ in parts:
+        n += len(pa)
+    a = np.empty(n, dtype=np.int64)
+    b = np.empty(n, dtype=np.int64)
+    m = 0
+    for pa, pb in parts:
+        a[m:m + len(pa)] = pa
+        b[m:m + len(pb)] = pb
+        m += len(pa)
+    cos_x = np.empty(n)
+    sin_x = np.empty(n)
+    w = np.empty(n)
+    for p in range(n):
+        x = theta[b[p]] - theta[a[p]]
+        cos_x[p] = math.cos(x)
+        sin_x[p] = math.sin(x)
+        w[p] = w_ant[a[p]] * w_ant[b[p]]
+    return a, b, cos_x, sin_x, w
 
 
 @nb.njit(cache=True, nogil=True)
@@ -114,7 +147,8 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
 
     The arithmetic is numpy's former one step by step (each row's reach from the median of
     its steps longer than gap / 2, one sorted key per (row, path), the first key at least
-    gap − tolerance ahead), so the pairs are the same to the bit; ``max_gap`` < 0 means
+    gap − tolerance ahead: the key runs up, so one pointer finds it as
+    ``np.searchsorted`` did), so the pairs are the same to the bit; ``max_gap`` < 0 means
     none."""
     n = len(path)
     n_rows = len(rs) - 1
@@ -124,15 +158,16 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
             row[i] = r
     reach = np.full(n_rows, 2.0 * gap)
     if max_gap >= 0 and n > 1:
+        steps = np.empty(n)
         for r in range(n_rows):
-            steps = []
+            c = 0
             for i in range(rs[r], rs[r + 1] - 1):
                 st = path[i + 1] - path[i]
                 if st > 0.5 * gap:
-                    steps.append(st)
-            if len(steps):
-                srt = np.sort(np.array(steps))
-                c = len(srt)
+                    steps[c] = st
+                    c += 1
+            if c:
+                srt = np.sort(steps[:c])
                 med = 0.5 * (srt[(c - 1) // 2] + srt[c // 2])
                 reach[r] = max(reach[r], 1.5 * med)
         for r in range(n_rows):
@@ -147,8 +182,13 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
     a = np.empty(n, dtype=np.int64)
     b = np.empty(n, dtype=np.int64)
     m = 0
+    j = 0
     for i in range(n):
-        j = np.searchsorted(key, key[i] + gap - tol)
+        v = key[i] + gap - tol
+        if i and v < key[i - 1] + gap - tol:  # not sorted: binary search, as before
+            j = np.searchsorted(key, v)
+        while j < n and key[j] < v:  # searchsorted (left): the first key >= v
+            j += 1
         if j < n and row[j] == row[i] and path[j] - path[i] <= reach[row[i]]:
             a[m] = i
             b[m] = j

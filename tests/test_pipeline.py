@@ -185,3 +185,16 @@ def test_parquet_reads_may_be_read_by_threads_at_once(tmp_path):
         t.join()
     assert errors == []
     assert got == {k: [want[k]] * 5 for k in range(4)}
+
+
+def test_worker_warm_up_places_its_tag_and_workers_fork_from_the_server():
+    """The fork server's warm-up runs (a silent failure would only cost start-up time,
+    so it is checked here), and Processes uses the fork server where there is one."""
+    import multiprocessing as mp
+
+    from tagorder.pipeline.warm import warm_up
+
+    assert warm_up()
+    ex = Processes(2)
+    want = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    assert ex._context.get_start_method() == want

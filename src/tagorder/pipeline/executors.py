@@ -7,13 +7,15 @@ phase (:func:`.jobs.finish`). The tags in flight are bounded, so a streaming sou
 streaming.
 
 - :class:`InProcess`: this process, one batch after the other.
-- :class:`Processes`: N spawned worker processes, each single-threaded (two cores run two
-  tags at once instead of waking a thread pool per kernel call).
+- :class:`Processes`: N worker processes, each single-threaded (two cores run two tags at
+  once instead of waking a thread pool per kernel call), forked from a fork server whose
+  kernels are already loaded (:mod:`.warm`; spawned where there is no fork server).
 - :class:`tagorder.pipeline.dask.DaskCluster`: a Dask cluster (running, or a local one).
 """
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
@@ -80,7 +82,25 @@ class InProcess(Executor):
             yield len(batch), job(batch)
 
 
-# worker-process state (spawned workers, one thread each)
+def worker_context() -> Any:
+    """The multiprocessing context of :class:`Processes`' workers: the fork server (where
+    the platform has one), started now with :mod:`.warm` preloaded so that its kernels
+    load while the caller goes on (the server runs the warm-up after this returns), else
+    spawn. ``TAGORDER_SPAWN=1`` in the environment forces spawned workers (to compare, or
+    where a fork server misbehaves)."""
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods() or os.environ.get("TAGORDER_SPAWN"):
+        return mp.get_context("spawn")
+    from multiprocessing import forkserver
+
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["tagorder.pipeline.warm"])
+    forkserver.ensure_running()
+    return ctx
+
+
+# worker-process state (workers of one thread each)
 _W: dict[str, Any] = {}
 
 
@@ -94,7 +114,8 @@ def _worker_run(tags: list[TagReads]) -> Any:
 
 
 class Processes(Executor):
-    """``workers`` spawned processes; tasks of ``batch_tags`` tags, at most
+    """``workers`` processes (:func:`worker_context`, started when this is made, so make it
+    before the slow reading starts); tasks of ``batch_tags`` tags, at most
     ``2 · workers`` tasks in flight.
 
     Raises
@@ -109,12 +130,12 @@ class Processes(Executor):
         self.workers = workers
         self.batch_tags = batch_tags
         self._pool: ProcessPoolExecutor | None = None
+        self._context = worker_context()
 
     def start(self, job: Job) -> None:
         from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
 
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=self._context,
                                          initializer=_worker_init, initargs=(job,))
         pool = self._pool
         self.mapper = lambda fn, items: pool.map(fn, items, chunksize=16)

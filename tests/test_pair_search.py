@@ -120,3 +120,22 @@ def test_lean_schedule_finds_the_global_maximum_of_a_two_lobed_image():
     pk = pair_search(ant, kk, ps, region, coarse_step_m=(0.04, 0.06, 0.0), lean=True)
     assert abs(pk.xyz_m[0] - best[0]) < 0.004
     assert pk.value >= img.max() - 1e-3
+
+
+def test_coarse_stages_in_float32_choose_the_same_peaks():
+    """The default method's float32 coarse grid and sweep (they only choose where to
+    refine) lead to the peaks the float64 ones lead to, and a bad precision is refused."""
+    n = 0
+    for loc, (_va, prob, region) in _problems("stpp-home", 5):
+        kw = dict(coarse_step_m=loc.coarse_step_m, fine_step_m=loc.fine_step_m, lean=True,
+                  sweep_step_m=0.1)
+        hi = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region, **kw)
+        lo = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
+                         coarse_precision="float32", **kw)
+        assert abs(lo.xyz_m[0] - hi.xyz_m[0]) < 1e-3
+        assert lo.value == pytest.approx(hi.value, abs=1e-4)
+        n += 1
+    assert n >= 15
+    with pytest.raises(ValueError, match="coarse_precision"):
+        pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
+                    coarse_precision="float16")

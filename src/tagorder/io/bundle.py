@@ -368,12 +368,13 @@ def load_bundle(path: str | Path, *, resolve: bool = True) -> Bundle:
                   path=root, notes=notes)
 
 
-def load_metadata(path: str | Path, notes: list[str] | None = None
+def load_metadata(path: str | Path, notes: list[str] | None = None, *, truth: bool = True
                   ) -> tuple[Survey, Poses, Catalog | None, Truth | None]:
     """Everything of a bundle but its reads: survey, poses, catalogue and truth (the last
-    two None when absent), checked as :func:`load_bundle` checks them; recoveries are
-    appended to ``notes``. For readers of ``reads`` that do not load them whole
-    (:mod:`tagorder.stream`)."""
+    two None when absent; truth also with ``truth=False``, which leaves truth.json unread:
+    locating never uses it, and a 10 000-tag truth took 0.3 s to parse), checked as
+    :func:`load_bundle` checks them; recoveries are appended to ``notes``. For readers of
+    ``reads`` that do not load them whole (:mod:`tagorder.stream`)."""
     root = Path(path)
     if not root.exists():
         raise BundleError("bundle directory not found", file=str(root))
@@ -388,8 +389,9 @@ def load_metadata(path: str | Path, notes: list[str] | None = None
     poses = load_poses(root / POSES_FILE, notes)
     catalog = (load_catalog(root / CATALOG_FILE, notes) if (root / CATALOG_FILE).is_file()
                else None)
-    truth = load_truth(root / TRUTH_FILE) if (root / TRUTH_FILE).is_file() else None
-    return survey, poses, catalog, truth
+    tr = (load_truth(root / TRUTH_FILE) if truth and (root / TRUTH_FILE).is_file()
+          else None)
+    return survey, poses, catalog, tr
 
 
 # ---------------------------------------------------------------------------- writing

@@ -30,7 +30,8 @@ order. So:
    and with local-maximum lobes and compass refinement, since pair images are smooth
    (:mod:`.hologram.pairsearch`; 1/8 of the evaluations of the shared schedule; on the
    development sets positions within 3.4 mm of it, every real set's orders unchanged, 2 of
-   300 aisle tags swapped).
+   300 aisle tags swapped), its height sweep every 10 cm and its coarse stages in float32
+   (:attr:`DefaultLocalizer.lean_options`).
 6. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
@@ -44,7 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numba as nb
 import numpy as np
@@ -236,6 +237,11 @@ class DefaultLocalizer(HologramLocalizer):
     """
 
     name = "default"
+    lean_options: ClassVar[dict[str, Any]] = {"sweep_step_m": 0.1,
+                                              "coarse_precision": "float32"}
+    """The lean schedule's height sweep every 10 cm (5 before) and its coarse stages in
+    float32 (``bench/results/README.md``, "The compiled preparation (session 6)": on every
+    development set positions within 0.3 mm, the same orders)."""
 
     def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
                  weighting: Literal["rssi", "resultant", "none"] = "resultant",

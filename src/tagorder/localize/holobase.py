@@ -51,6 +51,8 @@ class HologramLocalizer(Localizer):
     combine_name: ClassVar[str] = ""
     lean_search: bool = False
     """COSINE pair problems: :func:`~.hologram.pairsearch.pair_search`'s lean schedule."""
+    lean_options: ClassVar[dict[str, Any]] = {}
+    """Further :func:`~.hologram.pairsearch.pair_search` options of the lean schedule."""
 
     def __init__(self, *, bin_m: float = 0.005,
                  coarse_step_m: float | tuple[float, float, float] = (0.02, 0.03, 0.0),
@@ -91,7 +93,8 @@ class HologramLocalizer(Localizer):
                 and ps.weight.sum() > 0:
             return pair_search(prob.ant_xyz_m, prob.k_rad_m, ps, region,
                                coarse_step_m=self.coarse_step_m,
-                               fine_step_m=self.fine_step_m, lean=self.lean_search)
+                               fine_step_m=self.fine_step_m, lean=self.lean_search,
+                               **(self.lean_options if self.lean_search else {}))
         return search(prob, region, coarse_step_m=self.coarse_step_m,
                       fine_step_m=self.fine_step_m)
 

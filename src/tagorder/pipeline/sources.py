@@ -112,7 +112,7 @@ class Survey3:
 def load_meta(root: str | Path) -> Survey3:
     """:func:`tagorder.io.load_metadata` of a bundle (the same checks as the loader)."""
     notes: list[str] = []
-    survey, poses, catalog, _ = load_metadata(root, notes)
+    survey, poses, catalog, _ = load_metadata(root, notes, truth=False)
     return Survey3(survey, poses, catalog, notes)
 
 

@@ -33,6 +33,9 @@ from tagorder.localize.hologram.fast import (
 )
 
 COSINE = 0
+HALF = np.float32(0.5)
+"""0.5 typed float32: exact, and keeps float32 arithmetic in float32 (a float64 literal
+promotes it)."""
 ABSOLUTE = 1
 
 
@@ -229,7 +232,7 @@ def _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q, tile_n):  # pragma: no cover -
                 dy = g[1, base + j] - ay
                 dz = g[2, base + j] - az
                 t = ki * math.sqrt(dx * dx + dy * dy + dz * dz)
-                rr[j] = t - np.floor(t + 0.5)  # turns in [-0.5, 0.5), cast to the scratch dtype
+                rr[j] = t - np.floor(t + HALF)  # turns in [-0.5, 0.5), cast to the scratch dtype
             for j in range(tile_n):
                 c, s = _sincos_reduced(rr[j], q)
                 re[i, j] = c

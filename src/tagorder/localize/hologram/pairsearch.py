@@ -24,6 +24,10 @@ compiled call, on the same kernel (:func:`.pairs._cosine_tiles`):
      (then the parabolic sub-grid step), the step halved from the coarse step down to
      ``fine_step_m``: 27 points a level instead of 343.
 
+  3. Optionally (``coarse_precision='float32'``, the default method's) the coarse grid and
+     the height sweep, which only choose where to refine, in single precision (distances
+     included); the refinement stays in float64.
+
   On the development sets (``bench/results/README.md``, "The compiled search") this, from
   the default method's coarser grid, moved `default`'s positions by at most 3.4 mm and
   changed no set's exact or ±1 order beyond 2 of 300 tags, with 1/8 of the kernel
@@ -49,6 +53,8 @@ from tagorder.localize.hologram.peak import Peak
 
 __all__ = ["pair_search"]
 
+_PROTO = {"float64": np.zeros(1), "float32": np.zeros(1, dtype=np.float32)}
+
 SMALL_TILE = 32
 """Tile width for grids of at most this many points (a compass step's 27), instead of
 :data:`~.fast.TILE`: padding 27 points to 64 more than doubled their cost."""
@@ -66,14 +72,16 @@ def _axis(lo, hi, st):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
-def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover - compiled
-    """Normalised pair image on the grid ``ax × ay × az`` (C order), shape (nx·ny·nz,)."""
+def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragma: no cover
+    """Normalised pair image on the grid ``ax × ay × az`` (C order), shape (nx·ny·nz,);
+    the grid, antennas and wavenumbers centred and cast to ``proto``'s dtype (float64, or
+    float32 for the coarse stages of the lean schedule)."""
     nx, ny, nz = len(ax), len(ay), len(az)
     n = nx * ny * nz
     cx, cy, cz = ax.mean(), ay.mean(), az.mean()
     tile_n = SMALL_TILE if n <= SMALL_TILE else TILE
     n_pad = -(-n // tile_n) * tile_n
-    g = np.empty((3, n_pad))
+    g = np.empty((3, n_pad), dtype=proto.dtype)
     p = 0
     for i in range(nx):
         for j in range(ny):
@@ -86,12 +94,12 @@ def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover
         g[0, r] = g[0, n - 1]
         g[1, r] = g[1, n - 1]
         g[2, r] = g[2, n - 1]
-    a = np.empty((3, ant.shape[0]))
+    a = np.empty((3, ant.shape[0]), dtype=proto.dtype)
     for i in range(ant.shape[0]):
         a[0, i] = ant[i, 0] - cx
         a[1, i] = ant[i, 1] - cy
         a[2, i] = ant[i, 2] - cz
-    raw = _cosine_tiles(g, a, kk, pa, pb, cd, sd, w, q, tile_n)
+    raw = _cosine_tiles(g, a, kk.astype(proto.dtype), pa, pb, cd, sd, w, q, tile_n)
     out = np.empty(n)
     for r in range(n):
         out[r] = raw[r] / wsum
@@ -143,9 +151,9 @@ def _around(center, half, step, region):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
-def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum):  # pragma: no cover
+def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragma: no cover
     """:func:`.peak.find_peak`: (position (3,), value, evaluations)."""
-    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum)
+    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto)
     flat = int(np.argmax(img))
     ny, nz = len(ay), len(az)
     ix, rem = divmod(flat, ny * nz)
@@ -165,7 +173,8 @@ def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
 
 @nb.njit(cache=True, nogil=True)
 def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
-            candidates, lobe_exclude, sweep_step, refine_ratio, lean):  # pragma: no cover
+            candidates, lobe_exclude, sweep_step, refine_ratio, lean, coarse_proto,
+            proto):  # pragma: no cover
     """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
     span = region[:, 1] - region[:, 0]
     free = span > 0
@@ -182,7 +191,7 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
     ax = _axis(creg[0, 0], creg[0, 1], cst[0])
     ay = _axis(creg[1, 0], creg[1, 1], cst[1])
     az = _axis(creg[2, 0], creg[2, 1], cst[2])
-    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum)
+    img = _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, coarse_proto)
     evals = len(img) * ant.shape[0]
     ny, nz = len(ay), len(az)
     # lobes: the best points at least lobe_exclude apart along x, best first; with
@@ -257,7 +266,8 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
                 hw[0] = 0.0
                 mid[0] = center[0]
             gx, gy, gz = _around(mid, hw, start, region)
-            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum,
+                                          coarse_proto)
             evals += e
         cur = start.copy()
         while lean:
@@ -265,7 +275,8 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             # fine_step
             hw = np.where(free, cur, zero)
             gx, gy, gz = _around(center, hw, cur, region)
-            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum,
+                                          proto)
             evals += e
             if not _coarser_than(cur, free, fine_step):
                 break
@@ -276,7 +287,8 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             new = np.minimum(cur, np.maximum(cur / refine_ratio, fine_step))
             hw = np.where(free, cur, zero)
             gx, gy, gz = _around(center, hw, new, region)
-            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum)
+            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum,
+                                          proto)
             evals += e
             cur = new
         if not have or value > best_value:
@@ -292,7 +304,7 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
                 fine_step_m: float = 0.002, candidates: int = 3,
                 lobe_exclude_m: float = 0.05, sweep_step_m: float = 0.05,
                 refine_ratio: float = 3.0, precision: str = "float32",
-                lean: bool = False) -> Peak:
+                lean: bool = False, coarse_precision: str = "float64") -> Peak:
     """The coarse-to-fine search of a COSINE pair problem in one compiled call.
 
     Parameters
@@ -307,6 +319,9 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         As :func:`.peak.search`.
     lean : bool
         The default method's schedule (module docstring) instead of :func:`.peak.search`'s.
+    coarse_precision : {'float64', 'float32'}
+        Precision of the distances on the coarse grid and the height sweep (the stages
+        that only pick where to refine); the refinement always runs in float64.
 
     Returns
     -------
@@ -319,6 +334,9 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
     if refine_ratio <= 1 or fine_step_m <= 0 or sweep_step_m <= 0 or candidates < 1:
         raise ValueError("pair_search needs refine_ratio > 1, fine_step_m > 0, "
                          "sweep_step_m > 0 and candidates >= 1")
+    if coarse_precision not in ("float64", "float32"):
+        raise ValueError(f"coarse_precision must be 'float64' or 'float32', "
+                         f"got {coarse_precision!r}")
     wsum = float(pairs.weight.sum())
     if not wsum > 0:
         raise ValueError("pair_search needs pairs of positive total weight")
@@ -330,5 +348,5 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         np.ascontiguousarray(k_rad_m / TWO_PI), pairs.a, pairs.b, cd, sd, pairs.weight, q,
         wsum, np.ascontiguousarray(region_m, dtype=np.float64), step, float(fine_step_m),
         int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio),
-        bool(lean))
+        bool(lean), _PROTO[coarse_precision], _PROTO["float64"])
     return Peak(np.asarray(xyz), float(value), float(sharp), int(evals))

@@ -6,12 +6,12 @@ never hold the whole survey.
    and last group, its read count, and the antennas' extent.
 2. **Stream** (:func:`iter_tags`): batch by batch, the reads are checked as
    :func:`tagorder.io.load_bundle` checks them (errors name the file, row and column),
-   split by EPC (numpy, no Python object per read) and buffered per tag; after the batch
-   holding a tag's last read, the tag's reads are sorted by time, exact duplicates
-   dropped, antenna positions resolved, and the tag is handed on. In a time-ordered
-   survey only the tags in the beam are buffered; in an EPC-ordered one, one tag at a
-   time. :func:`read_tags` reads a few tags' rows from the groups holding them (a Dask
-   task's reading).
+   their antenna positions resolved (once per batch: :func:`batch_positions`), split by
+   EPC (numpy, no Python object per read) and buffered per tag; after the batch holding
+   a tag's last read, the tag's reads are sorted by time, exact duplicates dropped, and
+   the tag is handed on. In a time-ordered survey only the tags in the beam are
+   buffered; in an EPC-ordered one, one tag at a time. :func:`read_tags` reads a few
+   tags' rows from the groups holding them (a Dask task's reading).
 """
 
 from __future__ import annotations
@@ -227,6 +227,20 @@ def _validate(cols: dict[str, np.ndarray], survey: Survey, poses: Poses, bf: Bat
 
 
 # ------------------------------------------------------------------------ tags
+XYZ = "antenna_xyz_m"
+"""The key of a batch's (or a tag's) antenna positions, shape (n, 3), among its columns."""
+
+
+def batch_positions(cols: dict[str, np.ndarray], survey: Survey, poses: Poses) -> np.ndarray:
+    """The antenna position of every row of ``cols``, shape (n, 3).
+
+    :func:`~tagorder.model.geometry.antenna_positions` is elementwise (each row's position
+    depends on its time and port only), so resolving a whole batch at once and splitting
+    the result with the other columns gives each tag, bit for bit, what resolving its
+    sorted, de-duplicated reads would: the same (time, port) pairs go in."""
+    return antenna_positions(poses, survey, cols["time_s"], cols["antenna"].astype(np.int32))
+
+
 @dataclass
 class StreamStats:
     """Counters of one streaming pass (for benchmarks and logs)."""
@@ -249,7 +263,8 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
               stats: StreamStats | None = None) -> TagReads:
     """One tag's reads as :func:`tagorder.io.load_bundle` + ``Reads.by_tag`` give them:
     exact duplicates dropped (counted in ``stats``), sorted by time (stable), antenna
-    positions resolved."""
+    positions resolved (carried in ``cols[XYZ]`` when :func:`batch_positions` resolved
+    them, else computed here)."""
     t = cols["time_s"]
     nan = np.full(len(t), np.nan)
     opt = {c: cols.get(c, nan) for c in OPTIONAL}
@@ -264,6 +279,7 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
     order = np.argsort(t, kind="stable")
     ant = cols["antenna"][order].astype(np.int32)
     ch = opt["channel"][order]
+    xyz = cols[XYZ][order] if XYZ in cols else None
     reads = Reads(
         time_s=t[order], epc_index=np.zeros(len(t), dtype=np.int32), epcs=np.array([epc]),
         antenna=ant, frequency_hz=cols["frequency_hz"][order],
@@ -273,7 +289,8 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
             np.int32),
         doppler_hz=None if "doppler_hz" not in cols else opt["doppler_hz"][order],
     )
-    xyz = antenna_positions(poses, survey, reads.time_s, reads.antenna)
+    if xyz is None:
+        xyz = antenna_positions(poses, survey, reads.time_s, reads.antenna)
     return TagReads(epc=epc, reads=reads.with_positions(xyz))
 
 
@@ -326,6 +343,8 @@ def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
         if not keep.all():
             codes = codes[keep]
             cols = {k: v[keep] for k, v in cols.items()}
+        if len(codes):
+            cols[XYZ] = batch_positions(cols, survey, poses)
         for code, part in _by_code(codes, cols):
             buffers.setdefault(code, []).append(part)
             buffered += len(part["time_s"])
@@ -370,5 +389,7 @@ def read_tags(sc: Scan, survey: Survey, poses: Poses, codes: np.ndarray) -> list
         parts.append((bc[keep], {k: v[keep] for k, v in cols.items()}))
     allc = np.concatenate([c for c, _ in parts])
     cols = {k: np.concatenate([d[k] for _, d in parts]) for k in parts[0][1]}
+    if len(allc):
+        cols[XYZ] = batch_positions(cols, survey, poses)
     return [tag_reads(str(sc.epcs[code]), part, survey, poses)
             for code, part in _by_code(allc, cols)]

@@ -310,15 +310,16 @@ def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None
 
 def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
              ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    """The rows of each distinct code (ascending), in their original order."""
+    """The rows of each distinct code (ascending), in their original order: views into
+    one copy of ``cols`` sorted by code (a gather per column per batch, not per tag)."""
     order = np.argsort(codes, kind="stable")
     sorted_codes = codes[order]
+    grouped = {k: v[order] for k, v in cols.items()}
     cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
     for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(codes)])),
                     strict=True):
         if z > a:
-            sel = order[a:z]
-            yield int(sorted_codes[a]), {k: v[sel] for k, v in cols.items()}
+            yield int(sorted_codes[a]), {k: v[a:z] for k, v in grouped.items()}
 
 
 def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
@@ -346,6 +347,8 @@ def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
         if len(codes):
             cols[XYZ] = batch_positions(cols, survey, poses)
         for code, part in _by_code(codes, cols):
+            if sc.last_batch[code] != b:  # kept past this batch: a copy of its own rows,
+                part = {k: v.copy() for k, v in part.items()}  # not a view of the batch
             buffers.setdefault(code, []).append(part)
             buffered += len(part["time_s"])
         if stats is not None:

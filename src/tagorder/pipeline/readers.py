@@ -266,32 +266,43 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
     positions resolved (carried in ``cols[XYZ]`` when :func:`batch_positions` resolved
     them, else computed here)."""
     t = cols["time_s"]
-    nan = np.full(len(t), np.nan)
-    opt = {c: cols.get(c, nan) for c in OPTIONAL}
-    drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
-                        cols["phase_rad"], opt["rssi_dbm"], opt["channel"], opt["doppler_hz"]])
-    if drop is not None:
-        if stats is not None:
-            stats.duplicates_dropped += int(drop.sum())
-        cols = {k: v[~drop] for k, v in cols.items()}
-        t = cols["time_s"]
-        opt = {c: (v[~drop] if c in cols else np.full(len(t), np.nan)) for c, v in opt.items()}
-    order = np.argsort(t, kind="stable")
-    ant = cols["antenna"][order].astype(np.int32)
-    ch = opt["channel"][order]
-    xyz = cols[XYZ][order] if XYZ in cols else None
+    # Usually a tag's times increase strictly: then no two rows share a time, so none is
+    # a duplicate (_duplicates compares only rows sharing a time), and the stable sort by
+    # time is the identity: the columns are copied, not sorted.
+    order = None
+    if not bool(np.all(t[1:] > t[:-1])):
+        nan = np.full(len(t), np.nan)
+        opt = {c: cols.get(c, nan) for c in OPTIONAL}
+        drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
+                            cols["phase_rad"], opt["rssi_dbm"], opt["channel"],
+                            opt["doppler_hz"]])
+        if drop is not None:
+            if stats is not None:
+                stats.duplicates_dropped += int(drop.sum())
+            cols = {k: v[~drop] for k, v in cols.items()}
+        order = np.argsort(cols["time_s"], kind="stable")
+
+    def col(name: str, copy: bool = True) -> np.ndarray:
+        """The column in time order (an array of its own unless ``copy=False``)."""
+        v = cols[name]
+        if order is not None:
+            return v[order]
+        return v.copy() if copy else v
+
+    ch = None if "channel" not in cols else col("channel", copy=False)
     reads = Reads(
-        time_s=t[order], epc_index=np.zeros(len(t), dtype=np.int32), epcs=np.array([epc]),
-        antenna=ant, frequency_hz=cols["frequency_hz"][order],
-        phase_rad=cols["phase_rad"][order],
-        rssi_dbm=None if "rssi_dbm" not in cols else opt["rssi_dbm"][order],
-        channel=None if "channel" not in cols else np.where(np.isnan(ch), -1, ch).astype(
-            np.int32),
-        doppler_hz=None if "doppler_hz" not in cols else opt["doppler_hz"][order],
+        time_s=col("time_s"), epc_index=np.zeros(len(cols["time_s"]), dtype=np.int32),
+        epcs=np.array([epc]), antenna=col("antenna", copy=False).astype(np.int32),
+        frequency_hz=col("frequency_hz"), phase_rad=col("phase_rad"),
+        rssi_dbm=None if "rssi_dbm" not in cols else col("rssi_dbm"),
+        channel=None if ch is None else np.where(np.isnan(ch), -1, ch).astype(np.int32),
+        doppler_hz=None if "doppler_hz" not in cols else col("doppler_hz"),
+        antenna_xyz_m=None if XYZ not in cols else col(XYZ),
     )
-    if xyz is None:
-        xyz = antenna_positions(poses, survey, reads.time_s, reads.antenna)
-    return TagReads(epc=epc, reads=reads.with_positions(xyz))
+    if reads.antenna_xyz_m is None:
+        reads = reads.with_positions(
+            antenna_positions(poses, survey, reads.time_s, reads.antenna))
+    return TagReads(epc=epc, reads=reads)
 
 
 def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None = None

@@ -323,9 +323,14 @@ def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
              ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """The rows of each distinct code (ascending), in their original order: views into
     one copy of ``cols`` sorted by code (a gather per column per batch, not per tag)."""
-    order = np.argsort(codes, kind="stable")
+    # a stable sort's permutation depends only on the keys' order, so codes that fit in
+    # 16 bits are sorted as uint16 (numpy's radix sort: 10-20 times faster than int64's)
+    small = len(codes) and codes.min() >= 0 and codes.max() < 2**16
+    order = np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
     sorted_codes = codes[order]
-    grouped = {k: v[order] for k, v in cols.items()}
+    # np.take along axis 0 gathers the rows of an (n, 3) column ~6x faster than v[order]
+    grouped = {k: v[order] if v.ndim == 1 else np.take(v, order, axis=0)
+               for k, v in cols.items()}
     cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
     for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(codes)])),
                     strict=True):

@@ -162,3 +162,84 @@ def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
             "tags' reads) dropped") in st.notes
     assert any("not in time order" in x for x in st.notes)
     assert any("not in time order" in x for x in ref_bundle.notes)
+
+
+def _messy_bundle(root, poses, *, calibrated):
+    """Four tags read by two antennas with body offsets (x, y and z, so the heading
+    rotates them), written by write_bundle as Parquet: three with rows out of time
+    order, exact duplicates, tied times that are not duplicates and missing RSSI; the
+    fourth's rows in strictly increasing time (interleaved with the others')."""
+    from tagorder.model import Antenna, Bundle, Reads, SpeedCalibration, Survey
+
+    rng = np.random.default_rng(11)
+    n, m = 300, 60
+    rssi = np.round(rng.uniform(-70.0, -40.0, n + m), 1)
+    rssi[rng.choice(n, 20, replace=False)] = np.nan
+    cols = {"time_s": np.round(rng.uniform(0.0, 6.0, n), 1),  # rounded: times shared
+            "epc": np.array(["E2A1", "E2B2", "E2C3"])[rng.integers(0, 3, n)],
+            "antenna": rng.integers(1, 3, n + m),
+            "frequency_hz": 920.625e6 + 0.25e6 * rng.integers(0, 16, n + m),
+            "phase_rad": rng.uniform(0.0, 2 * np.pi, n + m), "rssi_dbm": rssi,
+            "channel": rng.integers(1, 17, n + m)}
+    rows = np.concatenate([np.arange(n), rng.choice(n, 25, replace=False)])  # duplicates
+    cols = {k: v[rows] if len(v) == n else np.concatenate([v[:n][rows], v[n:]])
+            for k, v in cols.items()}
+    cols["time_s"] = np.concatenate([cols["time_s"], np.sort(rng.uniform(0.0, 6.0, m))])
+    cols["epc"] = np.concatenate([cols["epc"], np.full(m, "E2D4")])
+    # the fourth tag's rows, in order, at random places among the others'
+    at = np.sort(rng.integers(0, len(rows), m))
+    order = np.argsort(np.concatenate([np.arange(len(rows)), at - 0.5]), kind="stable")
+    reads = Reads.from_columns(**{k: v[order] for k, v in cols.items()}, sort=False)
+    survey = Survey(
+        antennas={1: Antenna(np.array([0.05, -0.02, 0.4]), np.array([0.0, 1.0, 0.0])),
+                  2: Antenna(np.array([-0.03, 0.07, 1.2]), np.array([0.0, 1.0, 0.0]))},
+        speed_calibration=SpeedCalibration(0.1, 10.0, 1.03) if calibrated else None)
+    return write_bundle(Bundle(survey=survey, reads=reads, poses=poses), root,
+                        reads_format="parquet")
+
+
+@pytest.mark.parametrize("still", [False, True])
+def test_positions_resolved_per_batch_equal_per_tag(tmp_path, still):
+    """Each streamed tag's antenna positions (resolved once per batch, then split by EPC,
+    merged across batches, sorted by time and de-duplicated with the other columns) are
+    bit for bit antenna_positions of the tag's own reads; and the whole tag is what
+    tag_reads makes of the tag's rows without them (the per-tag path)."""
+    from tagorder.model import Poses
+    from tagorder.model.geometry import antenna_positions
+    from tagorder.pipeline import readers
+    from tagorder.pipeline.files import reads_file
+
+    pt = np.linspace(-0.5, 6.5, 15)
+    poses = (Poses.still(0.2, -0.1, 0.05, 0.7) if still else
+             Poses(pt, 0.1 * pt, 0.02 * pt**2, np.zeros_like(pt), 0.4 * np.sin(pt)))
+    root = _messy_bundle(tmp_path / "m", poses, calibrated=not still)
+    meta = load_meta(root)
+    sc = readers.scan(reads_file(root, batch_rows=40), meta.survey, meta.poses, None)
+    st = StreamStats()
+    tags = list(readers.iter_tags(sc, meta.survey, meta.poses, stats=st))
+    assert st.n_batches > 5 and len(tags) == 4 and st.duplicates_dropped == 25
+    assert any("not in time order" in x for x in st.notes)
+    # the tags' rows as read, without positions: the per-tag path of tag_reads
+    rows: dict[int, list] = {}
+    for codes, cols, _ in readers.checked_batches(sc, meta.survey, meta.poses):
+        for code, part in readers._by_code(codes, cols):
+            rows.setdefault(code, []).append(part)
+    remote = readers.read_tags(sc, meta.survey, meta.poses, np.arange(sc.n_tags))
+    fields = ("time_s", "epc_index", "epcs", "antenna", "frequency_hz", "phase_rad",
+              "rssi_dbm", "channel", "doppler_hz", "antenna_xyz_m")
+    for tag, far in zip(tags, remote, strict=True):
+        r = tag.reads
+        steps = np.diff(r.time_s)
+        assert np.all(steps > 0) if tag.epc == "E2D4" else np.any(steps == 0)
+        want = antenna_positions(meta.poses, meta.survey, r.time_s, r.antenna)
+        assert r.antenna_xyz_m.dtype == want.dtype and r.antenna_xyz_m.shape == want.shape
+        assert r.antenna_xyz_m.tobytes() == want.tobytes()
+        parts = rows[int(np.flatnonzero(sc.epcs == tag.epc)[0])]
+        merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        assert readers.XYZ not in merged
+        ref = readers.tag_reads(tag.epc, merged, meta.survey, meta.poses).reads
+        for other in (ref, far.reads):
+            for f in fields:
+                a, b = getattr(r, f), getattr(other, f)
+                assert a.dtype == b.dtype and a.shape == b.shape, f
+                assert a.tobytes() == b.tobytes(), f

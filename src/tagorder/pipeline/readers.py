@@ -270,7 +270,7 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
     # a duplicate (_duplicates compares only rows sharing a time), and the stable sort by
     # time is the identity: the columns are copied, not sorted.
     order = None
-    if not bool(np.all(t[1:] > t[:-1])):
+    if not bool((t[1:] > t[:-1]).all()):
         nan = np.full(len(t), np.nan)
         opt = {c: cols.get(c, nan) for c in OPTIONAL}
         drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],

@@ -6,12 +6,12 @@ never hold the whole survey.
    and last group, its read count, and the antennas' extent.
 2. **Stream** (:func:`iter_tags`): batch by batch, the reads are checked as
    :func:`tagorder.io.load_bundle` checks them (errors name the file, row and column),
-   split by EPC (numpy, no Python object per read) and buffered per tag; after the batch
-   holding a tag's last read, the tag's reads are sorted by time, exact duplicates
-   dropped, antenna positions resolved, and the tag is handed on. In a time-ordered
-   survey only the tags in the beam are buffered; in an EPC-ordered one, one tag at a
-   time. :func:`read_tags` reads a few tags' rows from the groups holding them (a Dask
-   task's reading).
+   their antenna positions resolved (once per batch: :func:`batch_positions`), split by
+   EPC (numpy, no Python object per read) and buffered per tag; after the batch holding
+   a tag's last read, the tag's reads are sorted by time, exact duplicates dropped, and
+   the tag is handed on. In a time-ordered survey only the tags in the beam are
+   buffered; in an EPC-ordered one, one tag at a time. :func:`read_tags` reads a few
+   tags' rows from the groups holding them (a Dask task's reading).
 """
 
 from __future__ import annotations
@@ -227,6 +227,20 @@ def _validate(cols: dict[str, np.ndarray], survey: Survey, poses: Poses, bf: Bat
 
 
 # ------------------------------------------------------------------------ tags
+XYZ = "antenna_xyz_m"
+"""The key of a batch's (or a tag's) antenna positions, shape (n, 3), among its columns."""
+
+
+def batch_positions(cols: dict[str, np.ndarray], survey: Survey, poses: Poses) -> np.ndarray:
+    """The antenna position of every row of ``cols``, shape (n, 3).
+
+    :func:`~tagorder.model.geometry.antenna_positions` is elementwise (each row's position
+    depends on its time and port only), so resolving a whole batch at once and splitting
+    the result with the other columns gives each tag, bit for bit, what resolving its
+    sorted, de-duplicated reads would: the same (time, port) pairs go in."""
+    return antenna_positions(poses, survey, cols["time_s"], cols["antenna"].astype(np.int32))
+
+
 @dataclass
 class StreamStats:
     """Counters of one streaming pass (for benchmarks and logs)."""
@@ -249,32 +263,46 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
               stats: StreamStats | None = None) -> TagReads:
     """One tag's reads as :func:`tagorder.io.load_bundle` + ``Reads.by_tag`` give them:
     exact duplicates dropped (counted in ``stats``), sorted by time (stable), antenna
-    positions resolved."""
+    positions resolved (carried in ``cols[XYZ]`` when :func:`batch_positions` resolved
+    them, else computed here)."""
     t = cols["time_s"]
-    nan = np.full(len(t), np.nan)
-    opt = {c: cols.get(c, nan) for c in OPTIONAL}
-    drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
-                        cols["phase_rad"], opt["rssi_dbm"], opt["channel"], opt["doppler_hz"]])
-    if drop is not None:
-        if stats is not None:
-            stats.duplicates_dropped += int(drop.sum())
-        cols = {k: v[~drop] for k, v in cols.items()}
-        t = cols["time_s"]
-        opt = {c: (v[~drop] if c in cols else np.full(len(t), np.nan)) for c, v in opt.items()}
-    order = np.argsort(t, kind="stable")
-    ant = cols["antenna"][order].astype(np.int32)
-    ch = opt["channel"][order]
+    # Usually a tag's times increase strictly: then no two rows share a time, so none is
+    # a duplicate (_duplicates compares only rows sharing a time), and the stable sort by
+    # time is the identity: the columns are copied, not sorted.
+    order = None
+    if not bool((t[1:] > t[:-1]).all()):
+        nan = np.full(len(t), np.nan)
+        opt = {c: cols.get(c, nan) for c in OPTIONAL}
+        drop = _duplicates([t, np.zeros(len(t)), cols["antenna"], cols["frequency_hz"],
+                            cols["phase_rad"], opt["rssi_dbm"], opt["channel"],
+                            opt["doppler_hz"]])
+        if drop is not None:
+            if stats is not None:
+                stats.duplicates_dropped += int(drop.sum())
+            cols = {k: v[~drop] for k, v in cols.items()}
+        order = np.argsort(cols["time_s"], kind="stable")
+
+    def col(name: str, copy: bool = True) -> np.ndarray:
+        """The column in time order (an array of its own unless ``copy=False``)."""
+        v = cols[name]
+        if order is not None:
+            return v[order]
+        return v.copy() if copy else v
+
+    ch = None if "channel" not in cols else col("channel", copy=False)
     reads = Reads(
-        time_s=t[order], epc_index=np.zeros(len(t), dtype=np.int32), epcs=np.array([epc]),
-        antenna=ant, frequency_hz=cols["frequency_hz"][order],
-        phase_rad=cols["phase_rad"][order],
-        rssi_dbm=None if "rssi_dbm" not in cols else opt["rssi_dbm"][order],
-        channel=None if "channel" not in cols else np.where(np.isnan(ch), -1, ch).astype(
-            np.int32),
-        doppler_hz=None if "doppler_hz" not in cols else opt["doppler_hz"][order],
+        time_s=col("time_s"), epc_index=np.zeros(len(cols["time_s"]), dtype=np.int32),
+        epcs=np.array([epc]), antenna=col("antenna", copy=False).astype(np.int32),
+        frequency_hz=col("frequency_hz"), phase_rad=col("phase_rad"),
+        rssi_dbm=None if "rssi_dbm" not in cols else col("rssi_dbm"),
+        channel=None if ch is None else np.where(np.isnan(ch), -1, ch).astype(np.int32),
+        doppler_hz=None if "doppler_hz" not in cols else col("doppler_hz"),
+        antenna_xyz_m=None if XYZ not in cols else col(XYZ),
     )
-    xyz = antenna_positions(poses, survey, reads.time_s, reads.antenna)
-    return TagReads(epc=epc, reads=reads.with_positions(xyz))
+    if reads.antenna_xyz_m is None:
+        reads = reads.with_positions(
+            antenna_positions(poses, survey, reads.time_s, reads.antenna))
+    return TagReads(epc=epc, reads=reads)
 
 
 def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None = None
@@ -293,15 +321,21 @@ def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None
 
 def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
              ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    """The rows of each distinct code (ascending), in their original order."""
-    order = np.argsort(codes, kind="stable")
+    """The rows of each distinct code (ascending), in their original order: views into
+    one copy of ``cols`` sorted by code (a gather per column per batch, not per tag)."""
+    # a stable sort's permutation depends only on the keys' order, so codes that fit in
+    # 16 bits are sorted as uint16 (numpy's radix sort: 10-20 times faster than int64's)
+    small = len(codes) and codes.min() >= 0 and codes.max() < 2**16
+    order = np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
     sorted_codes = codes[order]
+    # np.take along axis 0 gathers the rows of an (n, 3) column ~6x faster than v[order]
+    grouped = {k: v[order] if v.ndim == 1 else np.take(v, order, axis=0)
+               for k, v in cols.items()}
     cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
     for a, z in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(codes)])),
                     strict=True):
         if z > a:
-            sel = order[a:z]
-            yield int(sorted_codes[a]), {k: v[sel] for k, v in cols.items()}
+            yield int(sorted_codes[a]), {k: v[a:z] for k, v in grouped.items()}
 
 
 def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
@@ -326,7 +360,11 @@ def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
         if not keep.all():
             codes = codes[keep]
             cols = {k: v[keep] for k, v in cols.items()}
+        if len(codes):
+            cols[XYZ] = batch_positions(cols, survey, poses)
         for code, part in _by_code(codes, cols):
+            if sc.last_batch[code] != b:  # kept past this batch: a copy of its own rows,
+                part = {k: v.copy() for k, v in part.items()}  # not a view of the batch
             buffers.setdefault(code, []).append(part)
             buffered += len(part["time_s"])
         if stats is not None:
@@ -370,5 +408,7 @@ def read_tags(sc: Scan, survey: Survey, poses: Poses, codes: np.ndarray) -> list
         parts.append((bc[keep], {k: v[keep] for k, v in cols.items()}))
     allc = np.concatenate([c for c, _ in parts])
     cols = {k: np.concatenate([d[k] for _, d in parts]) for k in parts[0][1]}
+    if len(allc):
+        cols[XYZ] = batch_positions(cols, survey, poses)
     return [tag_reads(str(sc.epcs[code]), part, survey, poses)
             for code, part in _by_code(allc, cols)]

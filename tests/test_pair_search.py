@@ -76,12 +76,14 @@ def test_lean_schedule_climbs_the_same_peak_with_a_fraction_of_the_work(preset, 
     n = 0
     work = []
     for loc, (_va, prob, region) in _problems(preset, 4, **overrides):
-        assert loc.lean_search and loc.coarse_step_m == (0.06, 0.09, 0.0)
+        assert loc.lean_search and loc.coarse_step_m == (0.09, 0.18, 0.0)
         ref = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, region,
                           coarse_step_m=(0.02, 0.03, 0.0), fine_step_m=loc.fine_step_m)
         got = loc._search(prob, region)
         assert abs(got.xyz_m[0] - ref.xyz_m[0]) < 0.003
-        assert got.value >= ref.value - 1e-4
+        # the height ridge is flat: with the (9, 18) cm coarse grid the lean schedule ends
+        # up to ~1.1e-4 below the fine grid's value there (1e-4 held for (6, 9) cm)
+        assert got.value >= ref.value - 2e-4
         work.append(got.evaluations / ref.evaluations)
         n += 1
     assert n >= 15

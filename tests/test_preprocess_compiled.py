@@ -304,3 +304,33 @@ def test_pair_residuals_and_sigma_are_the_numpy_expressions():
         seq = np.concatenate(([0], np.cumsum(ps.a[1:] != ps.a[:-1] + 1)))
         sigma = np.sqrt(correlation_factor(r, seq) / info)
         assert pair_sigma_x(prob, xyz, r) == pytest.approx(sigma, rel=1e-12)
+
+
+@pytest.mark.parametrize("track", ["straight", "turning", "still"])
+def test_antenna_positions_are_the_interpolated_poses_plus_rotated_offsets(track):
+    """antenna_positions (constant columns kept, one heading's cosine broadcast) equals the
+    plain expression: interpolate_poses, then each port's offset rotated, to the bit."""
+    from tagorder.model.geometry import antenna_positions, calibrated_poses, interpolate_poses
+    from tagorder.model.survey import Antenna, Poses, Survey
+
+    rng = np.random.default_rng(7)
+    n_p = 1 if track == "still" else 60
+    tp = np.arange(n_p, dtype=np.float64)
+    heading = (np.full(n_p, 0.3) if track != "turning" else np.linspace(-3.0, 3.5, n_p))
+    poses = Poses(time_s=tp, x_m=0.05 * tp + 0.1, y_m=np.full(n_p, 0.2),
+                  z_m=np.full(n_p, -0.4) if track != "turning" else 0.01 * tp,
+                  heading_rad=heading)
+    offsets = {1: [0.0, 0.0, 0.45], 4: [0.1, -0.05, 1.1], 7: [-0.02, 0.3, 0.0]}
+    survey = Survey(antennas={k: Antenna(offset_m=np.array(v), boresight=np.array([0, 1, 0]))
+                              for k, v in offsets.items()})
+    t = rng.uniform(-1.0, n_p, 5000)
+    ant = rng.choice([1, 4, 7], 5000).astype(np.int32)
+    pose = interpolate_poses(calibrated_poses(poses, survey), t)
+    off = np.array([offsets[int(a)] for a in ant])
+    c, s = np.cos(pose[:, 3]), np.sin(pose[:, 3])
+    want = np.stack([pose[:, 0] + c * off[:, 0] - s * off[:, 1],
+                     pose[:, 1] + s * off[:, 0] + c * off[:, 1],
+                     pose[:, 2] + off[:, 2]], axis=1)
+    got = antenna_positions(poses, survey, t, ant)
+    assert got.shape == (5000, 3) and got.flags.c_contiguous
+    assert np.array_equal(got, want)

@@ -60,11 +60,13 @@ from tagorder.model import TagEstimate, TagReads
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x"]
 
-COARSE_STEP_M = (0.06, 0.09, 0.0)
-"""The default method's coarse grid (x, y, z), metres: three times the shared search's. Its pair
-images are smooth (no fringes at the wavelength): with the lean schedule it moved positions
-by at most 3.4 mm on the development sets, left every real set's orders unchanged and
-swapped 2 of 300 aisle tags (``bench/results/README.md``, "The compiled search")."""
+COARSE_STEP_M = (0.09, 0.18, 0.0)
+"""The default method's coarse grid (x, y, z), metres: 4.5 and 6 times the shared search's.
+Its pair images are smooth (no fringes at the wavelength): the lean schedule from (6, 9) cm
+moved positions by at most 3.4 mm on the development sets, left every real set's orders
+unchanged and swapped 2 of 300 aisle tags (``bench/results/README.md``, "The compiled
+search"); (9, 18) cm then moved them by at most 0.9 mm more, with every real set's orders
+unchanged ("The compiled preparation (session 6)")."""
 
 
 def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -225,7 +227,7 @@ class DefaultLocalizer(HologramLocalizer):
     search : {'lean', 'grid'}
         The peak search: ``'lean'`` (default) is :mod:`~.hologram.pairsearch`'s schedule for
         smooth pair images (lobes are local maxima, compass refinement) from a coarse grid
-        of ``coarse_step_m`` = (6, 9, 0) cm; ``'grid'`` is the shared
+        of ``coarse_step_m`` = (9, 18, 0) cm; ``'grid'`` is the shared
         :func:`~.hologram.search` (pass ``coarse_step_m=(0.02, 0.03, 0.0)`` for its usual
         grid). Both compiled; ``bench/results/README.md`` compares them.
     max_gap_m : float

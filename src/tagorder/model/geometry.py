@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba as nb
 import numpy as np
 
 from tagorder.model.reads import Reads
@@ -118,32 +117,43 @@ def antenna_positions(
     """
     p, heading, ports, offsets = _calibrated_track(poses, survey)
     t = np.asarray(time_s, dtype=np.float64)
-    if len(p) == 1:
-        pose = interpolate_poses(p, t)
-    else:
-        pose = np.stack([np.interp(t, p.time_s, c)
-                         for c in (p.x_m, p.y_m, p.z_m, heading)], axis=1)
+    n = len(t)
+    if len(p) == 1:  # as interpolate_poses: the one pose everywhere
+        px, py, pz, h = (np.full(n, c[0]) for c in (p.x_m, p.y_m, p.z_m, p.heading_rad))
+    else:  # a constant column (a straight aisle's y, z and heading) interpolates to itself
+        px, py, pz, h = (np.full(n, c[0]) if _constant(c) else np.interp(t, p.time_s, c)
+                         for c in (p.x_m, p.y_m, p.z_m, heading))
     if speed_scale != 1.0:
-        pose[:, 0] = p.x_m[0] + speed_scale * (pose[:, 0] - p.x_m[0])
-        pose[:, 1] = p.y_m[0] + speed_scale * (pose[:, 1] - p.y_m[0])
-    idx = np.searchsorted(ports, antenna)
-    return _place(pose, np.cos(pose[:, 3]), np.sin(pose[:, 3]), idx, offsets)
+        px = p.x_m[0] + speed_scale * (px - p.x_m[0])
+        py = p.y_m[0] + speed_scale * (py - p.y_m[0])
+    k = np.clip(np.searchsorted(ports, antenna), 0, len(ports) - 1)
+    if n and (h == h[0]).all():  # one heading: its cosine and sine once, broadcast
+        return _place(px, py, pz, np.cos(h[:1]), np.sin(h[:1]), k, offsets)
+    return _place(px, py, pz, np.cos(h), np.sin(h), k, offsets)
 
 
-@nb.njit(cache=True, nogil=True)
-def _place(pose, c, s, idx, offsets):  # pragma: no cover - compiled
-    """Each read's pose plus its port's body offset rotated by the heading, shape (n, 3)
-    (the same operations in the same order as the numpy expression it replaced; ``idx``
-    is clipped to the table, as there)."""
-    n = pose.shape[0]
-    out = np.empty((n, 3))
-    last = offsets.shape[0] - 1
-    for i in range(n):
-        k = min(max(idx[i], 0), last)
-        ox, oy, oz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
-        out[i, 0] = pose[i, 0] + c[i] * ox - s[i] * oy
-        out[i, 1] = pose[i, 1] + s[i] * ox + c[i] * oy
-        out[i, 2] = pose[i, 2] + oz
+def _constant(c: np.ndarray) -> bool:
+    """All values equal and finite (np.interp then gives that value exactly: a zero slope
+    times a finite offset, plus the value)."""
+    return bool(len(c) and np.isfinite(c[0]) and (c == c[0]).all())
+
+
+def _place(px: np.ndarray, py: np.ndarray, pz: np.ndarray, c: np.ndarray, s: np.ndarray,
+           k: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Each read's pose plus its port's (index ``k`` into ``offsets``) body offset rotated
+    by the heading (cosine ``c``, sine ``s``), shape (n, 3). numpy, not numba: the
+    stream's main process places whole batches (one call per 262 144 rows) and, with no
+    numba call, never pays numba's start-up (~1.6 s of CPU); columns are gathered and
+    combined contiguously (a gather of (n, 3) offsets and strided columns took twice as
+    long). The arithmetic is the former compiled loop's, term by term."""
+    if offsets.shape[0] == 1:
+        ox, oy, oz = offsets[0, 0], offsets[0, 1], offsets[0, 2]
+    else:
+        ox, oy, oz = (offsets[:, j].take(k) for j in range(3))
+    out = np.empty((len(px), 3))
+    out[:, 0] = px + c * ox - s * oy
+    out[:, 1] = py + s * ox + c * oy
+    out[:, 2] = pz + oz
     return out
 
 

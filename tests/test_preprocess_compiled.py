@@ -334,3 +334,18 @@ def test_antenna_positions_are_the_interpolated_poses_plus_rotated_offsets(track
     got = antenna_positions(poses, survey, t, ant)
     assert got.shape == (5000, 3) and got.flags.c_contiguous
     assert np.array_equal(got, want)
+
+
+def test_make_pairs_with_empty_and_single_rows():
+    """Rows of none or one antenna make no pairs and shift nothing (each row's sorted
+    steps are kept apart)."""
+    from tagorder.localize.hologram.pairs import make_pairs
+
+    rng = np.random.default_rng(8)
+    rs = np.array([0, 0, 120, 121, 121, 300])
+    path = np.concatenate([np.sort(rng.uniform(0, 1.0, n)) for n in np.diff(rs)])
+    theta = rng.uniform(-np.pi, np.pi, rs[-1])
+    ps = make_pairs(theta, path, rs, gap_m=(0.02, 0.05), max_gap_m=0.25)
+    ref = [_pairs_numpy(path, rs, g, 0.004, 0.25) for g in (0.02, 0.05)]
+    assert np.array_equal(ps.a, np.concatenate([r[0] for r in ref]))
+    assert np.array_equal(ps.b, np.concatenate([r[1] for r in ref]))

@@ -240,10 +240,13 @@ class DefaultLocalizer(HologramLocalizer):
 
     name = "default"
     lean_options: ClassVar[dict[str, Any]] = {"sweep_step_m": 0.1,
-                                              "coarse_precision": "float32"}
-    """The lean schedule's height sweep every 10 cm (5 before) and its coarse stages in
-    float32 (``bench/results/README.md``, "The compiled preparation (session 6)": on every
-    development set positions within 0.3 mm, the same orders)."""
+                                              "coarse_precision": "float32",
+                                              "stencil": "cross"}
+    """The lean schedule's height sweep every 10 cm (5 before), its coarse stages in
+    float32, and compass steps on the 7-point cross instead of the 27-point cube
+    (``bench/results/README.md``, "The compiled preparation (session 6)": on every
+    development set the same exact and ±1 orders; the cross's peak values within 1.7e-4 of
+    the cube's on 346 real tags, 1.4 % of them moved more than 5 mm along a flat top)."""
 
     def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
                  weighting: Literal["rssi", "resultant", "none"] = "resultant",

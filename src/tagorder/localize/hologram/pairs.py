@@ -121,18 +121,47 @@ def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray,
 @nb.njit(cache=True, nogil=True)
 def _pair_set(theta, path, rs, w_ant, gaps, tol, max_gap):  # pragma: no cover - compiled
     """:func:`make_pairs` for each gap in turn: (a, b, cos x, sin x, weight), x = θ_b − θ_a
-    and weight = w_a · w_b."""
-    parts = [_pair_indices(path, rs, gaps[g], tol, max_gap) for g in range(len(gaps))]
+    and weight = w_a · w_b. Each row's steps are sorted once for every gap (the median of
+    those above half a gap is that of a suffix: the same values as sorting them per gap)."""
+    n_rows = len(rs) - 1
+    n_ant = len(path)
+    off = np.zeros(n_rows + 1, dtype=np.int64)  # row r's sorted steps: srt[off[r]:off[r+1]]
+    for r in range(n_rows):
+        off[r + 1] = off[r] + max(rs[r + 1] - rs[r] - 1, 0)
+    srt = np.empty(off[n_rows])
+    for r in range(n_rows):
+        for i in range(off[r + 1] - off[r]):
+            srt[off[r] + i] = path[rs[r] + i + 1] - path[rs[r] + i]
+        if off[r + 1] > off[r]:
+            srt[off[r]:off[r + 1]] = np.sort(srt[off[r]:off[r + 1]])
+    a_parts = []
+    b_parts = []
     n = 0
-    for pa, _ in parts:
+    for g in range(len(gaps)):
+        gap = gaps[g]
+        reach = np.full(n_rows, 2.0 * gap)
+        if max_gap >= 0 and n_ant > 1:
+            for r in range(n_rows):
+                row_steps = srt[off[r]:off[r + 1]]
+                j0 = np.searchsorted(row_steps, 0.5 * gap, side="right")
+                m = len(row_steps) - j0
+                if m:
+                    med = 0.5 * (row_steps[j0 + (m - 1) // 2] + row_steps[j0 + m // 2])
+                    reach[r] = max(reach[r], 1.5 * med)
+            for r in range(n_rows):
+                reach[r] = min(reach[r], max_gap)
+        pa, pb = _pairs_within(path, rs, gap, tol, reach)
+        a_parts.append(pa)
+        b_parts.append(pb)
         n += len(pa)
     a = np.empty(n, dtype=np.int64)
     b = np.empty(n, dtype=np.int64)
     m = 0
-    for pa, pb in parts:
-        a[m:m + len(pa)] = pa
-        b[m:m + len(pb)] = pb
-        m += len(pa)
+    for g in range(len(a_parts)):
+        k = len(a_parts[g])
+        a[m:m + k] = a_parts[g]
+        b[m:m + k] = b_parts[g]
+        m += k
     cos_x = np.empty(n)
     sin_x = np.empty(n)
     w = np.empty(n)
@@ -150,15 +179,10 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
 
     The arithmetic is numpy's former one step by step (each row's reach from the median of
     its steps longer than gap / 2, one sorted key per (row, path), the first key at least
-    gap − tolerance ahead: the key runs up, so one pointer finds it as
-    ``np.searchsorted`` did), so the pairs are the same to the bit; ``max_gap`` < 0 means
+    gap − tolerance ahead), so the pairs are the same to the bit; ``max_gap`` < 0 means
     none."""
     n = len(path)
     n_rows = len(rs) - 1
-    row = np.empty(n, dtype=np.int64)
-    for r in range(n_rows):
-        for i in range(rs[r], rs[r + 1]):
-            row[i] = r
     reach = np.full(n_rows, 2.0 * gap)
     if max_gap >= 0 and n > 1:
         steps = np.empty(n)
@@ -175,6 +199,20 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
                 reach[r] = max(reach[r], 1.5 * med)
         for r in range(n_rows):
             reach[r] = min(reach[r], max_gap)
+    return _pairs_within(path, rs, gap, tol, reach)
+
+
+@nb.njit(cache=True, nogil=True)
+def _pairs_within(path, rs, gap, tol, reach):  # pragma: no cover - compiled
+    """Each antenna paired with the first of its row at least gap − tol ahead (the key
+    runs up, so one pointer finds it as ``np.searchsorted`` did) if within its row's
+    ``reach``."""
+    n = len(path)
+    n_rows = len(rs) - 1
+    row = np.empty(n, dtype=np.int64)
+    for r in range(n_rows):
+        for i in range(rs[r], rs[r + 1]):
+            row[i] = r
     if n == 0:
         return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
     pmin = path.min()

@@ -55,6 +55,9 @@ __all__ = ["pair_search"]
 
 _PROTO = {"float64": np.zeros(1), "float32": np.zeros(1, dtype=np.float32)}
 
+CROSS_TILE = 8
+"""Tile width for the 7-point cross."""
+
 SMALL_TILE = 32
 """Tile width for grids of at most this many points (a compass step's 27), instead of
 :data:`~.fast.TILE`: padding 27 points to 64 more than doubled their cost."""
@@ -78,18 +81,34 @@ def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragma: n
     float32 for the coarse stages of the lean schedule)."""
     nx, ny, nz = len(ax), len(ay), len(az)
     n = nx * ny * nz
-    cx, cy, cz = ax.mean(), ay.mean(), az.mean()
-    tile_n = SMALL_TILE if n <= SMALL_TILE else TILE
-    n_pad = -(-n // tile_n) * tile_n
-    g = np.empty((3, n_pad), dtype=proto.dtype)
+    px = np.empty(n)
+    py = np.empty(n)
+    pz = np.empty(n)
     p = 0
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                g[0, p] = ax[i] - cx
-                g[1, p] = ay[j] - cy
-                g[2, p] = az[k] - cz
+                px[p] = ax[i]
+                py[p] = ay[j]
+                pz[p] = az[k]
                 p += 1
+    return _points_image(px, py, pz, ax.mean(), ay.mean(), az.mean(), ant, kk, pa, pb, cd,
+                         sd, w, q, wsum, proto)
+
+
+@nb.njit(cache=True, nogil=True)
+def _points_image(px, py, pz, cx, cy, cz, ant, kk, pa, pb, cd, sd, w, q, wsum,
+                  proto):  # pragma: no cover - compiled
+    """Normalised pair image at the points (px, py, pz), shape (n,), everything centred on
+    (cx, cy, cz) (see :func:`_image`)."""
+    n = len(px)
+    tile_n = CROSS_TILE if n <= CROSS_TILE else SMALL_TILE if n <= SMALL_TILE else TILE
+    n_pad = -(-n // tile_n) * tile_n
+    g = np.empty((3, n_pad), dtype=proto.dtype)
+    for r in range(n):
+        g[0, r] = px[r] - cx
+        g[1, r] = py[r] - cy
+        g[2, r] = pz[r] - cz
     for r in range(n, n_pad):
         g[0, r] = g[0, n - 1]
         g[1, r] = g[1, n - 1]
@@ -104,6 +123,51 @@ def _image(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragma: n
     for r in range(n):
         out[r] = raw[r] / wsum
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _cross_peak(center, step, free, region, ant, kk, pa, pb, cd, sd, w, q, wsum,
+                proto):  # pragma: no cover - compiled
+    """One compass step on the 7-point cross (the centre and ±``step`` along each free axis,
+    inside ``region``): the best point, or, when the centre is best, the centre moved by
+    each axis's parabolic step (as :func:`_subgrid`) where both neighbours were evaluated.
+    Returns (position (3,), value, evaluations)."""
+    px = np.empty(7)
+    py = np.empty(7)
+    pz = np.empty(7)
+    px[0], py[0], pz[0] = center[0], center[1], center[2]
+    slot = np.full((3, 2), -1, dtype=np.int64)
+    n = 1
+    for d in range(3):
+        if not free[d]:
+            continue
+        for side in range(2):
+            v = center[d] + (step[d] if side else -step[d])
+            if v < region[d, 0] - 1e-12 or v > region[d, 1] + 1e-12:
+                continue
+            px[n], py[n], pz[n] = center[0], center[1], center[2]
+            if d == 0:
+                px[n] = v
+            elif d == 1:
+                py[n] = v
+            else:
+                pz[n] = v
+            slot[d, side] = n
+            n += 1
+    img = _points_image(px[:n], py[:n], pz[:n], center[0], center[1], center[2], ant, kk,
+                        pa, pb, cd, sd, w, q, wsum, proto)
+    b = int(np.argmax(img))
+    pos = np.array([px[b], py[b], pz[b]])
+    if b == 0:
+        for d in range(3):
+            lo, hi = slot[d, 0], slot[d, 1]
+            if lo < 0 or hi < 0:
+                continue
+            den = img[lo] - 2 * img[0] + img[hi]
+            if den < 0:
+                off = 0.5 * (img[lo] - img[hi]) / den
+                pos[d] += min(max(off, -0.5), 0.5) * step[d]
+    return pos, img[b], n * ant.shape[0]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -174,7 +238,7 @@ def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
 @nb.njit(cache=True, nogil=True)
 def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             candidates, lobe_exclude, sweep_step, refine_ratio, lean, coarse_proto,
-            proto):  # pragma: no cover
+            proto, cross):  # pragma: no cover
     """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
     span = region[:, 1] - region[:, 0]
     free = span > 0
@@ -271,12 +335,16 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             evals += e
         cur = start.copy()
         while lean:
-            # compass steps: 3 points per free axis at ±cur, then half the step, until
-            # fine_step
-            hw = np.where(free, cur, zero)
-            gx, gy, gz = _around(center, hw, cur, region)
-            center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q, wsum,
-                                          proto)
+            # compass steps: 3 points per free axis at ±cur (their 27-point grid, or with
+            # ``cross`` the 7-point cross), then half the step, until fine_step
+            if cross:
+                center, value, e = _cross_peak(center, cur, free, region, ant, kk, pa, pb,
+                                               cd, sd, w, q, wsum, proto)
+            else:
+                hw = np.where(free, cur, zero)
+                gx, gy, gz = _around(center, hw, cur, region)
+                center, value, e = _find_peak(gx, gy, gz, ant, kk, pa, pb, cd, sd, w, q,
+                                              wsum, proto)
             evals += e
             if not _coarser_than(cur, free, fine_step):
                 break
@@ -304,7 +372,8 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
                 fine_step_m: float = 0.002, candidates: int = 3,
                 lobe_exclude_m: float = 0.05, sweep_step_m: float = 0.05,
                 refine_ratio: float = 3.0, precision: str = "float32",
-                lean: bool = False, coarse_precision: str = "float64") -> Peak:
+                lean: bool = False, coarse_precision: str = "float64",
+                stencil: str = "cube") -> Peak:
     """The coarse-to-fine search of a COSINE pair problem in one compiled call.
 
     Parameters
@@ -319,6 +388,9 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         As :func:`.peak.search`.
     lean : bool
         The default method's schedule (module docstring) instead of :func:`.peak.search`'s.
+    stencil : {'cube', 'cross'}
+        The lean schedule's compass steps: the 27-point grid around the best point, or the
+        7-point cross with a parabolic step per axis.
     coarse_precision : {'float64', 'float32'}
         Precision of the distances on the coarse grid and the height sweep (the stages
         that only pick where to refine); the refinement always runs in float64.
@@ -334,6 +406,8 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
     if refine_ratio <= 1 or fine_step_m <= 0 or sweep_step_m <= 0 or candidates < 1:
         raise ValueError("pair_search needs refine_ratio > 1, fine_step_m > 0, "
                          "sweep_step_m > 0 and candidates >= 1")
+    if stencil not in ("cube", "cross"):
+        raise ValueError(f"stencil must be 'cube' or 'cross', got {stencil!r}")
     if coarse_precision not in ("float64", "float32"):
         raise ValueError(f"coarse_precision must be 'float64' or 'float32', "
                          f"got {coarse_precision!r}")
@@ -348,5 +422,5 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         np.ascontiguousarray(k_rad_m / TWO_PI), pairs.a, pairs.b, cd, sd, pairs.weight, q,
         wsum, np.ascontiguousarray(region_m, dtype=np.float64), step, float(fine_step_m),
         int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio),
-        bool(lean), _PROTO[coarse_precision], _PROTO["float64"])
+        bool(lean), _PROTO[coarse_precision], _PROTO["float64"], stencil == "cross")
     return Peak(np.asarray(xyz), float(value), float(sharp), int(evals))

@@ -87,10 +87,10 @@ def test_lean_schedule_climbs_the_same_peak_with_a_fraction_of_the_work(preset, 
         n += 1
     assert n >= 15
     assert np.median(work) < 0.4
-    # the height ridge is flat: the lean schedule (9 x 18 cm coarse grid, 7-point compass,
-    # which cannot step along a diagonal ridge) ends a little below the fine grid's value
-    # there (seen: median 3e-5, up to 2.7e-4, with x within 3 mm on every tag)
-    assert np.median(deficit) < 1e-4 and max(deficit) < 5e-4
+    # the height ridge is flat: the lean schedule may end a little below the fine grid's
+    # value there (seen: median 3e-6, at most 9e-5 with the 11-point cross; a 7-point
+    # cross, which cannot step along the ridge's diagonal, stopped up to 2.7e-4 below)
+    assert np.median(deficit) < 1e-5 and max(deficit) < 1e-4
 
 
 def test_lean_schedule_finds_the_global_maximum_of_a_two_lobed_image():

@@ -241,12 +241,11 @@ class DefaultLocalizer(HologramLocalizer):
     name = "default"
     lean_options: ClassVar[dict[str, Any]] = {"sweep_step_m": 0.1,
                                               "coarse_precision": "float32",
-                                              "stencil": "cross"}
+                                              "stencil": "cross", "cross_below_m": 1.0}
     """The lean schedule's height sweep every 10 cm (5 before), its coarse stages in
-    float32, and compass steps on the 7-point cross instead of the 27-point cube
-    (``bench/results/README.md``, "The compiled preparation (session 6)": on every
-    development set the same exact and ±1 orders; the cross's peak values within 1.7e-4 of
-    the cube's on 346 real tags, 1.4 % of them moved more than 5 mm along a flat top)."""
+    float32, and compass steps on the 11-point cross (the axes and the height-depth
+    diagonals) instead of the 27-point cube (``bench/results/README.md``, "The compiled
+    preparation (session 6)": on every development set the same exact and ±1 orders)."""
 
     def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
                  weighting: Literal["rssi", "resultant", "none"] = "resultant",

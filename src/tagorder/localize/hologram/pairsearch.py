@@ -27,6 +27,10 @@ compiled call, on the same kernel (:func:`.pairs._cosine_tiles`):
   3. Optionally (``coarse_precision='float32'``, the default method's) the coarse grid and
      the height sweep, which only choose where to refine, in single precision (distances
      included); the refinement stays in float64.
+  4. Optionally (``stencil='cross'``, the default method's) compass steps on a cross of at
+     most 11 points instead of the 27-point cube: the centre, ±step along each free axis
+     and the four height-depth diagonals (the range ridge runs across y and z), then the
+     best point or, if the centre is best, a parabolic step along each axis.
 
   On the development sets (``bench/results/README.md``, "The compiled search") this, from
   the default method's coarser grid, moved `default`'s positions by at most 3.4 mm and
@@ -55,8 +59,8 @@ __all__ = ["pair_search"]
 
 _PROTO = {"float64": np.zeros(1), "float32": np.zeros(1, dtype=np.float32)}
 
-CROSS_TILE = 8
-"""Tile width for the 7-point cross."""
+CROSS_TILE = 16
+"""Tile width for the compass cross (at most 11 points)."""
 
 SMALL_TILE = 32
 """Tile width for grids of at most this many points (a compass step's 27), instead of
@@ -128,13 +132,14 @@ def _points_image(px, py, pz, cx, cy, cz, ant, kk, pa, pb, cd, sd, w, q, wsum,
 @nb.njit(cache=True, nogil=True)
 def _cross_peak(center, step, free, region, ant, kk, pa, pb, cd, sd, w, q, wsum,
                 proto):  # pragma: no cover - compiled
-    """One compass step on the 7-point cross (the centre and ±``step`` along each free axis,
-    inside ``region``): the best point, or, when the centre is best, the centre moved by
-    each axis's parabolic step (as :func:`_subgrid`) where both neighbours were evaluated.
+    """One compass step on the cross (the centre, ±``step`` along each free axis and, when
+    height and depth are both free, the four (y, z) diagonals: 11 points, inside
+    ``region``): the best point, or, when the centre is best, the centre moved by each
+    axis's parabolic step (as :func:`_subgrid`) where both neighbours were evaluated.
     Returns (position (3,), value, evaluations)."""
-    px = np.empty(7)
-    py = np.empty(7)
-    pz = np.empty(7)
+    px = np.empty(11)
+    py = np.empty(11)
+    pz = np.empty(11)
     px[0], py[0], pz[0] = center[0], center[1], center[2]
     slot = np.full((3, 2), -1, dtype=np.int64)
     n = 1
@@ -154,6 +159,15 @@ def _cross_peak(center, step, free, region, ant, kk, pa, pb, cd, sd, w, q, wsum,
                 pz[n] = v
             slot[d, side] = n
             n += 1
+    if free[1] and free[2]:  # the (y, z) diagonals: the range ridge runs across y and z
+        for sy in (-1.0, 1.0):
+            for sz in (-1.0, 1.0):
+                vy = center[1] + sy * step[1]
+                vz = center[2] + sz * step[2]
+                if (region[1, 0] - 1e-12 <= vy <= region[1, 1] + 1e-12
+                        and region[2, 0] - 1e-12 <= vz <= region[2, 1] + 1e-12):
+                    px[n], py[n], pz[n] = center[0], vy, vz
+                    n += 1
     img = _points_image(px[:n], py[:n], pz[:n], center[0], center[1], center[2], ant, kk,
                         pa, pb, cd, sd, w, q, wsum, proto)
     b = int(np.argmax(img))
@@ -227,6 +241,15 @@ def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragm
 
 
 @nb.njit(cache=True, nogil=True)
+def _steps_at_most(cur, free, limit):  # pragma: no cover - compiled
+    """Whether every free axis's step is at most ``limit``."""
+    for d in range(3):
+        if free[d] and cur[d] > limit + 1e-12:
+            return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
 def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
     """Whether a free axis's step is still above ``fine_step``."""
     for d in range(3):
@@ -238,7 +261,7 @@ def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
 @nb.njit(cache=True, nogil=True)
 def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
             candidates, lobe_exclude, sweep_step, refine_ratio, lean, coarse_proto,
-            proto, cross):  # pragma: no cover
+            proto, cross, cross_below):  # pragma: no cover
     """:func:`.peak.search` (its docstring); returns (xyz (3,), value, sharpness, evals)."""
     span = region[:, 1] - region[:, 0]
     free = span > 0
@@ -337,7 +360,7 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
         while lean:
             # compass steps: 3 points per free axis at ±cur (their 27-point grid, or with
             # ``cross`` the 7-point cross), then half the step, until fine_step
-            if cross:
+            if cross and _steps_at_most(cur, free, cross_below):
                 center, value, e = _cross_peak(center, cur, free, region, ant, kk, pa, pb,
                                                cd, sd, w, q, wsum, proto)
             else:
@@ -373,7 +396,7 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
                 lobe_exclude_m: float = 0.05, sweep_step_m: float = 0.05,
                 refine_ratio: float = 3.0, precision: str = "float32",
                 lean: bool = False, coarse_precision: str = "float64",
-                stencil: str = "cube") -> Peak:
+                stencil: str = "cube", cross_below_m: float = 0.01) -> Peak:
     """The coarse-to-fine search of a COSINE pair problem in one compiled call.
 
     Parameters
@@ -389,8 +412,11 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
     lean : bool
         The default method's schedule (module docstring) instead of :func:`.peak.search`'s.
     stencil : {'cube', 'cross'}
-        The lean schedule's compass steps: the 27-point grid around the best point, or the
-        7-point cross with a parabolic step per axis.
+        The lean schedule's compass steps: the 27-point grid around the best point, or,
+        once every free axis's step is at most ``cross_below_m``, the 7-point cross with a
+        parabolic step per axis (larger steps keep the cube: the cross cannot step along a
+        diagonal ridge, and on the flat height ridge it stopped up to 2.7e-4 below the fine
+        grid's value when it ran from the coarse step down).
     coarse_precision : {'float64', 'float32'}
         Precision of the distances on the coarse grid and the height sweep (the stages
         that only pick where to refine); the refinement always runs in float64.
@@ -422,5 +448,6 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         np.ascontiguousarray(k_rad_m / TWO_PI), pairs.a, pairs.b, cd, sd, pairs.weight, q,
         wsum, np.ascontiguousarray(region_m, dtype=np.float64), step, float(fine_step_m),
         int(candidates), float(lobe_exclude_m), float(sweep_step_m), float(refine_ratio),
-        bool(lean), _PROTO[coarse_precision], _PROTO["float64"], stencil == "cross")
+        bool(lean), _PROTO[coarse_precision], _PROTO["float64"], stencil == "cross",
+        float(cross_below_m))
     return Peak(np.asarray(xyz), float(value), float(sharp), int(evals))

@@ -190,6 +190,21 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
         assert a["exact"] == 1.0 and a["x_err_p90_m"] < 0.01
         assert a["false_alarms_per_run"] == 0
     assert "| default |" in (res_dir / "real.md").read_text()
+    # --merge reruns one method and keeps the other's rows
+    before = res["sets"]["D2-test"]["adarf-l1"]
+    r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),
+                                 "--method", "default", "--workers", "1", "--merge"])
+    assert r.exit_code == 0, r.output
+    res = json.loads((res_dir / "real.json").read_text())
+    assert set(res["sets"]["D2-test"]) == {"default", "adarf-l1"}
+    assert res["sets"]["D2-test"]["adarf-l1"] == before
+    assert res["sets"]["D2-test"]["default"]["exact"] == 1.0
+    assert "--method default --merge" in res["reruns"][-1]
+    assert "Rerun since: default rows" in (res_dir / "real.md").read_text()
+    r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out",
+                                 str(tmp_path / "empty"), "--method", "default",
+                                 "--workers", "1", "--merge"])
+    assert r.exit_code != 0 and "no " in r.output and "real.json" in r.output
 
 
 def test_differential_default_resists_a_smooth_tag_specific_error(checkout, tmp_path):

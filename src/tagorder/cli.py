@@ -300,13 +300,17 @@ def bench_real(
     max_runs: Annotated[int, typer.Option(help="At most N runs per set, evenly spaced "
                                           "(0: all).")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    merge: Annotated[bool, typer.Option(help="Replace only these methods' rows in the "
+                                        "existing real.json / real.md (same sets and "
+                                        "runs), keeping the others'.")] = False,
 ) -> None:
     """Every method on every converted real recording: exact/±1 order, x error, false
     alarms and confidence reliability; writes real.md and real.json."""
     from tagorder.bench.real import run
 
     try:
-        res = run(out, data, methods=method, sets=set_, max_runs=max_runs, workers=workers)
+        res = run(out, data, methods=method, sets=set_, max_runs=max_runs, workers=workers,
+                  merge=merge)
     except ValueError as exc:
         _fail(exc)
     for name, agg in res["sets"].items():

@@ -110,6 +110,26 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
     return out
 
 
+def merged(path: Path, new: dict[str, Any], methods: list[str]) -> dict[str, Any]:
+    """The results in ``path`` with ``methods``' rows and reliability taken from ``new``
+    (see :func:`run`'s ``merge``)."""
+    if not path.is_file():
+        raise ValueError(f"--merge: no {path} to merge into")
+    old = json.loads(path.read_text(encoding="utf-8"))
+    for name, agg in new["sets"].items():
+        if name not in old["sets"] or old["runs"].get(name) != new["runs"][name]:
+            raise ValueError(f"--merge: set {name} with {new['runs'][name]} runs is not in "
+                             f"{path} with as many (it has {old['runs']})")
+        for m in methods:
+            old["sets"][name][m] = agg[m]
+    for m in methods:
+        old["reliability"][m] = new["reliability"][m]
+    cmd = new["command"] + "".join(f" --method {m}" for m in methods) + " --merge"
+    old.setdefault("reruns", []).append(
+        f"{', '.join(methods)} rows: `{cmd}` ({new['seconds']:.0f} s), merged into this file")
+    return old
+
+
 def _fmt(v: float | None, pct: bool = False, cm: bool = False) -> str:
     if v is None:
         return "–"
@@ -156,7 +176,8 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
 
 def run(out: Path, data: Path, *, methods: list[str] | None = None,
         sets: list[str] | None = None, max_runs: int = 0, workers: int | None = None,
-        options: dict[str, dict] | None = None, write: bool = True) -> dict[str, Any]:
+        options: dict[str, dict] | None = None, write: bool = True,
+        merge: bool = False) -> dict[str, Any]:
     """Score every method on every converted set under ``data``.
 
     Parameters
@@ -167,6 +188,16 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
         Method name -> options for it.
     write : bool
         Write ``real.md`` and ``real.json`` into ``out``.
+    merge : bool
+        Replace only the rerun methods' rows (per set, and their reliability) in the
+        existing ``real.json``, keep every other method's, and list the rerun under
+        "Rerun since" (its sets must be the file's, with the same runs per set).
+
+    Raises
+    ------
+    ValueError
+        No converted set, an unknown set, or (``merge``) no real.json to merge into, or
+        a set or run count that differs from the file's.
     """
     from tagorder.localize import available_methods
 
@@ -202,6 +233,8 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
     pooled = aggregate(rows, methods)
     res["reliability"] = {m: pooled[m]["reliability"] for m in methods}
     res["seconds"] = time.time() - t0
+    if merge:
+        res = merged(out / "real.json", res, methods)
     if write:
         out.mkdir(parents=True, exist_ok=True)
         (out / "real.json").write_text(json.dumps(res, indent=1) + "\n", encoding="utf-8")

@@ -205,6 +205,12 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
                                  str(tmp_path / "empty"), "--method", "default",
                                  "--workers", "1", "--merge"])
     assert r.exit_code != 0 and "no " in r.output and "real.json" in r.output
+    r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),
+                                 "--method", "default", "--set", "D2-test", "--merge"])
+    assert r.exit_code != 0 and "drop --set" in r.output
+    r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),
+                                 "--method", "default", "--max-runs", "1", "--merge"])
+    assert r.exit_code != 0 and "same --max-runs" in " ".join(r.output.split())
 
 
 def test_differential_default_resists_a_smooth_tag_specific_error(checkout, tmp_path):

@@ -2,6 +2,7 @@
 ItemTest export gives the in-memory result on the streaming, worker-process and Dask
 paths, and bad input is named (file, row, column) on every path as the loader names it."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -187,14 +188,19 @@ def test_parquet_reads_may_be_read_by_threads_at_once(tmp_path):
     assert got == {k: [want[k]] * 5 for k in range(4)}
 
 
-def test_worker_warm_up_places_its_tag_and_workers_fork_from_the_server():
-    """The fork server's warm-up runs (a silent failure would only cost start-up time,
-    so it is checked here), and Processes uses the fork server where there is one."""
+@pytest.mark.skipif(bool(os.environ.get("TAGORDER_SPAWN")), reason="spawned workers asked for")
+def test_workers_fork_from_a_server_that_warmed_up():
+    """A worker of Processes was forked from the fork server, whose preloaded warm-up ran
+    (a silent failure would only cost start-up time, so it is checked here)."""
     import multiprocessing as mp
 
+    from tagorder.pipeline.executors import worker_warmed
     from tagorder.pipeline.warm import warm_up
 
+    if "forkserver" not in mp.get_all_start_methods():
+        pytest.skip("no fork server on this platform")
     assert warm_up()
-    ex = Processes(2)
-    want = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    assert ex._context.get_start_method() == want
+    with Processes(1) as ex:
+        ex.start(len)
+        assert ex._pool is not None
+        assert ex._pool.submit(worker_warmed).result(timeout=300) is True

@@ -4,7 +4,7 @@ values to the bit (the virtual antennas, and so every method's positions, must n
 import numpy as np
 import pytest
 
-from tagorder.localize.hologram.pairs import _pair_indices
+from tagorder.localize.hologram.pairs import _pair_indices, make_pairs
 from tagorder.localize.preprocess import _bin_sums, _path_coordinate, _unique_inverse
 
 
@@ -89,10 +89,37 @@ def test_pair_indices_are_the_numpy_pairs():
             (np.sort(rng.choice(np.arange(80), k, replace=False)) * 0.02 if stop_and_go
              else np.sort(rng.uniform(0, 1.5, k))) for k in sizes])
         for gap in (0.02, 0.04):
-            for max_gap in (None, 0.25):
+            for max_gap in (None, 0.25, 0.07):
                 a, b = _pair_indices(path, rs, gap, 0.004, -1.0 if max_gap is None else max_gap)
                 ra, rb = _pairs_numpy(path, rs, gap, 0.004, max_gap)
                 assert np.array_equal(a, ra) and np.array_equal(b, rb)
+        # make_pairs (every gap at once, steps sorted once per row) gives the same pairs
+        for max_gap in (None, 0.25, 0.07):
+            ps = make_pairs(np.zeros(len(path)), path, rs, gap_m=(0.02, 0.04),
+                            max_gap_m=max_gap)
+            ref = [_pairs_numpy(path, rs, g, 0.004, max_gap) for g in (0.02, 0.04)]
+            assert np.array_equal(ps.a, np.concatenate([r[0] for r in ref]))
+            assert np.array_equal(ps.b, np.concatenate([r[1] for r in ref]))
+
+
+def test_sparse_rows_reach_beyond_twice_the_gap():
+    """Rows revisited every 6-10 cm (a hopping reader in continuous motion): the reach is
+    1.5 times the median step, not 2 gaps, and max_gap_m caps it; make_pairs finds those
+    pairs as the numpy reference does (the median decides: without it no pair is made)."""
+    rng = np.random.default_rng(9)
+    sizes = [30, 25, 40]
+    rs = np.concatenate(([0], np.cumsum(sizes))).astype(np.int64)
+    path = np.concatenate([np.cumsum(rng.uniform(0.06, 0.10, k)) for k in sizes])
+    n = {}
+    for max_gap in (0.25, 0.08):
+        ps = make_pairs(np.zeros(len(path)), path, rs, gap_m=(0.02, 0.04), max_gap_m=max_gap)
+        ref = [_pairs_numpy(path, rs, g, 0.004, max_gap) for g in (0.02, 0.04)]
+        assert np.array_equal(ps.a, np.concatenate([r[0] for r in ref]))
+        assert np.array_equal(ps.b, np.concatenate([r[1] for r in ref]))
+        n[max_gap] = len(ps)
+    assert n[0.25] == 2 * (sum(sizes) - len(sizes))  # every next antenna, for both gaps
+    assert 0 < n[0.08] < n[0.25]  # capped: the steps over 8 cm make no pair
+    assert len(make_pairs(np.zeros(len(path)), path, rs, gap_m=0.02)) == 0  # reach 4 cm
 
 
 def test_correlation_factor_is_the_numpy_estimator():

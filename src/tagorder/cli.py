@@ -197,11 +197,16 @@ def locate(
     from tagorder.io import load_poses, load_survey
     from tagorder.io.resultio import write_result
     from tagorder.pipeline import InProcess, Processes, locate, open_source
+    from tagorder.pipeline.executors import Executor
     from tagorder.report import print_result
 
     opts = _parse_options(option)
     try:
         dask = scheduler is not None or (workers is not None and not stream)
+        # worker processes first: their fork server loads its kernels while the source's
+        # first pass reads the file
+        local: Executor = (Processes(workers) if not dask and stream and (workers or 1) > 1
+                           else InProcess())
         source = open_source(bundle_dir, stream=stream or dask,
                              survey=None if survey is None else load_survey(survey),
                              poses=None if poses is None else load_poses(poses))
@@ -210,7 +215,7 @@ def locate(
 
             executor = DaskCluster(scheduler, workers)
         else:
-            executor = Processes(workers) if stream and (workers or 1) > 1 else InProcess()
+            executor = local
         with _progress() as prog:
             task = prog.add_task(f"{method}", total=None)
             tick = lambda n: prog.advance(task, n)  # noqa: E731

@@ -110,21 +110,30 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
     return out
 
 
-def merged(path: Path, new: dict[str, Any], methods: list[str]) -> dict[str, Any]:
-    """The results in ``path`` with ``methods``' rows and reliability taken from ``new``
-    (see :func:`run`'s ``merge``)."""
+def _merge_base(path: Path, runs: dict[str, int]) -> dict[str, Any]:
+    """The results in ``path`` to merge into, checked before anything runs: the same sets
+    with the same numbers of runs (so the pooled reliability stays pooled over them)."""
     if not path.is_file():
         raise ValueError(f"--merge: no {path} to merge into")
     old = json.loads(path.read_text(encoding="utf-8"))
+    if old.get("runs") != runs:
+        raise ValueError(f"--merge: {path} has the sets and runs {old.get('runs')}, this "
+                         f"run {runs}: rerun with the same --max-runs, and no --set")
+    return old
+
+
+def merged(path: Path, new: dict[str, Any], methods: list[str]) -> dict[str, Any]:
+    """The results in ``path`` with ``methods``' rows and reliability taken from ``new``
+    (see :func:`run`'s ``merge``)."""
+    old = _merge_base(path, new["runs"])
     for name, agg in new["sets"].items():
-        if name not in old["sets"] or old["runs"].get(name) != new["runs"][name]:
-            raise ValueError(f"--merge: set {name} with {new['runs'][name]} runs is not in "
-                             f"{path} with as many (it has {old['runs']})")
         for m in methods:
             old["sets"][name][m] = agg[m]
     for m in methods:
         old["reliability"][m] = new["reliability"][m]
     cmd = new["command"] + "".join(f" --method {m}" for m in methods) + " --merge"
+    if new.get("workers") is not None:
+        cmd += f" --workers {new['workers']}"
     old.setdefault("reruns", []).append(
         f"{', '.join(methods)} rows: `{cmd}` ({new['seconds']:.0f} s), merged into this file")
     return old
@@ -219,6 +228,10 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
             runs = [runs[i] for i in idx]
             found[name] = runs
         jobs += [((str(p), methods, options or {}), 0) for p in runs]
+    if merge:
+        if sets:
+            raise ValueError("--merge replaces rows pooled over every set: drop --set")
+        _merge_base(out / "real.json", {k: len(v) for k, v in found.items()})
     workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     rows = run_scenes(_one, jobs, workers=workers, progress_every=20)
     res: dict[str, Any] = {
@@ -226,6 +239,7 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
                                                         if max_runs else ""),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "runs": {k: len(v) for k, v in found.items()}, "sets": {}, "reliability": {},
+        "workers": workers,
     }
     for name in found:
         sub = [r for r in rows if Path(r["path"]).parent.name == name]

@@ -173,9 +173,15 @@ def _bin_sums(key, order, cos, sin, xyz, s, rssi):  # pragma: no cover - compile
     return uniq, cnt, sums
 
 
+PI_MAX_STEP_M = 0.03
+PI_REACH_M = 0.05
+PI_MIN_PAIRS = 8
+""":func:`detect_pi_ambiguity`'s defaults (:func:`virtual_array` detects with them)."""
+
+
 def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarray, *,
-                        max_step_m: float = 0.03, reach_m: float = 0.05,
-                        min_pairs: int = 8, max_wide: float = 0.2) -> bool:
+                        max_step_m: float = PI_MAX_STEP_M, reach_m: float = PI_REACH_M,
+                        min_pairs: int = PI_MIN_PAIRS, max_wide: float = 0.2) -> bool:
     """True when consecutive reads of one row (antenna, channel) that are close along the
     path disagree by π far more often than noise and motion explain.
 
@@ -199,11 +205,6 @@ def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarr
                          float(max_step_m), float(reach_m), int(min_pairs))
     return _pi_declared(got, max_wide)
 
-
-PI_MAX_STEP_M = 0.03
-PI_REACH_M = 0.05
-PI_MIN_PAIRS = 8
-""":func:`detect_pi_ambiguity`'s defaults (:func:`virtual_array` detects with them)."""
 
 
 def _pi_declared(stats: tuple[float, float, float], max_wide: float = 0.2) -> bool:
@@ -406,6 +407,8 @@ def virtual_array(
         raise ValueError(f"tag {tag.epc}: no reads")
     if not np.isfinite(f_hz).all():  # the loaders refuse these; a channel per NaN otherwise
         raise ValueError(f"tag {tag.epc}: a read's frequency is not finite")
+    if not np.isfinite(xyz).all():  # the bins' order assumes a finite path
+        raise ValueError(f"tag {tag.epc}: a read's antenna position is not finite")
     phase = np.ascontiguousarray(r.phase_rad, dtype=np.float64)
     freqs, ports, n_ch, nb_bins, s, key, order, stats = _va_keys(
         f_hz, np.ascontiguousarray(r.antenna, dtype=np.int64),

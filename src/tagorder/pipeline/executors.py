@@ -95,7 +95,7 @@ def worker_context() -> Any:
     from multiprocessing import forkserver
 
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["tagorder.pipeline.warm"])
+    ctx.set_forkserver_preload(["tagorder.pipeline._warm_preload"])
     forkserver.ensure_running()
     return ctx
 
@@ -111,6 +111,15 @@ def _worker_init(job: Job) -> None:
 
 def _worker_run(tags: list[TagReads]) -> Any:
     return _W["job"](tags)
+
+
+def worker_warmed() -> bool | None:
+    """In a worker: whether its fork server's warm-up ran (None: no warm-up was loaded,
+    as in a spawned worker)."""
+    import sys
+
+    mod = sys.modules.get("tagorder.pipeline._warm_preload")
+    return None if mod is None else bool(mod.WARMED)
 
 
 class Processes(Executor):

@@ -1,17 +1,22 @@
 """Warm-up of the worker processes' kernels, run once by the fork server.
 
 :class:`~tagorder.pipeline.executors.Processes` starts its workers from a
-``multiprocessing`` fork server that imports this module first (``set_forkserver_preload``):
-importing it places one small synthetic tag with the default method, which loads (or, in a
-fresh clone, compiles) numba's kernels of the per-tag path once. Every worker forked from
-the server then starts with them in memory, where a spawned worker imported tagorder and
-loaded numba's cache itself (~2.5 s of CPU each on the development machine), and the
-server does it while the main process is still scanning the reads file.
+``multiprocessing`` fork server that preloads :mod:`tagorder.pipeline._warm_preload`
+(``set_forkserver_preload``), whose import calls :func:`warm_up`: one small synthetic tag
+placed with the default method, which loads (or, in a fresh clone, compiles) numba's
+kernels of the per-tag path once (other methods' kernels load in each worker, on its first
+tag, as before). Every worker forked from the server then starts with them in memory,
+where a spawned worker imported tagorder and loaded numba's cache itself (~2.5 s of CPU
+each on the development machine), and the server does it while the main process is still
+scanning the reads file.
 
 Only an optimisation: any failure here is swallowed (a worker then loads what it needs on
-its first tag, as a spawned one does). The server must stay single-threaded to fork
-safely, so nothing here starts a thread pool (the kernels called release the GIL but run
-on the calling thread).
+its first tag, as a spawned one does; ``tests/test_pipeline.py`` asks a worker whether its
+server warmed up). The server is started once per process, by the first
+:class:`~tagorder.pipeline.executors.Processes`, and every later worker forks from it: it
+keeps the environment (numba's settings, thread variables) of that moment. The server must
+stay single-threaded to fork safely, so nothing here starts a thread pool (the kernels
+called release the GIL but run on the calling thread).
 """
 
 from __future__ import annotations
@@ -48,5 +53,3 @@ def warm_up() -> bool:
     except Exception:  # noqa: BLE001 - an optimisation only (module docstring)
         return False
 
-
-WARMED = warm_up()

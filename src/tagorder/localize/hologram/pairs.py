@@ -175,11 +175,10 @@ def _pair_set(theta, path, rs, w_ant, gaps, tol, max_gap):  # pragma: no cover -
 
 @nb.njit(cache=True, nogil=True)
 def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
-    """The pairs of :func:`make_pairs` (its docstring), compiled: (a, b) int64 arrays.
-
-    The arithmetic is numpy's former one step by step (each row's reach from the median of
-    its steps longer than gap / 2, one sorted key per (row, path), the first key at least
-    gap − tolerance ahead), so the pairs are the same to the bit; ``max_gap`` < 0 means
+    """One gap's pairs (a, b) as :func:`make_pairs` makes them, each row's reach from the
+    median of its steps longer than gap / 2 sorted per gap (:func:`_pair_set` sorts the
+    steps once for every gap; the tests check the two agree). The arithmetic is numpy's
+    former one step by step, so the pairs are the same to the bit; ``max_gap`` < 0 means
     none."""
     n = len(path)
     n_rows = len(rs) - 1
@@ -204,9 +203,11 @@ def _pair_indices(path, rs, gap, tol, max_gap):  # pragma: no cover - compiled
 
 @nb.njit(cache=True, nogil=True)
 def _pairs_within(path, rs, gap, tol, reach):  # pragma: no cover - compiled
-    """Each antenna paired with the first of its row at least gap − tol ahead (the key
-    runs up, so one pointer finds it as ``np.searchsorted`` did) if within its row's
-    ``reach``."""
+    """Each antenna paired with the first of its row at least gap − tol ahead if within
+    its row's ``reach``. Virtual antennas are sorted by (row, path), so the key runs up and
+    one pointer finds what ``np.searchsorted`` found; unsorted input (not a virtual array)
+    falls back to a binary search where the key steps down, with no guarantee beyond
+    searchsorted's own on unsorted keys."""
     n = len(path)
     n_rows = len(rs) - 1
     row = np.empty(n, dtype=np.int64)

@@ -359,7 +359,7 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
         cur = start.copy()
         while lean:
             # compass steps: 3 points per free axis at ±cur (their 27-point grid, or with
-            # ``cross`` the 7-point cross), then half the step, until fine_step
+            # ``cross`` the cross of at most 11), then half the step, until fine_step
             if cross and _steps_at_most(cur, free, cross_below):
                 center, value, e = _cross_peak(center, cur, free, region, ant, kk, pa, pb,
                                                cd, sd, w, q, wsum, proto)
@@ -413,13 +413,15 @@ def pair_search(ant_xyz_m: np.ndarray, k_rad_m: np.ndarray, pairs: PairSet,
         The default method's schedule (module docstring) instead of :func:`.peak.search`'s.
     stencil : {'cube', 'cross'}
         The lean schedule's compass steps: the 27-point grid around the best point, or,
-        once every free axis's step is at most ``cross_below_m``, the 7-point cross with a
-        parabolic step per axis (larger steps keep the cube: the cross cannot step along a
-        diagonal ridge, and on the flat height ridge it stopped up to 2.7e-4 below the fine
-        grid's value when it ran from the coarse step down).
+        once every free axis's step is at most ``cross_below_m``, the cross of at most 11
+        points (module docstring, item 4; the default method runs it from the coarse step
+        down, ``cross_below_m=1``).
+    cross_below_m : float
+        With ``stencil='cross'``: the step (m) from which on the cross replaces the cube.
     coarse_precision : {'float64', 'float32'}
         Precision of the distances on the coarse grid and the height sweep (the stages
-        that only pick where to refine); the refinement always runs in float64.
+        that pick where to refine, and whose image gives the peak's ``sharpness``); the
+        refinement always runs in float64.
 
     Returns
     -------

@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 
 from tagorder.localize.hologram.pairs import _pair_indices, make_pairs
-from tagorder.localize.preprocess import _bin_sums, _path_coordinate, _unique_inverse
+from tagorder.localize.preprocess import _bin_sums, _path_coordinate, _unique_sorted
+
+
+def _unique_inverse(x):
+    """np.unique(x, return_inverse=True) as the former preprocessing computed it (numpy's
+    stable argsort, then the compiled pass): the reference binning below uses it."""
+    x = np.ascontiguousarray(x)
+    return _unique_sorted(x, np.argsort(x, kind="stable"))
 
 
 def test_unique_inverse_is_numpys():
@@ -13,6 +20,20 @@ def test_unique_inverse_is_numpys():
     for x in (rng.choice(920e6 + 0.25e6 * np.arange(16), 500), rng.integers(0, 4, 300),
               rng.integers(-5, 1000, 1).astype(np.int64), np.zeros(0)):
         u, inv = _unique_inverse(x)
+        ru, rinv = np.unique(x, return_inverse=True)
+        assert np.array_equal(u, ru) and u.dtype == ru.dtype
+        assert np.array_equal(inv, rinv)
+
+
+def test_unique_few_is_numpys_with_few_or_many_values():
+    """The table of virtual_array's channels and ports, and its sort fallback past 64."""
+    from tagorder.localize.preprocess import _unique_few
+
+    rng = np.random.default_rng(10)
+    for x in (rng.choice(920e6 + 0.25e6 * np.arange(16), 500), rng.integers(1, 5, 300),
+              rng.uniform(0, 1, 200), np.repeat(np.arange(70.0), 3)[::-1].copy()):
+        x = np.ascontiguousarray(x)
+        u, inv = _unique_few(x)
         ru, rinv = np.unique(x, return_inverse=True)
         assert np.array_equal(u, ru) and u.dtype == ru.dtype
         assert np.array_equal(inv, rinv)

@@ -116,17 +116,10 @@ def _path_coordinate(xyz, ant):  # pragma: no cover - compiled
     return s
 
 
-def _unique_inverse(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(x, return_inverse=True)`` of a 1-D array without NaN (sorted distinct
-    values, and each element's index among them), without numpy's per-call overhead
-    (~60-90 µs, five calls per tag): numpy's stable argsort, then one compiled pass."""
-    x = np.ascontiguousarray(x)
-    return _unique_sorted(x, np.argsort(x, kind="stable"))
-
-
 @nb.njit(cache=True, nogil=True)
 def _unique_sorted(x, order):  # pragma: no cover - compiled
-    """:func:`_unique_inverse` given the stable order of ``x``."""
+    """``np.unique(x, return_inverse=True)`` given ``order``, the stable argsort of ``x``:
+    sorted distinct values and each element's index among them."""
     n = len(x)
     inv = np.empty(n, dtype=np.int64)
     m = -1

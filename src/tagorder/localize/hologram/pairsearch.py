@@ -241,15 +241,6 @@ def _find_peak(ax, ay, az, ant, kk, pa, pb, cd, sd, w, q, wsum, proto):  # pragm
 
 
 @nb.njit(cache=True, nogil=True)
-def _steps_at_most(cur, free, limit):  # pragma: no cover - compiled
-    """Whether every free axis's step is at most ``limit``."""
-    for d in range(3):
-        if free[d] and cur[d] > limit + 1e-12:
-            return False
-    return True
-
-
-@nb.njit(cache=True, nogil=True)
 def _coarser_than(cur, free, fine_step):  # pragma: no cover - compiled
     """Whether a free axis's step is still above ``fine_step``."""
     for d in range(3):
@@ -360,7 +351,7 @@ def _search(ant, kk, pa, pb, cd, sd, w, q, wsum, region, coarse_step, fine_step,
         while lean:
             # compass steps: 3 points per free axis at ±cur (their 27-point grid, or with
             # ``cross`` the cross of at most 11), then half the step, until fine_step
-            if cross and _steps_at_most(cur, free, cross_below):
+            if cross and not _coarser_than(cur, free, cross_below):
                 center, value, e = _cross_peak(center, cur, free, region, ant, kk, pa, pb,
                                                cd, sd, w, q, wsum, proto)
             else:

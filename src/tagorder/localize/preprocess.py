@@ -199,7 +199,6 @@ def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarr
     return _pi_declared(got, max_wide)
 
 
-
 def _pi_declared(stats: tuple[float, float, float], max_wide: float = 0.2) -> bool:
     """:func:`detect_pi_ambiguity`'s decision from :func:`_pi_pair_stats`' statistics."""
     r1, r2, wide = stats
@@ -393,8 +392,8 @@ def virtual_array(
         Double phases to remove θ/θ+π ambiguity; None detects it from the data.
     """
     r = tag.reads
-    xyz = r.antenna_xyz_m
-    assert xyz is not None
+    assert r.antenna_xyz_m is not None
+    xyz = np.ascontiguousarray(r.antenna_xyz_m, dtype=np.float64)
     f_hz = np.ascontiguousarray(r.frequency_hz, dtype=np.float64)
     if not len(f_hz):
         raise ValueError(f"tag {tag.epc}: no reads")
@@ -404,16 +403,14 @@ def virtual_array(
         raise ValueError(f"tag {tag.epc}: a read's antenna position is not finite")
     phase = np.ascontiguousarray(r.phase_rad, dtype=np.float64)
     freqs, ports, n_ch, nb_bins, s, key, order, stats = _va_keys(
-        f_hz, np.ascontiguousarray(r.antenna, dtype=np.int64),
-        np.ascontiguousarray(xyz, dtype=np.float64), phase, float(bin_m),
+        f_hz, np.ascontiguousarray(r.antenna, dtype=np.int64), xyz, phase, float(bin_m),
         pi_ambiguity is None, PI_MAX_STEP_M, PI_REACH_M, PI_MIN_PAIRS)
     if pi_ambiguity is None:
         pi_ambiguity = _pi_declared(stats)
     mult = 2 if pi_ambiguity else 1
     ph = mult * phase
     (phasor, cnt, pos, path, rssi, vrow, row_start, rows_used, location, freq_hz,
-     row_freq_hz) = _va_bins(key, order, np.cos(ph), np.sin(ph),
-                             np.ascontiguousarray(xyz, dtype=np.float64), s,
+     row_freq_hz) = _va_bins(key, order, np.cos(ph), np.sin(ph), xyz, s,
                              np.ascontiguousarray(r.rssi_dbm, dtype=np.float64), freqs,
                              nb_bins, n_ch, float(location_m))
     return VirtualArray(

@@ -4,7 +4,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tagorder.bench.aisle import write_aisle_bundle
-from tagorder.distributed import locate_distributed, partition
+from tagorder.distributed import locate_distributed, partition_groups
 from tagorder.io import load_bundle, write_bundle
 from tagorder.pipeline import locate_bundle
 from tagorder.sim import simulate
@@ -24,7 +24,7 @@ def bundle(tmp_path_factory):
 
 def test_local_cluster_equals_locate_bundle(bundle):
     ref = locate_bundle(load_bundle(bundle))
-    got = locate_distributed(bundle, workers=2, processes=False, batch_tags=3)
+    got = locate_distributed(bundle, workers=2, processes=False, tasks_per_worker=2)
     assert got.to_json() == ref.to_json()
     assert got.ignored == ref.ignored and len(got.ignored) == 1
     assert got.notes == ref.notes
@@ -34,12 +34,16 @@ def test_partition_covers_each_known_tag_once(tmp_path):
     root = write_aisle_bundle(tmp_path / "a", 400, reads_per_tag=20, row_group_rows=300)
     meta = load_meta(root)
     sc = scan(root / "reads.parquet", meta.survey, meta.poses, meta.catalog)
-    parts = partition(sc, 7)
-    codes = sorted(int(c) for p in parts for c in p)
-    assert codes == list(range(400)) and max(len(p) for p in parts) == 7
-    # tasks follow the file: each spans few row groups
-    spans = [int(sc.last_group[p].max() - sc.first_group[p].min()) + 1 for p in parts]
-    assert max(spans) < pq.ParquetFile(root / "reads.parquet").num_row_groups / 2
+    n_groups = pq.ParquetFile(root / "reads.parquet").num_row_groups
+    parts = partition_groups(sc, 7)
+    codes = sorted(int(c) for p in parts for c in p.codes)
+    assert codes == list(range(400)) and 5 <= len(parts) <= 7
+    assert [g for p in parts for g in p.own] == list(range(n_groups)) == list(
+        range(sc.n_groups))
+    # tasks follow the file: each reads from its first group to its tags' last one
+    for p in parts:
+        assert p.read == range(p.own.start, max(p.own.stop,
+                                                int(sc.last_group[p.codes].max()) + 1))
 
 
 def test_arguments_are_checked(bundle):

@@ -10,7 +10,7 @@ import pytest
 from tagorder.bench.aisle import write_aisle_bundle
 from tagorder.errors import BundleError
 from tagorder.io import load_bundle, write_bundle
-from tagorder.pipeline import locate_bundle
+from tagorder.pipeline import locate_bundle, open_source
 from tagorder.sim import simulate
 from tagorder.stream import StreamStats, iter_tags, load_meta, locate_stream, scan
 
@@ -112,8 +112,13 @@ def test_bad_rows_are_named_like_the_loader_names_them(tmp_path, sim_bundle):
         load_bundle(root)
     with pytest.raises(BundleError) as got:
         locate_stream(root, batch_rows=700)
-    assert (got.value.row, got.value.column) == (ref.value.row, ref.value.column) == (
-        2346, "phase_rad")
+    # the workers read their own row groups (8 of them), and the first task to fail
+    # (the first in file order) names the same row
+    assert open_source(root).remote(32, min_tasks=4) is not None
+    with pytest.raises(BundleError) as far:
+        locate_stream(root, workers=2)
+    for e in (got.value, far.value):
+        assert (e.row, e.column) == (ref.value.row, ref.value.column) == (2346, "phase_rad")
 
 
 def test_methods_that_compare_tags_are_refused(sim_bundle):
@@ -131,15 +136,10 @@ def test_scan_counts_every_read(aisle_bundle):
     assert np.all(sc.first_group <= sc.last_group)
 
 
-def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
-    """Duplicated and out-of-order rows: the stream recovers as the loader does and says
-    so (what it counted: the catalogued tags' duplicates), and the result is the
-    loader's."""
+def _recoveries_bundle(root, sim_bundle, row_group_size=1500):
+    """sim_bundle with every 97th row duplicated and rows 10 and 11 swapped."""
     import pyarrow as pa
 
-    from tagorder.stream import StreamStats
-
-    root = tmp_path / "b"
     root.mkdir()
     for f in sim_bundle.iterdir():
         if f.name != "reads.parquet":
@@ -148,7 +148,20 @@ def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
     n = t.num_rows
     rows = np.concatenate([np.arange(n), np.arange(0, n, 97)])  # duplicates
     rows[[10, 11]] = rows[[11, 10]]  # two rows out of time order
-    pq.write_table(t.take(pa.array(rows)), root / "reads.parquet", row_group_size=1500)
+    pq.write_table(t.take(pa.array(rows)), root / "reads.parquet",
+                   row_group_size=row_group_size)
+    return root
+
+
+def test_stream_reports_the_loaders_recoveries(tmp_path, sim_bundle):
+    """Duplicated and out-of-order rows: the stream recovers as the loader does and says
+    so (what it counted: the catalogued tags' duplicates), and the result is the
+    loader's."""
+    from tagorder.stream import StreamStats
+
+    root = _recoveries_bundle(tmp_path / "b", sim_bundle)
+    t = pq.read_table(sim_bundle / "reads.parquet")
+    n = t.num_rows
     ref_bundle = load_bundle(root)
     st = StreamStats()
     got = locate_stream(root, batch_rows=1000, stats=st)
@@ -221,7 +234,7 @@ def test_positions_resolved_per_batch_equal_per_tag(tmp_path, still):
     assert any("not in time order" in x for x in st.notes)
     # the tags' rows as read, without positions: the per-tag path of tag_reads
     rows: dict[int, list] = {}
-    for codes, cols, _ in readers.checked_batches(sc, meta.survey, meta.poses):
+    for _, codes, cols, _ in readers.checked_batches(sc, meta.survey, meta.poses):
         for code, part in readers._by_code(codes, cols):
             rows.setdefault(code, []).append(part)
     remote = readers.read_tags(sc, meta.survey, meta.poses, np.arange(sc.n_tags))
@@ -243,3 +256,117 @@ def test_positions_resolved_per_batch_equal_per_tag(tmp_path, still):
                 a, b = getattr(r, f), getattr(other, f)
                 assert a.dtype == b.dtype and a.shape == b.shape, f
                 assert a.tobytes() == b.tobytes(), f
+
+
+# ------------------------------------------------------------------------ remote reading
+def test_workers_reading_their_own_groups_equal_the_stream(tmp_path, sim_bundle):
+    """Pass 2 split into tasks of row groups (what Processes and Dask workers read):
+    every known tag is read by exactly one task, bit for bit as the stream reads it, and
+    the tasks' counters and notes, joined in order, are the stream's (duplicates,
+    out-of-order rows at a group boundary, strays skipped)."""
+    from tagorder.pipeline import readers
+    from tagorder.pipeline.sources import StreamSource
+
+    root = _recoveries_bundle(tmp_path / "b", sim_bundle, row_group_size=250)
+    ref = StreamSource(root)
+    ref_tags = list(ref.tags())
+    src = StreamSource(root)
+    sc = src.scan
+    assert sc.n_groups == len(sc.group_rows) > 20 and sc.group_rows.sum() == sc.n_rows
+    remote = src.remote(12, min_tasks=4, split_last=2)
+    parts = remote.parts
+    # the own ranges tile the file; each known EPC is placed once, by the task owning
+    # its first group, which reads every group holding its reads
+    assert [g for p in parts for g in p.own] == list(range(sc.n_groups))
+    codes = np.concatenate([p.codes for p in parts])
+    assert sorted(codes) == list(np.flatnonzero(sc.known))
+    for p in parts:
+        assert all(p.read.start <= sc.first_group[c] and sc.last_group[c] < p.read.stop
+                   for c in p.codes)
+    assert len(parts[-1].own) == 0 and len(parts[-1]) > 0  # split: ends together
+    got = []
+    for p in parts:
+        tags, stats, check = readers.read_task(sc, src.survey, src.poses, p)
+        assert [t.epc for t in tags] == sorted(str(sc.epcs[c]) for c in p.codes)
+        got.extend(tags)
+        remote.done(stats, check)
+    remote.close()
+    got.sort(key=lambda t: t.epc)
+    assert [t.epc for t in got] == sorted(t.epc for t in ref_tags)
+    by_epc = {t.epc: t for t in ref_tags}
+    for t in got:
+        a, b = t.reads, by_epc[t.epc].reads
+        for f in ("time_s", "antenna", "frequency_hz", "phase_rad", "rssi_dbm", "channel",
+                  "antenna_xyz_m"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x is None) == (y is None), f
+            assert x is None or (x.dtype == y.dtype and x.tobytes() == y.tobytes()), f
+    for k in ("n_rows", "n_batches", "n_tags", "duplicates_dropped"):
+        assert getattr(src.stats, k) == getattr(ref.stats, k), k
+    assert src.stats.duplicates_dropped > 0
+    assert src.notes == ref.notes and any("not in time order" in x for x in src.notes)
+
+
+def test_row_checks_join_in_file_order():
+    from tagorder.pipeline.readers import RowCheck
+
+    def check(t, f=(9e8,)):
+        c = RowCheck()
+        c.see(np.array(t, dtype=float), np.array(f))
+        return c
+
+    a = check([1.0, 2.0, 3.0])
+    a.then(RowCheck())  # a part owning no group changes nothing
+    a.then(check([3.0, 4.0], [5e5]))
+    assert not a.unsorted and a.low_f_hz == 5e5 and (a.first_t_s, a.last_t_s) == (1.0, 4.0)
+    a.then(check([3.5]))  # steps down across the boundary
+    assert a.unsorted
+    b = RowCheck()
+    b.then(check([2.0, 1.0]))
+    assert b.unsorted and b.first_t_s == 2.0
+
+
+def test_two_workers_reading_their_own_groups_equal_locate_bundle(tmp_path, sim_bundle):
+    root = _recoveries_bundle(tmp_path / "b", sim_bundle, row_group_size=400)
+    assert open_source(root).remote(32, min_tasks=4) is not None
+    st, ref_st = StreamStats(), StreamStats()
+    got = locate_stream(root, workers=2, stats=st)
+    ref = locate_stream(root, stats=ref_st)
+    _same(got, locate_bundle(load_bundle(root)))
+    _same(got, ref)
+    for k in ("n_rows", "n_batches", "n_tags", "duplicates_dropped"):
+        assert getattr(st, k) == getattr(ref_st, k), k
+
+
+def test_antenna_extent_is_the_extent_of_every_placed_read():
+    """The scan's extent (placing only each port's extreme poses when the heading is one
+    value) is bit for bit the extent of every read placed: random tracks with constant
+    and varying columns, one pose or several, one to three ports with offsets, a speed
+    calibration, reads outside the poses' span."""
+    from tagorder.model import Antenna, Poses, SpeedCalibration, Survey
+    from tagorder.model.geometry import antenna_extent, antenna_positions, extent
+
+    rng = np.random.default_rng(1)
+    shortcut = 0
+    for _ in range(300):
+        n_poses = int(rng.integers(1, 8))
+        pt = np.sort(rng.uniform(0.0, 10.0, n_poses))
+        cols = [rng.normal(size=n_poses) if rng.random() < 0.6
+                else np.full(n_poses, rng.normal()) for _ in range(3)]
+        one_heading = rng.random() < 0.7
+        shortcut += one_heading
+        h = np.full(n_poses, rng.normal()) if one_heading else rng.normal(size=n_poses)
+        poses = Poses(pt, *cols, h)
+        ports = rng.choice(8, int(rng.integers(1, 4)), replace=False) + 1
+        survey = Survey(
+            antennas={int(p): Antenna(0.1 * rng.normal(size=3), np.array([0.0, 1.0, 0.0]))
+                      for p in ports},
+            speed_calibration=SpeedCalibration(0.1, 10.0, 1.03) if rng.random() < 0.3
+            else None)
+        n = int(rng.integers(1, 500))
+        t = rng.uniform(-1.0, 11.0, n)
+        ant = rng.choice(ports, n)
+        got = antenna_extent(poses, survey, t, ant)
+        want = extent(antenna_positions(poses, survey, t, ant))
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+    assert shortcut > 150

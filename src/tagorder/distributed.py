@@ -2,13 +2,14 @@
 to :mod:`tagorder.pipeline` with its :class:`~tagorder.pipeline.dask.DaskCluster`
 executor).
 
-A Parquet bundle is scanned once on the client (the ``epc`` column only) and partitioned
-into tasks that read their tags' row groups themselves (the workers must see the bundle at
+A Parquet bundle is scanned once on the client (the ``epc`` column, and the times and ports
+when the search region must be guessed) and partitioned into tasks of consecutive row
+groups that read their tags' rows themselves (the workers must see the bundle at
 the same path: a shared filesystem, or the same machine). A CSV bundle or an imported
 recording (an ItemTest export) is streamed by the client, which sends each task its tags'
 reads. The client gathers the estimates, runs the method's whole-survey phase
-(:func:`tagorder.pipeline.jobs.finish`, its spreadable part mapped over the cluster
-again) and ranks and diffs them against the catalogue, so the result equals
+(:func:`tagorder.pipeline.jobs.finish`, its spreadable part mapped over the cluster again)
+and ranks and diffs them against the catalogue, so the result equals
 :func:`tagorder.pipeline.locate_bundle`'s (tested on a LocalCluster).
 """
 
@@ -20,9 +21,9 @@ from typing import Any
 from tagorder.model import Result
 from tagorder.pipeline import DEFAULT_METHOD, locate, open_source
 from tagorder.pipeline.dask import DaskCluster, cluster_map
-from tagorder.pipeline.sources import partition
+from tagorder.pipeline.readers import partition_groups
 
-__all__ = ["DaskCluster", "cluster_map", "locate_distributed", "partition"]
+__all__ = ["DaskCluster", "cluster_map", "locate_distributed", "partition_groups"]
 
 
 def locate_distributed(
@@ -33,6 +34,7 @@ def locate_distributed(
     workers: int | None = None,
     options: dict[str, Any] | None = None,
     batch_tags: int = 64,
+    tasks_per_worker: int = 8,
     processes: bool = True,
 ) -> Result:
     """Locate and order every tag of a survey on a Dask cluster.
@@ -54,7 +56,9 @@ def locate_distributed(
     options : dict, optional
         The method's options.
     batch_tags : int
-        Tags per task.
+        Tags per task, when the client streams the tags.
+    tasks_per_worker : int
+        Tasks per worker, when the workers read their tags (row groups per task follow).
     processes : bool
         LocalCluster workers as processes or threads of this process.
 
@@ -63,5 +67,6 @@ def locate_distributed(
     Result
         Equal to ``locate_bundle(load_bundle(bundle_path), method, options=options)``.
     """
-    executor = DaskCluster(scheduler, workers, batch_tags=batch_tags, processes=processes)
+    executor = DaskCluster(scheduler, workers, batch_tags=batch_tags,
+                           tasks_per_worker=tasks_per_worker, processes=processes)
     return locate(open_source(bundle_path), method, options=options, executor=executor)

@@ -88,10 +88,12 @@ def locate_stream(
     Result
         Equal to ``locate_bundle(load_bundle(bundle_path), method, options=options)``.
     """
+    # the worker processes first: their fork server loads the kernels while this process
+    # loads the method (numba's import) and scans the file
+    executor = InProcess() if workers == 1 else Processes(workers, batch_tags)
     if not streamable(get_method(method, **(options or {}))):
         raise ValueError(f"method {method!r} compares tags with each other; it cannot be "
                          "streamed per tag (use tagorder.pipeline.locate_bundle)")
-    executor = InProcess() if workers == 1 else Processes(workers, batch_tags)
     src = open_source(bundle_path, batch_rows=batch_rows)
     res = locate(src, method, options=options, executor=executor, progress=progress)
     if stats is not None:

@@ -157,6 +157,66 @@ def _place(px: np.ndarray, py: np.ndarray, pz: np.ndarray, c: np.ndarray, s: np.
     return out
 
 
+def extent(xyz_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis minimum and maximum of points ``xyz_m`` (n, 3), each shape (3,).
+
+    The same values as ``xyz_m.min(axis=0)`` and ``.max(axis=0)`` (a minimum is exact,
+    NaN propagates either way), column by column: a reduction along the strided axis 0 of
+    a C-ordered (n, 3) array is ~10 times slower."""
+    lo = np.array([xyz_m[:, j].min() for j in range(xyz_m.shape[1])])
+    hi = np.array([xyz_m[:, j].max() for j in range(xyz_m.shape[1])])
+    return lo, hi
+
+
+def antenna_extent(poses: Poses, survey: Survey, time_s: np.ndarray, antenna: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``extent(antenna_positions(poses, survey, time_s, antenna))``, bit for bit, without
+    placing every read when the heading is one value over the reads (a straight aisle).
+
+    Then each coordinate of a read's position is its pose's coordinate plus a constant of
+    its port (the rotated body offset), computed as :func:`_place` computes it: rounding
+    is monotone, so per port the extreme positions are :func:`_place` of the extreme pose
+    coordinates, and only those are placed. Otherwise every read is placed.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (n,)
+    antenna : ndarray, shape (n,), int
+        Ports; every one must be a key of ``survey.antennas`` (as for
+        :func:`antenna_positions`).
+
+    Returns
+    -------
+    lo, hi : ndarray, shape (3,)
+    """
+    p, heading, ports, offsets = _calibrated_track(poses, survey)
+    t = np.asarray(time_s, dtype=np.float64)
+    n = len(t)
+    if n == 0 or not (len(p) == 1 or _constant(heading)):
+        return extent(antenna_positions(poses, survey, t, antenna))
+    if len(p) == 1:
+        cols = [np.full(1, c[0]) for c in (p.x_m, p.y_m, p.z_m)]
+    else:
+        cols = [np.full(1, c[0]) if _constant(c) else np.interp(t, p.time_s, c)
+                for c in (p.x_m, p.y_m, p.z_m)]
+    h = heading[:1]
+    c, s = np.cos(h), np.sin(h)
+    ant = np.asarray(antenna)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for j, port in enumerate(ports):
+        rows = None if len(ports) == 1 else ant == port
+        if rows is not None and not rows.any():
+            continue
+        ends = []  # per coordinate: its least and greatest value over the port's reads
+        for v in cols:
+            w = v if len(v) == 1 or rows is None else v[rows]
+            ends.append(np.array([w.min(), w.max()]))
+        b_lo, b_hi = extent(_place(*ends, c, s, np.full(2, j), offsets))
+        lo, hi = np.minimum(lo, b_lo), np.maximum(hi, b_hi)  # NaN propagates, as extent's
+    return lo, hi
+
+
 def resolve_antenna_positions(reads: Reads, poses: Poses, survey: Survey) -> Reads:
     """``reads`` with ``antenna_xyz_m`` filled in (see :func:`antenna_positions`)."""
     return reads.with_positions(antenna_positions(poses, survey, reads.time_s, reads.antenna))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from tagorder.model import Bundle, Catalog, Poses, Result, Survey, TagEstimate
-from tagorder.model.geometry import resolve_antenna_positions
+from tagorder.model.geometry import extent, resolve_antenna_positions
 from tagorder.order import assign_ranks, misplaced_report
 
 DEFAULT_METHOD = "default"
@@ -26,7 +26,7 @@ def search_region(survey: Survey, poses: Poses, antenna_xyz_m: np.ndarray | None
             if ax is not None:
                 reg[i] = ax
     if antenna_xyz_m is not None and len(antenna_xyz_m):
-        lo, hi = antenna_xyz_m.min(axis=0), antenna_xyz_m.max(axis=0)
+        lo, hi = extent(antenna_xyz_m)
     else:
         lo = hi = np.array([poses.x_m.min(), poses.y_m.min(), poses.z_m.min()])
     if np.isnan(reg[0, 0]):

@@ -1,14 +1,15 @@
 """The Dask executor: the per-tag work of a survey on a Dask distributed cluster.
 
 For a source whose workers can read their tags themselves (a Parquet bundle:
-:meth:`~tagorder.pipeline.sources.Source.remote`) the EPCs are partitioned into tasks of
-``batch_tags`` tags in the order their reads start (so a task reads only the few row
-groups that hold its tags) and each task reads its rows from the file: the workers must
-see the bundle at the same path (a shared filesystem, or the same machine). For any other
-source (a CSV bundle, an imported ItemTest export) the client streams the tags and sends
-each task its tags' reads, at most ``4 · workers`` tasks in flight. Either way the client
-gathers the outputs in order; the method's whole-survey phase maps its spreadable part
-over the cluster again (:func:`cluster_map`).
+:meth:`~tagorder.pipeline.sources.Source.remote`) pass 2 is split into about
+``tasks_per_worker · workers`` tasks of consecutive row groups, each placing the tags
+whose reads start in its groups and reading its rows from the file
+(:func:`tagorder.pipeline.readers.read_task`): the workers must see the bundle at the same
+path (a shared filesystem, or the same machine). For any other source (a CSV bundle, an
+imported ItemTest export) the client streams the tags and sends each task its tags' reads
+(``batch_tags`` tags per task). Either way at most ``4 · workers`` tasks are in flight
+and the client gathers the outputs in order; the method's whole-survey phase maps its
+spreadable part over the cluster again (:func:`cluster_map`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,14 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from tagorder.pipeline.executors import Executor, Job, batched, single_thread
+from tagorder.pipeline.executors import (
+    Executor,
+    Job,
+    batched,
+    read_and_run,
+    remote_map,
+    single_thread,
+)
 from tagorder.pipeline.sources import Source
 
 
@@ -51,9 +59,9 @@ def cluster_map(client: Any, chunk: int = 64) -> Callable[[Callable, list], list
     return mapper
 
 
-def _read_and_run(job: Job, reader: Callable[[Any], list], part: Any, client_pid: int) -> Any:
+def _read_and_run(job: Job, reader: Callable[[Any], Any], part: Any, client_pid: int) -> Any:
     _one_thread(client_pid)
-    return job(reader(part))
+    return read_and_run(job, reader, part)
 
 
 def _run(job: Job, tags: list, client_pid: int) -> Any:
@@ -72,7 +80,9 @@ class DaskCluster(Executor):
         Without ``scheduler``: start a LocalCluster of this many workers (one thread
         each) for the run; default 1.
     batch_tags : int
-        Tags per task.
+        Tags per task, when the client sends the tags.
+    tasks_per_worker : int
+        Tasks per worker, when the workers read their tags.
     processes : bool
         LocalCluster workers as processes (real parallelism) or threads of this process
         (starts in well under a second; the kernels release the GIL, the Python around
@@ -85,7 +95,8 @@ class DaskCluster(Executor):
     """
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, *,
-                 batch_tags: int = 64, processes: bool = True) -> None:
+                 batch_tags: int = 64, tasks_per_worker: int = 8,
+                 processes: bool = True) -> None:
         if scheduler is not None and workers is not None:
             raise ValueError("give scheduler (a running cluster) or workers (a local one), "
                              "not both")
@@ -94,6 +105,7 @@ class DaskCluster(Executor):
         self.scheduler = scheduler
         self.workers = workers
         self.batch_tags = batch_tags
+        self.tasks_per_worker = tasks_per_worker
         self.processes = processes
         self._client: Any = None
         self._cluster: Any = None
@@ -123,17 +135,15 @@ class DaskCluster(Executor):
         client = self._client
         assert client is not None, "start(job) first"
         pid = os.getpid()
-        remote = source.remote(self.batch_tags)
-        if remote is not None:
-            reader, parts = remote
-            reader_f = client.scatter(reader, broadcast=True)
-            futures = client.map(_read_and_run, [self._job] * len(parts),
-                                 [reader_f] * len(parts), parts, [pid] * len(parts),
-                                 pure=False)
-            for part, fut in zip(parts, futures, strict=True):
-                yield len(part), fut.result()
-            return
         n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
+        remote = source.remote(self.tasks_per_worker * n_workers, split_last=n_workers)
+        if remote is not None:
+            reader_f = client.scatter(remote.reader, broadcast=True)
+            job_f = self._job
+            yield from remote_map(
+                remote, lambda part: client.submit(_read_and_run, job_f, reader_f, part, pid,
+                                                   pure=False), 4 * n_workers)
+            return
         pending: deque[tuple[Any, int]] = deque()
         for batch in batched(source.tags(), self.batch_tags):
             pending.append((client.submit(_run, self._job, batch, pid, pure=False),

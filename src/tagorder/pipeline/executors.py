@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from tagorder.model import TagReads
-from tagorder.pipeline.sources import Source
+from tagorder.pipeline.sources import Remote, Source
 
 if TYPE_CHECKING:  # the process pool's modules load only when one starts
     from concurrent.futures import Future, ProcessPoolExecutor
@@ -49,6 +49,37 @@ def batched(tags: Iterable[TagReads], n: int) -> Iterator[list[TagReads]]:
             batch = []
     if batch:
         yield batch
+
+
+def remote_map(remote: Remote, submit: Callable[[Any], Any], in_flight: int
+               ) -> Iterator[tuple[int, Any]]:
+    """(number of tags, job output) per part of ``remote``, in order, where
+    ``submit(part)`` returns a future of ``(output, stats, check)`` (a worker's
+    :func:`read_and_run`); at most ``in_flight`` parts beyond the one awaited. The parts'
+    counters and row checks go to ``remote`` in order."""
+    pending: deque[tuple[Any, int]] = deque()
+
+    def take() -> tuple[int, Any]:
+        fut, n = pending.popleft()
+        out, stats, check = fut.result()
+        remote.done(stats, check)
+        return n, out
+
+    for part in remote.parts:
+        pending.append((submit(part), len(part)))
+        while len(pending) > in_flight:
+            yield take()
+    while pending:
+        yield take()
+    remote.close()
+
+
+def read_and_run(job: Job, reader: Callable[[Any], tuple[list[TagReads], Any, Any]],
+                 part: Any) -> tuple[Any, Any, Any]:
+    """In a worker: read a remote part's tags (``reader(part)``) and run ``job`` on them;
+    (output, stats, check)."""
+    tags, stats, check = reader(part)
+    return job(tags), stats, check
 
 
 class Executor:
@@ -113,6 +144,10 @@ def _worker_run(tags: list[TagReads]) -> Any:
     return _W["job"](tags)
 
 
+def _worker_read_and_run(reader: Callable[[Any], Any], part: Any) -> Any:
+    return read_and_run(_W["job"], reader, part)
+
+
 def worker_warmed() -> bool | None:
     """In a worker: whether its fork server's warm-up ran (None: no warm-up was loaded,
     as in a spawned worker)."""
@@ -124,8 +159,14 @@ def worker_warmed() -> bool | None:
 
 class Processes(Executor):
     """``workers`` processes (:func:`worker_context`, started when this is made, so make it
-    before the slow reading starts); tasks of ``batch_tags`` tags, at most
-    ``2 · workers`` tasks in flight.
+    before the slow reading starts).
+
+    A source whose workers can read their own tags (a Parquet bundle of at least
+    ``2 · workers`` row groups: :meth:`Source.remote`) is read by the workers, in about
+    ``16 · workers`` tasks of whole row groups (the last ``workers`` split in two, to end
+    together): nothing is pickled to them but the task, and this process only scans. Any
+    other source is read here and sent in tasks of ``batch_tags`` tags. At most
+    ``2 · workers`` tasks are in flight.
 
     Raises
     ------
@@ -155,7 +196,16 @@ class Processes(Executor):
             self._pool = None
 
     def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
-        assert self._pool is not None, "start(job) first"
+        pool = self._pool
+        assert pool is not None, "start(job) first"
+        remote = source.remote(16 * self.workers, min_tasks=2 * self.workers,
+                               split_last=self.workers)
+        if remote is not None:
+            reader = remote.reader
+            yield from remote_map(remote,
+                                  lambda part: pool.submit(_worker_read_and_run, reader, part),
+                                  2 * self.workers)
+            return
         pending: deque[tuple[Future, int]] = deque()
         for batch in batched(source.tags(), self.batch_tags):
             pending.append((self._pool.submit(_worker_run, batch), len(batch)))

@@ -10,8 +10,11 @@ never hold the whole survey.
    EPC (numpy, no Python object per read) and buffered per tag; after the batch holding
    a tag's last read, the tag's reads are sorted by time, exact duplicates dropped, and
    the tag is handed on. In a time-ordered survey only the tags in the beam are
-   buffered; in an EPC-ordered one, one tag at a time. :func:`read_tags` reads a few
-   tags' rows from the groups holding them (a Dask task's reading).
+   buffered; in an EPC-ordered one, one tag at a time.
+3. **Tasks** (:func:`partition_groups`, :func:`read_task`): pass 2 split into runs of
+   row groups that worker processes read themselves (Parquet only), each placing the
+   tags whose reads start in its groups; their counters and row checks
+   (:class:`RowCheck`) join in file order into what pass 2 would have noted.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from tagorder.errors import BundleError
 from tagorder.io import TIME_TOLERANCE_S
 from tagorder.io.bundle import _duplicates
 from tagorder.model import Catalog, Poses, Reads, Survey, TagReads
-from tagorder.model.geometry import antenna_positions
+from tagorder.model.geometry import antenna_extent, antenna_positions
 from tagorder.pipeline.files import NUMERIC, OPTIONAL, BatchFile
 
 _HEX = re.compile(r"[0-9A-F]+")
@@ -56,6 +59,10 @@ class Scan:
     antenna_extent_m : ndarray, shape (2, 3), or None
         Min and max antenna position over the known EPCs' reads, when computed.
     n_rows : int
+    n_groups : int
+        Groups holding rows (the last such group's index + 1).
+    group_rows : ndarray of int, shape (n_groups,)
+        Rows per group.
     """
 
     file: BatchFile
@@ -67,6 +74,8 @@ class Scan:
     known: np.ndarray
     antenna_extent_m: np.ndarray | None
     n_rows: int
+    n_groups: int = 0
+    group_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def n_tags(self) -> int:
@@ -124,8 +133,8 @@ def _needs_extent(survey: Survey) -> bool:
 
 def scan(bf: BatchFile, survey: Survey, poses: Poses, catalog: Catalog | None) -> Scan:
     """Pass 1 over a reads file (see the module docstring)."""
-    extent = _needs_extent(survey)
-    cols = ["epc", "time_s", "antenna"] if extent else ["epc"]
+    need_extent = _needs_extent(survey)
+    cols = ["epc", "time_s", "antenna"] if need_extent else ["epc"]
     if not bf.random_access:  # CSV: parse every column now, so a cell pyarrow cannot
         cols = [*cols, *(c for c in bf.columns if c not in cols)]  # read stops pass 1
     lookup: dict[str, int] = {}
@@ -139,8 +148,12 @@ def scan(bf: BatchFile, survey: Survey, poses: Poses, catalog: Catalog | None) -
     known_set = None if catalog is None else {str(e) for e in catalog.epc}
     known_code: list[bool] = []  # per code so far: in the catalogue
     ports = np.array(sorted(survey.antennas))
-    n_rows = 0
+    n_rows = n_groups = 0
+    group_rows: list[int] = []
     for b, (rg, batch, row0) in enumerate(bf.batches(cols)):
+        n_groups = rg + 1
+        group_rows.extend([0] * (n_groups - len(group_rows)))
+        group_rows[rg] += batch.num_rows
         codes = _epc_codes(batch.column(0), bf, row0, lookup, names)
         n_codes = len(names)
         grow = n_codes - len(last)
@@ -154,15 +167,15 @@ def scan(bf: BatchFile, survey: Survey, poses: Poses, catalog: Catalog | None) -
             last[c] = b
             g_last[c] = rg
             count[c] += int(cnt[c])
-        if extent:
+        if need_extent:
             t = batch.column(1).to_numpy(zero_copy_only=False).astype(np.float64)
             ant = batch.column(2).to_numpy(zero_copy_only=False)
             keep = np.array(known_code, dtype=bool)[codes]
             keep &= np.isfinite(t) & np.isin(ant, ports)
             if keep.any():
-                xyz = antenna_positions(poses, survey, t[keep], ant[keep].astype(np.int64))
-                lo = np.minimum(lo, xyz.min(axis=0))
-                hi = np.maximum(hi, xyz.max(axis=0))
+                b_lo, b_hi = antenna_extent(poses, survey, t[keep], ant[keep].astype(np.int64))
+                lo = np.minimum(lo, b_lo)
+                hi = np.maximum(hi, b_hi)
         n_rows = row0 + batch.num_rows
     if n_rows == 0:
         raise BundleError("no data rows", file=str(bf.path), row=1 if bf.random_access else 2)
@@ -170,9 +183,10 @@ def scan(bf: BatchFile, survey: Survey, poses: Poses, catalog: Catalog | None) -
     epcs = np.array(names)[order]
     known = (np.ones(len(epcs), dtype=bool) if known_set is None
              else np.array([e in known_set for e in epcs]))
-    ext = np.stack([lo, hi]) if extent and np.all(np.isfinite(lo)) else None
+    ext = np.stack([lo, hi]) if need_extent and np.all(np.isfinite(lo)) else None
     return Scan(bf, epcs, np.array(last)[order], np.array(g_first)[order],
-                np.array(g_last)[order], np.array(count)[order], known, ext, n_rows)
+                np.array(g_last)[order], np.array(count)[order], known, ext, n_rows, n_groups,
+                np.array(group_rows, dtype=np.int64))
 
 
 # ------------------------------------------------------------------------ checks
@@ -243,7 +257,9 @@ def batch_positions(cols: dict[str, np.ndarray], survey: Survey, poses: Poses) -
 
 @dataclass
 class StreamStats:
-    """Counters of one streaming pass (for benchmarks and logs)."""
+    """Counters of one streaming pass (for benchmarks and logs). Where workers read their
+    own tasks (:func:`read_task`), the peaks are the largest task's: the reads and tags it
+    held at once."""
 
     n_rows: int = 0
     n_batches: int = 0
@@ -260,11 +276,12 @@ class StreamStats:
 
 
 def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Poses,
-              stats: StreamStats | None = None) -> TagReads:
+              stats: StreamStats | None = None, *, copy: bool = True) -> TagReads:
     """One tag's reads as :func:`tagorder.io.load_bundle` + ``Reads.by_tag`` give them:
     exact duplicates dropped (counted in ``stats``), sorted by time (stable), antenna
     positions resolved (carried in ``cols[XYZ]`` when :func:`batch_positions` resolved
-    them, else computed here)."""
+    them, else computed here). ``copy=False``: a column already in time order is used as
+    given (a view into the caller's arrays, which must then not change), not copied."""
     t = cols["time_s"]
     # Usually a tag's times increase strictly: then no two rows share a time, so none is
     # a duplicate (_duplicates compares only rows sharing a time), and the stable sort by
@@ -282,17 +299,17 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
             cols = {k: v[~drop] for k, v in cols.items()}
         order = np.argsort(cols["time_s"], kind="stable")
 
-    def col(name: str, copy: bool = True) -> np.ndarray:
-        """The column in time order (an array of its own unless ``copy=False``)."""
+    def col(name: str, own: bool = True) -> np.ndarray:
+        """The column in time order (an array of its own when ``own`` and ``copy``)."""
         v = cols[name]
         if order is not None:
             return v[order]
-        return v.copy() if copy else v
+        return v.copy() if own and copy else v
 
-    ch = None if "channel" not in cols else col("channel", copy=False)
+    ch = None if "channel" not in cols else col("channel", own=False)
     reads = Reads(
         time_s=col("time_s"), epc_index=np.zeros(len(cols["time_s"]), dtype=np.int32),
-        epcs=np.array([epc]), antenna=col("antenna", copy=False).astype(np.int32),
+        epcs=np.array([epc]), antenna=col("antenna", own=False).astype(np.int32),
         frequency_hz=col("frequency_hz"), phase_rad=col("phase_rad"),
         rssi_dbm=None if "rssi_dbm" not in cols else col("rssi_dbm"),
         channel=None if ch is None else np.where(np.isnan(ch), -1, ch).astype(np.int32),
@@ -306,17 +323,17 @@ def tag_reads(epc: str, cols: dict[str, np.ndarray], survey: Survey, poses: Pose
 
 
 def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None = None
-                    ) -> Iterator[tuple[np.ndarray, dict[str, np.ndarray], int]]:
-    """Pass 2's reading: per batch (of ``groups``, default all), the EPC codes, the numeric
-    columns checked as the loader checks them, and the batch's row count."""
+                    ) -> Iterator[tuple[int, np.ndarray, dict[str, np.ndarray], int]]:
+    """Pass 2's reading: per batch (of ``groups``, default all), its group, the EPC codes,
+    the numeric columns checked as the loader checks them, and the batch's row count."""
     bf = sc.file
     numeric = [*NUMERIC, *bf.optional()]
-    for _, batch, row0 in bf.batches(["epc", *numeric], groups):
+    for g, batch, row0 in bf.batches(["epc", *numeric], groups):
         codes = _epc_codes(batch.column(batch.schema.get_field_index("epc")), bf, row0,
                            sc.lookup, None)
         cols = _batch_columns(batch, numeric)
         _validate(cols, survey, poses, bf, row0)
-        yield codes, cols, batch.num_rows
+        yield g, codes, cols, batch.num_rows
 
 
 def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
@@ -338,6 +355,55 @@ def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
             yield int(sorted_codes[a]), {k: v[a:z] for k, v in grouped.items()}
 
 
+@dataclass
+class RowCheck:
+    """What pass 2 notes about the rows as read, in file order: the lowest frequency and
+    whether the times ever step down (duplicates included). Parts of the file checked
+    apart (:func:`read_task`) are joined in file order with :meth:`then`."""
+
+    low_f_hz: float = math.inf
+    unsorted: bool = False
+    first_t_s: float | None = None
+    last_t_s: float = -math.inf
+
+    def see(self, time_s: np.ndarray, frequency_hz: np.ndarray) -> None:
+        """The next batch's rows."""
+        self.low_f_hz = min(self.low_f_hz, float(frequency_hz.min(initial=np.inf)))
+        if len(time_s):
+            if self.first_t_s is None:
+                self.first_t_s = float(time_s[0])
+            self.unsorted = (self.unsorted or time_s[0] < self.last_t_s
+                             or bool(np.any(time_s[1:] < time_s[:-1])))
+            self.last_t_s = float(time_s[-1])
+
+    def then(self, later: RowCheck) -> None:
+        """Append the check of the rows right after these."""
+        self.low_f_hz = min(self.low_f_hz, later.low_f_hz)
+        if later.first_t_s is None:
+            return
+        if self.first_t_s is None:
+            self.first_t_s = later.first_t_s
+        self.unsorted = (self.unsorted or later.unsorted
+                         or later.first_t_s < self.last_t_s)
+        self.last_t_s = later.last_t_s
+
+
+def pass_notes(sc: Scan, stats: StreamStats, check: RowCheck) -> None:
+    """Append the recoveries of a finished pass 2 to ``stats.notes`` (worded as
+    :func:`tagorder.io.load_bundle`'s)."""
+    name = sc.path.name
+    if check.low_f_hz < 1e6:
+        stats.notes.append(f"{name}: frequencies below 1 MHz (lowest {check.low_f_hz:g} Hz):"
+                           " survey-format.md asks for hertz; are these MHz?")
+    if stats.duplicates_dropped:
+        among = "" if sc.known.all() else " (of the catalogued tags' reads)"
+        stats.notes.append(f"{name}: {stats.duplicates_dropped} exactly duplicated read "
+                           f"row(s){among} dropped")
+    if check.unsorted:
+        stats.notes.append(f"{name}: rows (duplicates included) not in time order; each "
+                           "tag's reads sorted by time_s")
+
+
 def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
               stats: StreamStats | None = None) -> Iterator[TagReads]:
     """Pass 2: every known EPC's reads (see :func:`tag_reads`), each as soon as the batch
@@ -347,15 +413,9 @@ def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
     due: dict[int, list[int]] = {}
     for code in np.flatnonzero(sc.known):
         due.setdefault(int(sc.last_batch[code]), []).append(int(code))
-    name = sc.path.name
-    low_f = np.inf
-    last_t, unsorted = -np.inf, False
-    for b, (codes, cols, n_rows) in enumerate(checked_batches(sc, survey, poses)):
-        low_f = min(low_f, float(cols["frequency_hz"].min(initial=np.inf)))
-        t = cols["time_s"]
-        if len(t):
-            unsorted = unsorted or t[0] < last_t or bool(np.any(t[1:] < t[:-1]))
-            last_t = float(t[-1])
+    check = RowCheck()
+    for b, (_, codes, cols, n_rows) in enumerate(checked_batches(sc, survey, poses)):
+        check.see(cols["time_s"], cols["frequency_hz"])
         keep = sc.known[codes]
         if not keep.all():
             codes = codes[keep]
@@ -383,32 +443,140 @@ def iter_tags(sc: Scan, survey: Survey, poses: Poses, *,
                 stats.n_tags += 1
             yield tag_reads(str(sc.epcs[code]), merged, survey, poses, stats)
     if stats is not None:
-        if low_f < 1e6:
-            stats.notes.append(f"{name}: frequencies below 1 MHz (lowest {low_f:g} Hz): "
-                               "survey-format.md asks for hertz; are these MHz?")
-        if stats.duplicates_dropped:
-            among = "" if sc.known.all() else " (of the catalogued tags' reads)"
-            stats.notes.append(f"{name}: {stats.duplicates_dropped} exactly duplicated read "
-                               f"row(s){among} dropped")
-        if unsorted:
-            stats.notes.append(f"{name}: rows (duplicates included) not in time order; each "
-                               "tag's reads sorted by time_s")
+        pass_notes(sc, stats, check)
+
+
+# ------------------------------------------------------------------------ tasks
+@dataclass(frozen=True)
+class ReadTask:
+    """A worker's share of pass 2 (:func:`read_task`).
+
+    Attributes
+    ----------
+    own : range
+        Groups this task accounts for: their rows are counted and checked for time order
+        and frequency units here and in no other task (the tasks' ``own`` ranges tile the
+        file, so every row is checked, whichever tags it holds).
+    read : range
+        Groups read: from the first group of ``own`` (or of the tags) to the last group
+        holding a read of one of ``codes``.
+    codes : ndarray of int
+        The known EPCs (indices into ``Scan.epcs``) this task places, ascending.
+    """
+
+    own: range
+    read: range
+    codes: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.codes)
+
+
+def partition_groups(sc: Scan, tasks: int, *, max_rows: int = 1 << 20,
+                     split_last: int = 0) -> list[ReadTask]:
+    """Pass 2 as tasks that read their rows themselves (:func:`read_task`).
+
+    Each known EPC is placed by the task owning the group of its first read; a task owns
+    consecutive groups, at least one, of about ``min(max_rows, n_rows / tasks)`` rows in
+    all (a task also reads the groups its tags' reads run on into, so fewer, longer tasks
+    read fewer rows twice); a task that would place no tag joins its neighbour. The last
+    ``split_last`` tasks are split in two by EPC (the second half owning no group) so that
+    the workers' last tasks end closer together.
+
+    Returns
+    -------
+    list of ReadTask
+        In file order; their ``own`` ranges tile ``range(sc.n_groups)``.
+    """
+    known = np.flatnonzero(sc.known)
+    first = sc.first_group[known]
+    target = max(min(max_rows, sc.n_rows / max(tasks, 1)), 1)
+    out: list[ReadTask] = []
+    start = acc = 0
+    for g in range(sc.n_groups):
+        acc += int(sc.group_rows[g])
+        if acc >= target or g == sc.n_groups - 1:
+            own = range(start, g + 1)
+            codes = known[(first >= own.start) & (first < own.stop)]
+            if out and (not len(codes) or not len(out[-1].codes)):  # no task without tags
+                prev = out.pop()  # (it would only check its rows): joined to the last
+                own = range(prev.own.start, own.stop)
+                codes = np.concatenate([prev.codes, codes])
+            out.append(_task(sc, own, codes))
+            start, acc = g + 1, 0
+    for i in range(len(out) - 1, max(len(out) - split_last, 0) - 1, -1):
+        t = out[i]
+        if len(t.codes) >= 2:
+            half = len(t.codes) // 2
+            out[i:i + 1] = [_task(sc, t.own, t.codes[:half]),
+                            _task(sc, range(t.own.stop, t.own.stop), t.codes[half:])]
+    return out
+
+
+def _task(sc: Scan, own: range, codes: np.ndarray) -> ReadTask:
+    """The task placing ``codes`` and owning ``own``: it reads from the first of those
+    groups and the codes' first groups to the last group of the codes' reads."""
+    codes = np.sort(np.asarray(codes, dtype=np.int64))
+    starts = [own.start] if len(own) else []
+    stops = [own.stop] if len(own) else []
+    if len(codes):
+        starts.append(int(sc.first_group[codes].min()))
+        stops.append(int(sc.last_group[codes].max()) + 1)
+    read = range(min(starts), max(stops)) if starts else range(0, 0)
+    return ReadTask(own, read, codes)
+
+
+def read_task(sc: Scan, survey: Survey, poses: Poses, task: ReadTask
+              ) -> tuple[list[TagReads], StreamStats, RowCheck]:
+    """The tags of ``task`` (:func:`tag_reads` of each, in EPC order), read from its groups,
+    with the pass's counters and row check over the groups it owns (join the tasks'
+    checks in file order: :meth:`RowCheck.then`; :func:`pass_notes` words them).
+    Every group read is checked as the loader checks it, so a task raises the file's
+    first bad row in its groups.
+
+    The task's rows are gathered once, sorted by EPC (stable), and each tag's reads are
+    views into them (the task owns the arrays), their antenna positions resolved over
+    all of them at once: bit for bit what :func:`iter_tags` gives (tested)."""
+    want = np.zeros(sc.n_tags, dtype=bool)
+    want[task.codes] = True
+    stats = StreamStats()
+    check = RowCheck()
+    kept: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
+    for g, bc, cols, n_rows in checked_batches(sc, survey, poses, task.read):
+        if g in task.own:
+            check.see(cols["time_s"], cols["frequency_hz"])
+            stats.n_batches += 1
+            stats.n_rows += n_rows
+        idx = np.flatnonzero(want[bc])
+        if len(idx):
+            kept.append((idx, bc[idx], cols))
+    tags: list[TagReads] = []
+    if kept:
+        # rows of the wanted codes in file order: (batch offset + index) into the read
+        # rows; one stable sort by code, one gather per column
+        offsets = np.cumsum([0, *(len(c["time_s"]) for _, _, c in kept[:-1])])
+        rows = np.concatenate([i + o for (i, _, _), o in zip(kept, offsets, strict=True)])
+        codes = np.concatenate([c for _, c, _ in kept])
+        small = codes.max() < 2**16  # as _by_code: a uint16 radix sort, same permutation
+        perm = np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
+        order, sorted_codes = rows[perm], codes[perm]
+        cols = {k: (kept[0][2][k] if len(kept) == 1
+                    else np.concatenate([c[k] for _, _, c in kept])).take(order)
+                for k in kept[0][2]}
+        cols[XYZ] = batch_positions(cols, survey, poses)
+        stats.peak_buffered_reads = len(order)
+        cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
+        starts = np.concatenate(([0], cuts))
+        stops = np.concatenate((cuts, [len(order)]))
+        for a, z in zip(starts.tolist(), stops.tolist(), strict=True):
+            part = {k: v[a:z] for k, v in cols.items()}
+            tags.append(tag_reads(str(sc.epcs[sorted_codes[a]]), part, survey, poses, stats,
+                                  copy=False))
+    stats.n_tags = stats.peak_buffered_tags = len(tags)
+    return tags, stats, check
 
 
 def read_tags(sc: Scan, survey: Survey, poses: Poses, codes: np.ndarray) -> list[TagReads]:
     """The reads of the EPCs ``codes`` (indices into ``sc.epcs``), reading only the groups
-    that hold them (a distributed task's reading). In EPC order."""
-    codes = np.sort(np.asarray(codes, dtype=np.int64))
-    want = np.zeros(sc.n_tags, dtype=bool)
-    want[codes] = True
-    groups = range(int(sc.first_group[codes].min()), int(sc.last_group[codes].max()) + 1)
-    parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
-    for bc, cols, _ in checked_batches(sc, survey, poses, groups):
-        keep = want[bc]
-        parts.append((bc[keep], {k: v[keep] for k, v in cols.items()}))
-    allc = np.concatenate([c for c, _ in parts])
-    cols = {k: np.concatenate([d[k] for _, d in parts]) for k in parts[0][1]}
-    if len(allc):
-        cols[XYZ] = batch_positions(cols, survey, poses)
-    return [tag_reads(str(sc.epcs[code]), part, survey, poses)
-            for code, part in _by_code(allc, cols)]
+    that hold them. In EPC order."""
+    return read_task(sc, survey, poses, _task(sc, range(0, 0), codes))[0]

@@ -23,16 +23,23 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from tagorder.io import import_any, load_bundle, load_metadata
 from tagorder.localize import Context
 from tagorder.model import Bundle, Catalog, Poses, Survey, TagReads
 from tagorder.pipeline.core import prepare, search_region
 from tagorder.pipeline.files import CsvNotStreamable, reads_file
-from tagorder.pipeline.readers import Scan, StreamStats, iter_tags, read_tags, scan
+from tagorder.pipeline.readers import (
+    ReadTask,
+    RowCheck,
+    Scan,
+    StreamStats,
+    iter_tags,
+    partition_groups,
+    pass_notes,
+    read_task,
+    scan,
+)
 
 
 class Source:
@@ -68,10 +75,11 @@ class Source:
         """The loader's recoveries (complete once :meth:`tags` is exhausted)."""
         raise NotImplementedError
 
-    def remote(self, batch_tags: int) -> tuple[Callable[[Any], list[TagReads]],
-                                                list[Any]] | None:
-        """A picklable reader and its parts (each ≤ ``batch_tags`` tags) for workers that
-        read their tags themselves, or None when the tags must be sent to them."""
+    def remote(self, tasks: int, *, min_tasks: int = 1, split_last: int = 0
+               ) -> Remote | None:
+        """Pass 2 as about ``tasks`` tasks that workers read themselves (:class:`Remote`;
+        :func:`.readers.partition_groups` with ``split_last``), or None when the tags
+        must be sent to them: no random access, or fewer groups than ``min_tasks``."""
         return None
 
 
@@ -150,20 +158,47 @@ class StreamSource(Source):
     def notes(self) -> list[str]:
         return [*self.meta.notes, *self.stats.notes]
 
-    def remote(self, batch_tags: int) -> tuple[Callable[[Any], list[TagReads]],
-                                                list[Any]] | None:
-        if not self.scan.file.random_access:
+    def remote(self, tasks: int, *, min_tasks: int = 1, split_last: int = 0
+               ) -> Remote | None:
+        if not self.scan.file.random_access or self.scan.n_groups < min_tasks:
             return None
-        return (partial(read_tags, self.scan, self.survey, self.poses),
-                partition(self.scan, batch_tags))
+        return Remote(self, partition_groups(self.scan, tasks, split_last=split_last))
 
 
-def partition(sc: Scan, batch_tags: int) -> list[np.ndarray]:
-    """The known EPCs (codes into ``sc.epcs``) in tasks of ``batch_tags``, ordered by the
-    group of their first read, so each task spans few row groups."""
-    codes = np.flatnonzero(sc.known)
-    order = codes[np.lexsort((sc.last_group[codes], sc.first_group[codes]))]
-    return [order[i:i + batch_tags] for i in range(0, len(order), batch_tags)]
+@dataclass
+class Remote:
+    """Pass 2 of a :class:`StreamSource` in tasks that workers read themselves.
+
+    :attr:`reader` (picklable) reads one of :attr:`parts` (:func:`.readers.read_task`):
+    ``reader(part) -> (tags, stats, check)``. Hand each part's ``stats`` and ``check`` to
+    :meth:`done` in the parts' order, then call :meth:`close`: the source's ``stats`` and
+    ``notes`` are then those of :meth:`StreamSource.tags` (tested), the peaks being per
+    task.
+    """
+
+    source: StreamSource
+    parts: list[ReadTask]
+
+    def __post_init__(self) -> None:
+        self._check = RowCheck()
+
+    @property
+    def reader(self) -> Callable[[ReadTask], tuple[list[TagReads], StreamStats, RowCheck]]:
+        s = self.source
+        return partial(read_task, s.scan, s.survey, s.poses)
+
+    def done(self, stats: StreamStats, check: RowCheck) -> None:
+        """Account for the next part (in order)."""
+        st = self.source.stats
+        for k in ("n_rows", "n_batches", "n_tags", "duplicates_dropped"):
+            setattr(st, k, getattr(st, k) + getattr(stats, k))
+        st.peak_buffered_reads = max(st.peak_buffered_reads, stats.peak_buffered_reads)
+        st.peak_buffered_tags = max(st.peak_buffered_tags, stats.peak_buffered_tags)
+        self._check.then(check)
+
+    def close(self) -> None:
+        """After the last part: the pass's notes."""
+        pass_notes(self.source.scan, self.source.stats, self._check)
 
 
 def open_source(path: str | Path, *, stream: bool = True, batch_rows: int = 262_144,

@@ -112,13 +112,27 @@ def test_bad_rows_are_named_like_the_loader_names_them(tmp_path, sim_bundle):
         load_bundle(root)
     with pytest.raises(BundleError) as got:
         locate_stream(root, batch_rows=700)
-    # the workers read their own row groups (8 of them), and the first task to fail
-    # (the first in file order) names the same row
+    assert (got.value.row, got.value.column) == (ref.value.row, ref.value.column) == (
+        2346, "phase_rad")
+
+
+def test_bad_rows_are_named_alike_when_workers_read_their_groups(tmp_path):
+    """Workers reading their own row groups: the first task to fail (the first in file
+    order) names the row the loader names, also when the bad row is in a group a task
+    only reads into (its tags' last reads) and in the group owning it."""
+    root = _aisle_recoveries(tmp_path / "a")
+    t = pq.read_table(root / "reads.parquet")
+    ph = t.column("phase_rad").to_numpy().copy()
+    ph[[1700, 2900]] = np.nan
+    pq.write_table(t.set_column(t.schema.get_field_index("phase_rad"), "phase_rad", [ph]),
+                   root / "reads.parquet", row_group_size=800)
     assert open_source(root).remote(32, min_tasks=4) is not None
+    with pytest.raises(BundleError) as ref:
+        load_bundle(root)
     with pytest.raises(BundleError) as far:
         locate_stream(root, workers=2)
-    for e in (got.value, far.value):
-        assert (e.row, e.column) == (ref.value.row, ref.value.column) == (2346, "phase_rad")
+    assert (far.value.row, far.value.column) == (ref.value.row, ref.value.column) == (
+        1701, "phase_rad")
 
 
 def test_methods_that_compare_tags_are_refused(sim_bundle):
@@ -136,17 +150,42 @@ def test_scan_counts_every_read(aisle_bundle):
     assert np.all(sc.first_group <= sc.last_group)
 
 
+def _copy_meta(src, root):
+    """A new bundle directory ``root`` with every file of ``src`` but its reads."""
+    root.mkdir()
+    for f in src.iterdir():
+        if f.name != "reads.parquet":
+            (root / f.name).write_bytes(f.read_bytes())
+
+
 def _recoveries_bundle(root, sim_bundle, row_group_size=1500):
     """sim_bundle with every 97th row duplicated and rows 10 and 11 swapped."""
     import pyarrow as pa
 
-    root.mkdir()
-    for f in sim_bundle.iterdir():
-        if f.name != "reads.parquet":
-            (root / f.name).write_bytes(f.read_bytes())
+    _copy_meta(sim_bundle, root)
     t = pq.read_table(sim_bundle / "reads.parquet")
     n = t.num_rows
     rows = np.concatenate([np.arange(n), np.arange(0, n, 97)])  # duplicates
+    rows[[10, 11]] = rows[[11, 10]]  # two rows out of time order
+    pq.write_table(t.take(pa.array(rows)), root / "reads.parquet",
+                   row_group_size=row_group_size)
+    return root
+
+
+def _aisle_recoveries(root, row_group_size=800):
+    """A 480-tag time-ordered aisle (7 680 rows; a tag's reads span ~3 of its 10 row
+    groups) with every 97th row duplicated, rows 10 and 11 swapped and every 50th row's
+    EPC a stray's (not in the catalogue)."""
+    import pyarrow as pa
+
+    src = write_aisle_bundle(root.with_name(root.name + "-src"), 480, reads_per_tag=16)
+    _copy_meta(src, root)
+    t = pq.read_table(src / "reads.parquet")
+    n = t.num_rows
+    epc = np.array(t.column("epc").to_pylist())
+    epc[::50] = "E2FFFFFFFFFFFFFFFFFFFFFF"
+    t = t.set_column(t.schema.get_field_index("epc"), "epc", [epc])
+    rows = np.sort(np.concatenate([np.arange(n), np.arange(0, n, 97)]))  # duplicates
     rows[[10, 11]] = rows[[11, 10]]  # two rows out of time order
     pq.write_table(t.take(pa.array(rows)), root / "reads.parquet",
                    row_group_size=row_group_size)
@@ -259,7 +298,7 @@ def test_positions_resolved_per_batch_equal_per_tag(tmp_path, still):
 
 
 # ------------------------------------------------------------------------ remote reading
-def test_workers_reading_their_own_groups_equal_the_stream(tmp_path, sim_bundle):
+def test_workers_reading_their_own_groups_equal_the_stream(tmp_path):
     """Pass 2 split into tasks of row groups (what Processes and Dask workers read):
     every known tag is read by exactly one task, bit for bit as the stream reads it, and
     the tasks' counters and notes, joined in order, are the stream's (duplicates,
@@ -267,12 +306,12 @@ def test_workers_reading_their_own_groups_equal_the_stream(tmp_path, sim_bundle)
     from tagorder.pipeline import readers
     from tagorder.pipeline.sources import StreamSource
 
-    root = _recoveries_bundle(tmp_path / "b", sim_bundle, row_group_size=250)
+    root = _aisle_recoveries(tmp_path / "b")
     ref = StreamSource(root)
     ref_tags = list(ref.tags())
     src = StreamSource(root)
     sc = src.scan
-    assert sc.n_groups == len(sc.group_rows) > 20 and sc.group_rows.sum() == sc.n_rows
+    assert sc.n_groups == len(sc.group_rows) >= 10 and sc.group_rows.sum() == sc.n_rows
     remote = src.remote(12, min_tasks=4, split_last=2)
     parts = remote.parts
     # the own ranges tile the file; each known EPC is placed once, by the task owning
@@ -326,8 +365,8 @@ def test_row_checks_join_in_file_order():
     assert b.unsorted and b.first_t_s == 2.0
 
 
-def test_two_workers_reading_their_own_groups_equal_locate_bundle(tmp_path, sim_bundle):
-    root = _recoveries_bundle(tmp_path / "b", sim_bundle, row_group_size=400)
+def test_two_workers_reading_their_own_groups_equal_locate_bundle(tmp_path):
+    root = _aisle_recoveries(tmp_path / "b")
     assert open_source(root).remote(32, min_tasks=4) is not None
     st, ref_st = StreamStats(), StreamStats()
     got = locate_stream(root, workers=2, stats=st)
@@ -370,3 +409,26 @@ def test_antenna_extent_is_the_extent_of_every_placed_read():
         want = extent(antenna_positions(poses, survey, t, ant))
         assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
     assert shortcut > 150
+
+
+def test_tags_read_all_survey_long_are_streamed_from_here(tmp_path):
+    """A reference tag read the whole survey long, or rows shuffled, would make a task read
+    (and hold) the whole file: then the workers are sent the tags, and the result is the
+    same as in process."""
+    import pyarrow as pa
+
+    root = write_aisle_bundle(tmp_path / "a", 480, reads_per_tag=16, row_group_rows=800)
+    assert open_source(root).remote(32, min_tasks=4) is not None
+    t = pq.read_table(root / "reads.parquet")
+    n = t.num_rows
+    epc = np.array(t.column("epc").to_pylist())
+    epc[::25] = epc[0]  # the first tag read all survey long
+    ref_tag = t.set_column(t.schema.get_field_index("epc"), "epc", [epc])
+    rng = np.random.default_rng(4)
+    for name, table in (("reference", ref_tag),
+                        ("shuffled", t.take(pa.array(rng.permutation(n))))):
+        b = tmp_path / name
+        _copy_meta(root, b)
+        pq.write_table(table, b / "reads.parquet", row_group_size=800)
+        assert open_source(b).remote(32, min_tasks=4) is None, name
+        _same(locate_stream(b, "grssi", workers=2), locate_bundle(load_bundle(b), "grssi"))

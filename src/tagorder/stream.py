@@ -75,7 +75,9 @@ def locate_stream(
     workers : int
         1: locate in this process; N > 1: in N single-threaded worker processes.
     batch_tags : int
-        Tags per task sent to a worker.
+        Tags per task, when this process reads the tags and sends them to the workers (a
+        CSV, a Parquet file of few row groups; otherwise the workers read their own
+        groups: :class:`~tagorder.pipeline.executors.Processes`).
     batch_rows : int
         Rows read per Parquet batch.
     progress : callable, optional
@@ -89,7 +91,8 @@ def locate_stream(
         Equal to ``locate_bundle(load_bundle(bundle_path), method, options=options)``.
     """
     # the worker processes first: their fork server loads the kernels while this process
-    # loads the method (numba's import) and scans the file
+    # loads the method (numba's import) and scans the file (for a method that cannot be
+    # streamed it started for nothing, and ends with this process)
     executor = InProcess() if workers == 1 else Processes(workers, batch_tags)
     if not streamable(get_method(method, **(options or {}))):
         raise ValueError(f"method {method!r} compares tags with each other; it cannot be "

@@ -146,6 +146,8 @@ def result_text(doc: Mapping[str, Any]) -> str:
             return "[\n" + items + "\n  ]"
         return json.dumps(v, indent=2, allow_nan=False).replace("\n", "\n  ")
 
+    if not all(isinstance(k, str) for k in doc):  # json's own conversion of such keys
+        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
     body = ",\n".join(f"  {json.dumps(k)}: {block(v)}" for k, v in doc.items())
     return "{\n" + body + "\n}\n" if doc else "{}\n"
 

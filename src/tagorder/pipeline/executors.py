@@ -164,9 +164,10 @@ class Processes(Executor):
     A source whose workers can read their own tags (a Parquet bundle of at least
     ``2 · workers`` row groups: :meth:`Source.remote`) is read by the workers, in about
     ``16 · workers`` tasks of whole row groups (the last ``workers`` split in two, to end
-    together): nothing is pickled to them but the task, and this process only scans. Any
-    other source is read here and sent in tasks of ``batch_tags`` tags. At most
-    ``2 · workers`` tasks are in flight.
+    together): each task is sent its groups and the scan's EPC table (~130 B per EPC), not
+    reads, and this process only scans. Any other source (a CSV; a Parquet file of few row
+    groups, or whose tags' reads span much of it: :meth:`Source.remote`) is read here and
+    sent in tasks of ``batch_tags`` tags. At most ``2 · workers`` tasks are in flight.
 
     Raises
     ------

@@ -1,5 +1,5 @@
 """Two passes over a reads file (:mod:`.files`: Parquet row groups or CSV blocks) that
-never hold the whole survey.
+never hold the whole survey (nor do the tasks of pass 2: :func:`compact_reading`).
 
 1. **Scan** (:func:`scan`): only the ``epc`` column (plus ``time_s``/``antenna`` when the
    search region must be guessed from the antennas' reach): each EPC's last batch, first
@@ -258,8 +258,9 @@ def batch_positions(cols: dict[str, np.ndarray], survey: Survey, poses: Poses) -
 @dataclass
 class StreamStats:
     """Counters of one streaming pass (for benchmarks and logs). Where workers read their
-    own tasks (:func:`read_task`), the peaks are the largest task's: the reads and tags it
-    held at once."""
+    own tasks (:func:`read_task`), the peaks are the largest task's: the rows it held
+    before sorting them by tag (its own groups' whole batches, other groups' rows of its
+    tags) and its tags."""
 
     n_rows: int = 0
     n_batches: int = 0
@@ -513,6 +514,17 @@ def partition_groups(sc: Scan, tasks: int, *, max_rows: int = 1 << 20,
     return out
 
 
+def compact_reading(parts: list[ReadTask], n_groups: int) -> bool:
+    """Whether tasks of :func:`partition_groups` read little beyond their own groups: no
+    task more than half of the file's ``n_groups`` groups (or two), and at most six times
+    the file in all (decoding a group costs a few per cent of placing its tags). In a
+    time-ordered survey a tag's reads span the few groups of the beam's passage; a tag
+    read all survey long (a reference tag, two passes along the aisle, shuffled rows)
+    makes a task read, and hold, most of the file."""
+    reads = [len(p.read) for p in parts]
+    return max(reads, default=0) <= max(2, n_groups // 2) and sum(reads) <= 6 * n_groups
+
+
 def _task(sc: Scan, own: range, codes: np.ndarray) -> ReadTask:
     """The task placing ``codes`` and owning ``own``: it reads from the first of those
     groups and the codes' first groups to the last group of the codes' reads."""
@@ -542,15 +554,23 @@ def read_task(sc: Scan, survey: Survey, poses: Poses, task: ReadTask
     stats = StreamStats()
     check = RowCheck()
     kept: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
+    held = 0  # rows held until the gather
     for g, bc, cols, n_rows in checked_batches(sc, survey, poses, task.read):
         if g in task.own:
             check.see(cols["time_s"], cols["frequency_hz"])
             stats.n_batches += 1
             stats.n_rows += n_rows
         idx = np.flatnonzero(want[bc])
-        if len(idx):
-            kept.append((idx, bc[idx], cols))
+        if not len(idx):
+            continue
+        codes = bc[idx]
+        if 2 * len(idx) < n_rows:  # mostly other tasks' rows: hold only this task's
+            cols = {k: v[idx] for k, v in cols.items()}
+            idx = np.arange(len(idx))
+        kept.append((idx, codes, cols))
+        held += len(cols["time_s"])
     tags: list[TagReads] = []
+    stats.peak_buffered_reads = held
     if kept:
         # rows of the wanted codes in file order: (batch offset + index) into the read
         # rows; one stable sort by code, one gather per column
@@ -564,7 +584,6 @@ def read_task(sc: Scan, survey: Survey, poses: Poses, task: ReadTask
                     else np.concatenate([c[k] for _, _, c in kept])).take(order)
                 for k in kept[0][2]}
         cols[XYZ] = batch_positions(cols, survey, poses)
-        stats.peak_buffered_reads = len(order)
         cuts = np.flatnonzero(np.diff(sorted_codes)) + 1
         starts = np.concatenate(([0], cuts))
         stops = np.concatenate((cuts, [len(order)]))

@@ -34,6 +34,7 @@ from tagorder.pipeline.readers import (
     RowCheck,
     Scan,
     StreamStats,
+    compact_reading,
     iter_tags,
     partition_groups,
     pass_notes,
@@ -79,7 +80,10 @@ class Source:
                ) -> Remote | None:
         """Pass 2 as about ``tasks`` tasks that workers read themselves (:class:`Remote`;
         :func:`.readers.partition_groups` with ``split_last``), or None when the tags
-        must be sent to them: no random access, or fewer groups than ``min_tasks``."""
+        must be sent to them: no random access, fewer than ``min_tasks`` tasks, or tags
+        whose reads span much of the file (:func:`.readers.compact_reading`: a
+        reference tag read all survey long, two passes along the aisle, rows shuffled),
+        where tasks would read far more than the file and hold much of it."""
         return None
 
 
@@ -160,9 +164,13 @@ class StreamSource(Source):
 
     def remote(self, tasks: int, *, min_tasks: int = 1, split_last: int = 0
                ) -> Remote | None:
-        if not self.scan.file.random_access or self.scan.n_groups < min_tasks:
+        sc = self.scan
+        if not sc.file.random_access or sc.n_groups < min_tasks:
             return None
-        return Remote(self, partition_groups(self.scan, tasks, split_last=split_last))
+        parts = partition_groups(sc, tasks, split_last=split_last)
+        if len(parts) < min_tasks or not compact_reading(parts, sc.n_groups):
+            return None
+        return Remote(self, parts)
 
 
 @dataclass

@@ -13,6 +13,7 @@ from __future__ import annotations
 import cProfile
 import io
 import json
+import math
 import os
 import platform
 import pstats
@@ -274,23 +275,40 @@ def bench_growth(tmp: Path, quick: bool) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------ aisle (stream)
-def _run_watched(cmd: list[str], log: Path) -> tuple[float, float]:
-    """Run ``cmd``; return (seconds, peak RSS in MB of it and its children together)."""
+def _run_watched(cmd: list[str], log: Path, *, sample_s: float = 0.1,
+                 refresh_s: float = 0.5) -> tuple[float, float]:
+    """Run ``cmd``; return (seconds, peak RSS in MB of it and its children together).
+
+    The RSS is summed every ``sample_s`` over the processes found at the last refresh
+    (every ``refresh_s``; listing a process's children scans every process of the
+    machine). Listing them at every 50 ms sample cost the watcher ~2 s of CPU during a
+    19 s aisle run (a tenth of a core taken from the run it measures); now ~0.3 s.
+    """
     import psutil
 
     t0 = time.perf_counter()
     with open(log, "wb") as err:
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
         proc = psutil.Process(p.pid)
+        procs = [proc]
         peak = 0
+        refreshed = -math.inf
         while p.poll() is None:
-            try:
-                rss = proc.memory_info().rss + sum(c.memory_info().rss
-                                                   for c in proc.children(recursive=True))
-                peak = max(peak, rss)
-            except psutil.Error:
-                pass
-            time.sleep(0.05)
+            now = time.perf_counter()
+            if now - refreshed >= refresh_s:
+                try:
+                    procs = [proc, *proc.children(recursive=True)]
+                except psutil.Error:
+                    pass
+                refreshed = now
+            rss = 0
+            for q in procs:
+                try:
+                    rss += q.memory_info().rss
+                except psutil.Error:
+                    pass
+            peak = max(peak, rss)
+            time.sleep(sample_s)
     dt = time.perf_counter() - t0
     if p.returncode:
         raise RuntimeError(f"{cmd} failed (rc {p.returncode}): "

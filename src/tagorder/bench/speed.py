@@ -336,6 +336,10 @@ def stream_run(root: Path, workers: int, out: Path, method: str = "default"
             "peak_buffered_tags": st["peak_buffered_tags"]}
 
 
+AISLE_REPEATS = 3
+"""Whole runs of the 10 000-tag aisle; ``stream`` is the median one (by wall time)."""
+
+
 def bench_aisle(tmp: Path, quick: bool) -> dict[str, Any]:
     import shutil
 
@@ -349,7 +353,18 @@ def bench_aisle(tmp: Path, quick: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     root = write_aisle_bundle(tmp / "aisle", n_main, reads_per_tag=500)
     gen = time.perf_counter() - t0
-    main = stream_run(root, 2, tmp / "aisle.result.json")
+    # the whole run three times: this machine's speed drifts by ±20-30 % over minutes,
+    # so one run may land in a slow minute; the median run is the row (all three kept)
+    runs = [stream_run(root, 2, tmp / f"aisle.result{i}.json")
+            for i in range(1 if quick else AISLE_REPEATS)]
+    med = sorted(range(len(runs)), key=lambda i: runs[i]["wall_s"])[len(runs) // 2]
+    main = {**runs[med], "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+            "repeats_wall_s": [r["wall_s"] for r in runs],
+            "repeats_tags_per_s": [r["tags_per_s"] for r in runs],
+            "repeats_same_result": all(
+                read_result(tmp / f"aisle.result{i}.json")
+                == read_result(tmp / "aisle.result0.json") for i in range(len(runs)))}
+    shutil.copy(tmp / f"aisle.result{med}.json", tmp / "aisle.result.json")
     sc = score_result(read_result(tmp / "aisle.result.json"), load_truth(root / "truth.json"))
     out: dict[str, Any] = {
         "n_tags": n_main, "reads_per_tag": 500, "n_reads": n_main * 500,
@@ -628,11 +643,15 @@ def targets(r: dict[str, Any]) -> dict[str, Any]:
 
 def aisle_500(aisle: dict[str, Any]) -> dict[str, Any]:
     """Issue 12's target: the 10 000-tag, 5 M-read aisle at ≥ 500 tags/s, whole process,
-    2 workers, within 2 GB, with ``default`` (from an ``aisle`` part of speed.json)."""
+    2 workers, within 2 GB, with ``default`` (from an ``aisle`` part of speed.json): the
+    median of its repeated runs, the peak memory the largest of theirs."""
     st = aisle["stream"]
     ok = (st["tags_per_s"] >= 500 and st["peak_rss_mb"] <= 2048
           and aisle["n_reads"] >= 5_000_000 and st.get("method", "default") == "default")
-    return {"value": st["tags_per_s"], "peak_rss_mb": st["peak_rss_mb"], "ok": ok}
+    out = {"value": st["tags_per_s"], "peak_rss_mb": st["peak_rss_mb"], "ok": ok}
+    if "repeats_tags_per_s" in st:
+        out["repeats_tags_per_s"] = st["repeats_tags_per_s"]
+    return out
 
 
 def select_parts(only: list[str] | None) -> list[str]:

@@ -432,3 +432,28 @@ def test_tags_read_all_survey_long_are_streamed_from_here(tmp_path):
         pq.write_table(table, b / "reads.parquet", row_group_size=800)
         assert open_source(b).remote(32, min_tasks=4) is None, name
         _same(locate_stream(b, "grssi", workers=2), locate_bundle(load_bundle(b), "grssi"))
+
+
+def test_a_non_hex_epc_is_named_like_the_loader_names_it(tmp_path, sim_bundle):
+    """Two EPCs that are not hexadecimal, the later row's value first in the row group's
+    dictionary: both passes name the first row holding one, as the loader does."""
+    import pyarrow as pa
+
+    t = pq.read_table(sim_bundle / "reads.parquet")
+    epc = np.array(t.column("epc").to_pylist(), dtype=object)
+    epc[[3100, 2200]] = ["E2-BAD-1", "E2-BAD-0"]
+    dict_first = pa.array(["E2-BAD-1", *sorted(set(epc) - {"E2-BAD-1"})]).dictionary_encode()
+    col = pa.DictionaryArray.from_arrays(
+        pa.array([dict_first.dictionary.to_pylist().index(e) for e in epc], pa.int32()),
+        dict_first.dictionary)
+    root = tmp_path / "bad"
+    _copy_meta(sim_bundle, root)
+    pq.write_table(t.set_column(t.schema.get_field_index("epc"), "epc", col),
+                   root / "reads.parquet", row_group_size=4000)
+    with pytest.raises(BundleError) as ref:
+        load_bundle(root)
+    with pytest.raises(BundleError) as got:
+        locate_stream(root)
+    assert (got.value.row, got.value.column) == (ref.value.row, ref.value.column) == (
+        2201, "epc")
+    assert "E2-BAD-0" in str(got.value)

@@ -103,17 +103,18 @@ def _epc_codes(col: pa.Array, bf: BatchFile, row0: int, lookup: dict[str, int] |
         col = pc.fill_null(col, "")
     enc = col if pa.types.is_dictionary(col.type) else pc.dictionary_encode(col)
     idx = enc.indices.to_numpy(zero_copy_only=False)
-    raw = enc.dictionary.to_pylist()
-    codes = np.full(len(raw), -1, dtype=np.int64)
-    present = np.bincount(idx, minlength=len(raw)) > 0  # a row group's dictionary may
-    for i, v in enumerate(raw):  # hold values that none of its rows use
-        if not present[i]:
-            continue
+    n_dict = len(enc.dictionary)
+    present = np.zeros(n_dict, dtype=bool)  # a row group's dictionary may hold values
+    present[idx] = True  # that none of its rows use (a Parquet file's: every EPC)
+    used = np.flatnonzero(present)
+    raw = enc.dictionary.take(pa.array(used)).to_pylist()
+    codes = np.full(n_dict, -1, dtype=np.int64)
+    bad: list[int] = []
+    for i, v in zip(used.tolist(), raw, strict=True):
         c = v.strip().upper()
         if not _HEX.fullmatch(c):
-            row = bf.row(row0 + int(np.flatnonzero(idx == i)[0]))
-            raise BundleError(f"EPC {v!r} is not hexadecimal", file=str(bf.path), row=row,
-                              column="epc")
+            bad.append(i)
+            continue
         code = lookup.get(c) if lookup is not None else None
         if code is None:
             if new is None:
@@ -123,6 +124,11 @@ def _epc_codes(col: pa.Array, bf: BatchFile, row0: int, lookup: dict[str, int] |
             if lookup is not None:
                 lookup[c] = code
         codes[i] = code
+    if bad:  # the first row holding one
+        first = np.flatnonzero(np.isin(idx, bad))[0]
+        v = enc.dictionary[int(idx[first])].as_py()
+        raise BundleError(f"EPC {v!r} is not hexadecimal", file=str(bf.path),
+                          row=bf.row(row0 + int(first)), column="epc")
     return codes[idx]
 
 

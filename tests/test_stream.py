@@ -457,3 +457,25 @@ def test_a_non_hex_epc_is_named_like_the_loader_names_it(tmp_path, sim_bundle):
     assert (got.value.row, got.value.column) == (ref.value.row, ref.value.column) == (
         2201, "epc")
     assert "E2-BAD-0" in str(got.value)
+
+
+def test_the_stream_module_imports_nothing_heavy_until_used():
+    """``python -m tagorder.stream`` starts the workers' fork server before the pipeline,
+    numpy and pyarrow load: importing the module loads none of them; its names still
+    resolve (lazily), and its default method is the pipeline's."""
+    import subprocess
+    import sys
+
+    code = ("import sys, tagorder.stream as s; "
+            "print(sorted(m for m in ('numpy', 'pyarrow', 'numba', 'tagorder.pipeline') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"
+    import tagorder.stream as s
+    from tagorder.pipeline import DEFAULT_METHOD
+    from tagorder.pipeline.readers import StreamStats as RS
+
+    assert s.DEFAULT_METHOD == DEFAULT_METHOD and s.StreamStats is RS
+    with pytest.raises(AttributeError):
+        s.no_such_name  # noqa: B018

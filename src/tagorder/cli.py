@@ -194,6 +194,10 @@ def locate(
 ) -> None:
     """Locate and order the tags of a bundle or recording; list misplaced items if it has a
     catalogue."""
+    if stream and scheduler is None and (workers or 1) > 1:  # the workers' fork server
+        from tagorder._forkserver import worker_context  # first: it loads the kernels
+
+        worker_context()  # while the pipeline imports and the file is scanned
     from tagorder.io import load_poses, load_survey
     from tagorder.io.resultio import write_result
     from tagorder.pipeline import InProcess, Processes, locate, open_source

@@ -14,39 +14,60 @@ process or in ``workers`` single-threaded processes
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tagorder.localize import get_method
-from tagorder.model import Catalog, Poses, Result, Survey, TagReads
-from tagorder.pipeline import DEFAULT_METHOD, InProcess, Processes, locate, open_source
-from tagorder.pipeline import readers as _readers
-from tagorder.pipeline.files import CsvReads, ParquetReads, reads_file
-from tagorder.pipeline.jobs import finish, locate_tags, per_tag, streamable
-from tagorder.pipeline.readers import Scan, StreamStats, tag_reads
-from tagorder.pipeline.sources import Survey3, load_meta
+if TYPE_CHECKING:
+    from tagorder.model import Catalog, Poses, Result, Survey, TagReads
+    from tagorder.pipeline.jobs import finish, locate_tags, per_tag, streamable
+    from tagorder.pipeline.readers import Scan, StreamStats, tag_reads
+    from tagorder.pipeline.sources import Survey3, load_meta
 
 __all__ = ["Scan", "StreamStats", "Survey3", "finish", "iter_tags", "load_meta",
            "locate_stream", "locate_tags", "per_tag", "scan", "streamable",
            "tag_reads"]
+
+# The pipeline is imported on first use (PEP 562), so that ``python -m tagorder.stream``
+# starts the workers' fork server before importing numpy, pyarrow or the pipeline.
+_LAZY = {"Scan": "tagorder.pipeline.readers", "StreamStats": "tagorder.pipeline.readers",
+         "tag_reads": "tagorder.pipeline.readers", "Survey3": "tagorder.pipeline.sources",
+         "load_meta": "tagorder.pipeline.sources", "finish": "tagorder.pipeline.jobs",
+         "locate_tags": "tagorder.pipeline.jobs", "per_tag": "tagorder.pipeline.jobs",
+         "streamable": "tagorder.pipeline.jobs"}
+
+DEFAULT_METHOD = "default"
+""":data:`tagorder.pipeline.DEFAULT_METHOD` (tested equal; kept here so that importing this
+module imports nothing heavy)."""
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def scan(path: str | Path, survey: Survey, poses: Poses, catalog: Catalog | None, *,
          batch_rows: int = 262_144) -> Scan:
     """Pass 1 over a reads file, or a bundle directory's
     (:func:`tagorder.pipeline.readers.scan`)."""
+    from tagorder.pipeline import readers
+    from tagorder.pipeline.files import CsvReads, ParquetReads, reads_file
+
     p = Path(path)
     bf = (reads_file(p, batch_rows=batch_rows) if p.is_dir()
           else ParquetReads(p, batch_rows) if p.suffix == ".parquet" else CsvReads(p))
-    return _readers.scan(bf, survey, poses, catalog)
+    return readers.scan(bf, survey, poses, catalog)
 
 
 def iter_tags(path: str | Path, survey: Survey, poses: Poses, sc: Scan, *,
               stats: StreamStats | None = None) -> Iterator[TagReads]:
     """Pass 2 (:func:`tagorder.pipeline.readers.iter_tags`; ``path`` is ``sc``'s file)."""
-    return _readers.iter_tags(sc, survey, poses, stats=stats)
+    from tagorder.pipeline import readers
+
+    return readers.iter_tags(sc, survey, poses, stats=stats)
 
 
 def locate_stream(
@@ -90,9 +111,14 @@ def locate_stream(
     Result
         Equal to ``locate_bundle(load_bundle(bundle_path), method, options=options)``.
     """
+    from tagorder.localize import get_method
+    from tagorder.pipeline import InProcess, Processes, locate, open_source
+    from tagorder.pipeline.jobs import streamable
+
     # the worker processes first: their fork server loads the kernels while this process
     # loads the method (numba's import) and scans the file (for a method that cannot be
-    # streamed it started for nothing, and ends with this process)
+    # streamed it started for nothing, and ends with this process). Loading the method
+    # on a thread during the scan gained nothing: three busy threads on two cores.
     executor = InProcess() if workers == 1 else Processes(workers, batch_tags)
     if not streamable(get_method(method, **(options or {}))):
         raise ValueError(f"method {method!r} compares tags with each other; it cannot be "
@@ -112,8 +138,6 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - exercised 
     import json
     import time
 
-    from tagorder.io.resultio import write_result
-
     ap = argparse.ArgumentParser(prog="python -m tagorder.stream")
     ap.add_argument("bundle")
     ap.add_argument("--method", default=DEFAULT_METHOD)
@@ -121,6 +145,13 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - exercised 
     ap.add_argument("--out")
     ap.add_argument("--stats")
     a = ap.parse_args(argv)
+    if a.workers > 1:  # first: the server loads the kernels while the pipeline imports
+        from tagorder._forkserver import worker_context
+
+        worker_context()
+    from tagorder.io.resultio import write_result
+    from tagorder.pipeline.readers import StreamStats
+
     st = StreamStats()
     t0 = time.perf_counter()
     res = locate_stream(a.bundle, a.method, workers=a.workers, stats=st)

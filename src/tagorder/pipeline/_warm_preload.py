@@ -1,5 +1,5 @@
-"""Preloaded by the workers' fork server (:func:`.executors.worker_context`): importing it
-runs :func:`.warm.warm_up` once, in the server."""
+"""Preloaded by the workers' fork server (:func:`tagorder._forkserver.worker_context`):
+importing it runs :func:`.warm.warm_up` once, in the server."""
 
 from tagorder.pipeline.warm import warm_up
 

@@ -15,11 +15,11 @@ streaming.
 
 from __future__ import annotations
 
-import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from tagorder._forkserver import worker_context
 from tagorder.model import TagReads
 from tagorder.pipeline.sources import Remote, Source
 
@@ -111,24 +111,6 @@ class InProcess(Executor):
     def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
         for batch in batched(source.tags(), self.batch_tags):
             yield len(batch), job(batch)
-
-
-def worker_context() -> Any:
-    """The multiprocessing context of :class:`Processes`' workers: the fork server (where
-    the platform has one), started now with :mod:`.warm` preloaded so that its kernels
-    load while the caller goes on (the server runs the warm-up after this returns), else
-    spawn. ``TAGORDER_SPAWN=1`` in the environment forces spawned workers (to compare, or
-    where a fork server misbehaves)."""
-    import multiprocessing as mp
-
-    if "forkserver" not in mp.get_all_start_methods() or os.environ.get("TAGORDER_SPAWN"):
-        return mp.get_context("spawn")
-    from multiprocessing import forkserver
-
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["tagorder.pipeline._warm_preload"])
-    forkserver.ensure_running()
-    return ctx
 
 
 # worker-process state (workers of one thread each)

@@ -103,19 +103,18 @@ class Catalog:
 
     def expected_order(self, shelf: str | None = None) -> list[str]:
         """EPCs of one shelf (the first if None) in catalogue order."""
-        shelves = self.shelves()
-        if not shelves:
-            return []
-        s = shelves[0] if shelf is None else shelf
-        m = self.shelf == s
+        if shelf is None:
+            shelves = self.shelves()
+            if not shelves:
+                return []
+            shelf = shelves[0]
+        m = self.shelf == shelf
         order = np.argsort(self.position[m], kind="stable")
         return [str(e) for e in self.epc[m][order]]
 
     def shelves(self) -> list[str]:
-        seen: dict[str, None] = {}
-        for s in self.shelf:
-            seen.setdefault(str(s), None)
-        return list(seen)
+        """The shelves, in the order they first appear."""
+        return list(dict.fromkeys(str(s) for s in self.shelf.tolist()))
 
     def label_of(self) -> dict[str, str]:
         return {str(e): str(lbl) for e, lbl in zip(self.epc, self.label, strict=True)}

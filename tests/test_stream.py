@@ -276,7 +276,8 @@ def test_positions_resolved_per_batch_equal_per_tag(tmp_path, still):
     for _, codes, cols, _ in readers.checked_batches(sc, meta.survey, meta.poses):
         for code, part in readers._by_code(codes, cols):
             rows.setdefault(code, []).append(part)
-    remote = readers.read_tags(sc, meta.survey, meta.poses, np.arange(sc.n_tags))
+    (whole,) = readers.partition_groups(sc, 1)  # one task: every tag, every group
+    remote = readers.read_task(sc, meta.survey, meta.poses, whole)[0]
     fields = ("time_s", "epc_index", "epcs", "antenna", "frequency_hz", "phase_rad",
               "rssi_dbm", "channel", "doppler_hz", "antenna_xyz_m")
     for tag, far in zip(tags, remote, strict=True):

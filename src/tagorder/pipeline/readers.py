@@ -343,14 +343,19 @@ def checked_batches(sc: Scan, survey: Survey, poses: Poses, groups: range | None
         yield g, codes, cols, batch.num_rows
 
 
+def _code_order(codes: np.ndarray) -> np.ndarray:
+    """The stable sort of the EPC codes ``codes``. A stable sort's permutation depends only
+    on the keys' order, so codes that fit in 16 bits are sorted as uint16 (numpy's radix
+    sort: 10-20 times faster than int64's)."""
+    small = len(codes) and codes.min() >= 0 and codes.max() < 2**16
+    return np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
+
+
 def _by_code(codes: np.ndarray, cols: dict[str, np.ndarray]
              ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """The rows of each distinct code (ascending), in their original order: views into
     one copy of ``cols`` sorted by code (a gather per column per batch, not per tag)."""
-    # a stable sort's permutation depends only on the keys' order, so codes that fit in
-    # 16 bits are sorted as uint16 (numpy's radix sort: 10-20 times faster than int64's)
-    small = len(codes) and codes.min() >= 0 and codes.max() < 2**16
-    order = np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
+    order = _code_order(codes)
     sorted_codes = codes[order]
     # np.take along axis 0 gathers the rows of an (n, 3) column ~6x faster than v[order]
     grouped = {k: v[order] if v.ndim == 1 else np.take(v, order, axis=0)
@@ -583,8 +588,7 @@ def read_task(sc: Scan, survey: Survey, poses: Poses, task: ReadTask
         offsets = np.cumsum([0, *(len(c["time_s"]) for _, _, c in kept[:-1])])
         rows = np.concatenate([i + o for (i, _, _), o in zip(kept, offsets, strict=True)])
         codes = np.concatenate([c for _, c, _ in kept])
-        small = codes.max() < 2**16  # as _by_code: a uint16 radix sort, same permutation
-        perm = np.argsort(codes.astype(np.uint16) if small else codes, kind="stable")
+        perm = _code_order(codes)
         order, sorted_codes = rows[perm], codes[perm]
         cols = {k: (kept[0][2][k] if len(kept) == 1
                     else np.concatenate([c[k] for _, _, c in kept])).take(order)
@@ -599,9 +603,3 @@ def read_task(sc: Scan, survey: Survey, poses: Poses, task: ReadTask
                                   copy=False))
     stats.n_tags = stats.peak_buffered_tags = len(tags)
     return tags, stats, check
-
-
-def read_tags(sc: Scan, survey: Survey, poses: Poses, codes: np.ndarray) -> list[TagReads]:
-    """The reads of the EPCs ``codes`` (indices into ``sc.epcs``), reading only the groups
-    that hold them. In EPC order."""
-    return read_task(sc, survey, poses, _task(sc, range(0, 0), codes))[0]

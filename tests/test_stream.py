@@ -463,7 +463,7 @@ def test_a_non_hex_epc_is_named_like_the_loader_names_it(tmp_path, sim_bundle):
 def test_the_stream_module_imports_nothing_heavy_until_used():
     """``python -m tagorder.stream`` starts the workers' fork server before the pipeline,
     numpy and pyarrow load: importing the module loads none of them; its names still
-    resolve (lazily), and its default method is the pipeline's."""
+    resolve (lazily), and its default method is the pipeline's (one constant)."""
     import subprocess
     import sys
 

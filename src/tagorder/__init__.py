@@ -8,3 +8,6 @@ __version__ = "0.1.0"
 
 C_M_S = 299_792_458.0
 """Speed of light in vacuum, m/s."""
+
+DEFAULT_METHOD = "default"
+"""The registry name of tagorder's own method, used wherever none is named."""

@@ -20,6 +20,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tagorder import DEFAULT_METHOD
+
 if TYPE_CHECKING:
     from tagorder.model import Catalog, Poses, Result, Survey, TagReads
     from tagorder.pipeline.jobs import finish, locate_tags, per_tag, streamable
@@ -38,9 +40,6 @@ _LAZY = {"Scan": "tagorder.pipeline.readers", "StreamStats": "tagorder.pipeline.
          "locate_tags": "tagorder.pipeline.jobs", "per_tag": "tagorder.pipeline.jobs",
          "streamable": "tagorder.pipeline.jobs"}
 
-DEFAULT_METHOD = "default"
-""":data:`tagorder.pipeline.DEFAULT_METHOD` (tested equal; kept here so that importing this
-module imports nothing heavy)."""
 
 
 def __getattr__(name: str) -> Any:

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from tagorder import DEFAULT_METHOD as DEFAULT_METHOD  # re-exported (tagorder.pipeline)
 from tagorder.model import Bundle, Catalog, Poses, Result, Survey, TagEstimate
 from tagorder.model.geometry import extent, resolve_antenna_positions
 from tagorder.order import assign_ranks, misplaced_report
-
-DEFAULT_METHOD = "default"
 
 
 def search_region(survey: Survey, poses: Poses, antenna_xyz_m: np.ndarray | None) -> np.ndarray:

@@ -100,14 +100,19 @@ def test_csv_bundle_is_loaded_then_streamed(tmp_path):
     _same(locate_stream(root, "tagoram-dah"), locate_bundle(load_bundle(root), "tagoram-dah"))
 
 
-def test_bad_rows_are_named_like_the_loader_names_them(tmp_path, sim_bundle):
-    t = pq.read_table(sim_bundle / "reads.parquet")
+def _set_phases(src, dst, rows, value, row_group_size):
+    """``src``'s reads with the phase of ``rows`` set to ``value``, written to ``dst``."""
+    t = pq.read_table(src)
     ph = t.column("phase_rad").to_numpy().copy()
-    ph[2345] = 7.0
+    ph[rows] = value
+    pq.write_table(t.set_column(t.schema.get_field_index("phase_rad"), "phase_rad", [ph]),
+                   dst, row_group_size=row_group_size)
+
+
+def test_bad_rows_are_named_like_the_loader_names_them(tmp_path, sim_bundle):
     root = tmp_path / "bad"
     write_bundle(load_bundle(sim_bundle), root, reads_format="parquet")
-    pq.write_table(t.set_column(t.schema.get_field_index("phase_rad"), "phase_rad",
-                                [ph]), root / "reads.parquet", row_group_size=1000)
+    _set_phases(sim_bundle / "reads.parquet", root / "reads.parquet", [2345], 7.0, 1000)
     with pytest.raises(BundleError) as ref:
         load_bundle(root)
     with pytest.raises(BundleError) as got:
@@ -121,11 +126,7 @@ def test_bad_rows_are_named_alike_when_workers_read_their_groups(tmp_path):
     order) names the row the loader names, also when the bad row is in a group a task
     only reads into (its tags' last reads) and in the group owning it."""
     root = _aisle_recoveries(tmp_path / "a")
-    t = pq.read_table(root / "reads.parquet")
-    ph = t.column("phase_rad").to_numpy().copy()
-    ph[[1700, 2900]] = np.nan
-    pq.write_table(t.set_column(t.schema.get_field_index("phase_rad"), "phase_rad", [ph]),
-                   root / "reads.parquet", row_group_size=800)
+    _set_phases(root / "reads.parquet", root / "reads.parquet", [1700, 2900], np.nan, 800)
     assert open_source(root).remote(32, min_tasks=4) is not None
     with pytest.raises(BundleError) as ref:
         load_bundle(root)

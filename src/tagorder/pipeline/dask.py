@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -24,6 +23,7 @@ from tagorder.pipeline.executors import (
     Executor,
     Job,
     batched,
+    in_order,
     read_and_run,
     remote_map,
     single_thread,
@@ -144,13 +144,5 @@ class DaskCluster(Executor):
                 remote, lambda part: client.submit(_read_and_run, job_f, reader_f, part, pid,
                                                    pure=False), 4 * n_workers)
             return
-        pending: deque[tuple[Any, int]] = deque()
-        for batch in batched(source.tags(), self.batch_tags):
-            pending.append((client.submit(_run, self._job, batch, pid, pure=False),
-                            len(batch)))
-            while len(pending) > 4 * n_workers:
-                fut, n = pending.popleft()
-                yield n, fut.result()
-        while pending:
-            fut, n = pending.popleft()
-            yield n, fut.result()
+        yield from in_order(((client.submit(_run, self._job, b, pid, pure=False), len(b))
+                             for b in batched(source.tags(), self.batch_tags)), 4 * n_workers)

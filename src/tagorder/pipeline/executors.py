@@ -24,7 +24,7 @@ from tagorder.model import TagReads
 from tagorder.pipeline.sources import Remote, Source
 
 if TYPE_CHECKING:  # the process pool's modules load only when one starts
-    from concurrent.futures import Future, ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor
 
 Job = Callable[[list[TagReads]], Any]
 
@@ -51,26 +51,32 @@ def batched(tags: Iterable[TagReads], n: int) -> Iterator[list[TagReads]]:
         yield batch
 
 
+def in_order(tasks: Iterable[tuple[Any, int]], in_flight: int
+             ) -> Iterator[tuple[int, Any]]:
+    """(n, result) of each submitted ``(future, n)`` of ``tasks``, in their order, with at
+    most ``in_flight`` futures beyond the one awaited (``tasks`` is consumed lazily, so a
+    streaming source stays streaming)."""
+    pending: deque[tuple[Any, int]] = deque()
+    for task in tasks:
+        pending.append(task)
+        while len(pending) > in_flight:
+            fut, n = pending.popleft()
+            yield n, fut.result()
+    while pending:
+        fut, n = pending.popleft()
+        yield n, fut.result()
+
+
 def remote_map(remote: Remote, submit: Callable[[Any], Any], in_flight: int
                ) -> Iterator[tuple[int, Any]]:
     """(number of tags, job output) per part of ``remote``, in order, where
     ``submit(part)`` returns a future of ``(output, stats, check)`` (a worker's
-    :func:`read_and_run`); at most ``in_flight`` parts beyond the one awaited. The parts'
-    counters and row checks go to ``remote`` in order."""
-    pending: deque[tuple[Any, int]] = deque()
-
-    def take() -> tuple[int, Any]:
-        fut, n = pending.popleft()
-        out, stats, check = fut.result()
+    :func:`read_and_run`); at most ``in_flight`` parts beyond the one awaited
+    (:func:`in_order`). The parts' counters and row checks go to ``remote`` in order."""
+    for n, (out, stats, check) in in_order(((submit(p), len(p)) for p in remote.parts),
+                                            in_flight):
         remote.done(stats, check)
-        return n, out
-
-    for part in remote.parts:
-        pending.append((submit(part), len(part)))
-        while len(pending) > in_flight:
-            yield take()
-    while pending:
-        yield take()
+        yield n, out
     remote.close()
 
 
@@ -189,12 +195,5 @@ class Processes(Executor):
                                   lambda part: pool.submit(_worker_read_and_run, reader, part),
                                   2 * self.workers)
             return
-        pending: deque[tuple[Future, int]] = deque()
-        for batch in batched(source.tags(), self.batch_tags):
-            pending.append((self._pool.submit(_worker_run, batch), len(batch)))
-            while len(pending) > 2 * self.workers:  # bound the reads in flight
-                fut, n = pending.popleft()
-                yield n, fut.result()
-        while pending:
-            fut, n = pending.popleft()
-            yield n, fut.result()
+        yield from in_order(((pool.submit(_worker_run, b), len(b))  # the reads in flight
+                             for b in batched(source.tags(), self.batch_tags)), 2 * self.workers)

@@ -76,6 +76,71 @@ def test_matched_room_is_in_the_measured_band():
     assert -0.2 < st.corr_adjacent < 0.6
 
 
+def test_matched_room_error_grows_toward_grazing_angles():
+    """As on the real recordings (D2: residual 0.34-0.48 rad at broadside to 1.07-1.16 at
+    |u| 0.6-0.75, its change per 2 cm 0.075-0.087 to 0.27-0.29), the matched room's error
+    is small and slow at broadside and grows toward the edges of the aperture."""
+    st = pooled_stats([sim.simulate("adarf-d2", seed=s) for s in range(3)])
+    assert st.residual_by_u[-1] > 2.0 * st.residual_by_u[0]
+    assert st.step_by_u[-1] > 2.5 * st.step_by_u[0]
+    assert st.step_by_u[0] < 0.1
+
+
+def test_profile_over_the_angle_is_measured(free_sims):
+    """An injected error whose amplitude grows with |u| is measured back as a growing
+    profile; one of even amplitude as a flat one."""
+    s = free_sims[0]
+    x = s.antenna_survey_m[:, 0]
+    v = s.antenna_survey_m - s.layout.xyz_m[s.tag_index]
+    u = np.abs(v[:, 0]) / np.hypot(v[:, 0], v[:, 1])
+    wave = np.sin(2 * np.pi * x / 0.3)
+    grown = pooled_stats([_with_phase(s, (0.1 + 0.8 * u) * wave)])
+    flat = pooled_stats([_with_phase(s, 0.4 * wave)])
+
+    def ends(profile):
+        v = [p for p in profile if np.isfinite(p)]
+        assert len(v) >= 3  # the small scene's rail reaches |u| ~ 0.5
+        return v[0], v[-1]
+
+    lo, hi = ends(grown.residual_by_u)
+    assert hi > 2.0 * lo
+    lo, hi = ends(grown.step_by_u)
+    assert hi > 2.0 * lo
+    lo, hi = ends(flat.residual_by_u)
+    assert 0.7 < hi / lo < 1.4
+
+
+def test_tag_pattern_axis_and_growth():
+    """``tag_pattern_growth`` scales the amplitude by 1 + g u²; on the ``'tangent'`` axis
+    the pattern changes at the same pace per metre of reader travel at every angle, on
+    the ``'sine'`` axis it slows toward the edges."""
+    from tagorder.sim.room import tag_phase_pattern
+
+    n = 4000
+    tag = np.arange(n)
+
+    def rms_at(scene, xs, rng_seed=0):
+        v = np.column_stack([np.full(n, xs), np.full(n, -0.65), np.zeros(n)])
+        return tag_phase_pattern(scene, v, tag, n, np.random.default_rng(rng_seed))
+
+    grow = sim.scene_for("adarf-d2", 0, tag_pattern_phase_rad=0.3, tag_pattern_growth=12.0,
+                         tag_pattern_axis="tangent")
+    x_u = 0.65 * 0.6 / np.sqrt(1 - 0.36)  # reader offset where |u| = 0.6
+    ratio = np.sqrt(np.mean(rms_at(grow, x_u) ** 2)) / np.sqrt(np.mean(rms_at(grow, 0.0) ** 2))
+    assert ratio == pytest.approx(1 + 12 * 0.36, rel=0.1)
+    for axis, slower in (("tangent", False), ("sine", True)):
+        sc = sim.scene_for("adarf-d2", 0, tag_pattern_phase_rad=0.3, tag_pattern_growth=0.0,
+                           tag_pattern_axis=axis)
+        step_mid = np.sqrt(np.mean((rms_at(sc, 0.02) - rms_at(sc, 0.0)) ** 2))
+        step_edge = np.sqrt(np.mean((rms_at(sc, x_u + 0.02) - rms_at(sc, x_u)) ** 2))
+        if slower:
+            assert step_edge < 0.7 * step_mid
+        else:
+            assert step_edge == pytest.approx(step_mid, rel=0.15)
+    with pytest.raises(ValueError, match="tag_pattern_axis"):
+        sim.scene_for("adarf-d2", 0, tag_pattern_axis="cosine")
+
+
 def test_tag_pattern_alone_is_smooth_and_tag_specific():
     """No multipath, only each tag's own angle-dependent phase response: a smooth error
     of about its rms at the true position."""
@@ -113,6 +178,40 @@ def test_cli_writes_side_by_side(tmp_path, free_sims):
     assert r.exit_code == 0, r.output
     md = (tmp_path / "out" / "realism.md").read_text()
     assert "real fake" in md and "sim free" in md and "residual rms" in md
+    assert "viewing angle" in md
     r = CliRunner().invoke(app, ["bench", "realism", "--data", str(tmp_path / "data"),
                                  "--set", "nope", "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and "nope" in r.output
+
+
+def test_accuracy_simulates_sets_at_the_real_distances(tmp_path, free_sims):
+    """The accuracy comparison simulates whole sets, one seed at each distance of the real
+    set, and reports the spread of the sets' accuracies beside the pooled figure."""
+    import json
+
+    from tagorder.bench.realism import accuracy, markdown, real_distances
+    from tagorder.io import write_bundle
+
+    data = tmp_path / "data"
+    for i, s in enumerate(free_sims):
+        write_bundle(s.bundle, data / "fake" / f"run{i}")
+    dists = real_distances(data, "fake")
+    want = sorted({round(float(np.median(s.bundle.truth.xyz_m[:, 1])), 2) for s in free_sims})
+    assert dists == want
+    real_json = tmp_path / "real.json"
+    real_json.write_text(json.dumps({"runs": {"fake": 2}, "sets": {"fake": {
+        "default": {"exact": 0.5, "within1": 0.75}}}}))
+    acc = accuracy(data, "fake", 2, "free", methods=["default"], workers=1,
+                   real_json=real_json)
+    r = acc["methods"]["default"]
+    assert acc["distances_m"] == dists and acc["sim_sets"] == 2
+    assert len(r["sim_set_exact"]) == 2
+    assert all(0.0 <= v <= 1.0 for v in r["sim_set_exact"])
+    assert min(r["sim_set_exact"]) <= r["sim_exact"] <= max(r["sim_set_exact"])
+    assert r["sim_sets_at_or_below_real"] == np.mean(np.array(r["sim_set_exact"]) <= 0.5)
+    md = markdown({"command": "x", "seconds": 1.0, "sim_seeds": 1, "stats": {},
+                   "accuracy": acc})
+    assert "sim sets 10/50/90 %" in md and "sets ≤ real" in md
+    (data / "empty").mkdir()
+    with pytest.raises(ValueError, match="no bundles"):
+        real_distances(data, "empty")

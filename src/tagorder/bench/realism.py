@@ -22,6 +22,14 @@ each *row* (antenna port, channel):
 ``corr_adjacent``, ``corr_two``, ``corr_four``
     Pearson correlation of the residual curves (over the locations both tags have, per
     row, averaged over rows) of tags 1, 2 and 4 places apart in the true order.
+``residual_by_u``, ``step_by_u``
+    ``residual`` and ``step`` per band of ``|u|`` (:data:`U_EDGES`), u the sine of the
+    angle between the reader's direction seen from the tag and the normal to the antenna
+    track: the error's profile over the viewing angle (median over tags of each tag's rms
+    in the band). On the real recordings both grow 4-5x from broadside to |u| = 0.75;
+    a method of phase differences between nearby locations (``default``, AdaRF's L1)
+    weighs broadside most, one offset per row over the aperture (DAH, MobiTagbot) the
+    edges, so the profile decides which of them a room favours.
 ``corr_shifted``
     tag i's curve against tag i+1's shifted by their true spacing (rounded to bins), i.e.
     the two compared at the same reader position *relative to the tag*: a pattern shared
@@ -48,6 +56,9 @@ from tagorder.model import Bundle
 MIN_COMMON = 8
 """Fewest common locations for a correlation of two residual curves."""
 
+U_EDGES = (0.0, 0.15, 0.3, 0.45, 0.6, 0.75)
+"""Bands of |u| (sine of the viewing angle) of ``residual_by_u`` and ``step_by_u``."""
+
 
 def _wrap(x: np.ndarray) -> np.ndarray:
     return np.angle(np.exp(1j * x))
@@ -67,12 +78,23 @@ class TagCurves:
         Residual phase per location (NaN where the tag has no read there).
     spreads_rad : ndarray, shape (n_groups,)
         Within-location rms spread of each (tag, row, location) group with >= 2 reads.
+    loc_x_m : ndarray, shape (n_loc,)
+        Along-track position of each location bin's centre.
+    range_m : ndarray, shape (n_tags,)
+        Each tag's distance from the antenna track (the median antenna y and z).
     """
 
     x_m: np.ndarray
     rows: list[tuple[int, float]]
     residual_rad: np.ndarray
     spreads_rad: np.ndarray
+    loc_x_m: np.ndarray
+    range_m: np.ndarray
+
+    def abs_u(self) -> np.ndarray:
+        """|u| of every (tag, location), shape (n_tags, n_loc)."""
+        dx = self.loc_x_m[None, :] - self.x_m[:, None]
+        return np.abs(dx) / np.maximum(np.hypot(dx, self.range_m[:, None]), 1e-9)
 
 
 def truth_tag_reads(bundle: Bundle, reads) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
@@ -157,7 +179,10 @@ def residual_curves(bundle: Bundle, *, step_m: float = 0.02) -> TagCurves:
     if not any_read:
         raise ValueError("none of the truth tags was read")
     sp = np.concatenate(spreads) if spreads else np.zeros(0)
-    return TagCurves(x_m=tag_xyz[:, 0], rows=rows, residual_rad=res, spreads_rad=sp)
+    track_yz = np.median(ant[:, 1:], axis=0)
+    return TagCurves(x_m=tag_xyz[:, 0], rows=rows, residual_rad=res, spreads_rad=sp,
+                     loc_x_m=(np.arange(n_loc) + lo) * step_m,
+                     range_m=np.linalg.norm(tag_xyz[:, 1:] - track_yz, axis=1))
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -189,6 +214,11 @@ def curve_stats(c: TagCurves, *, step_m: float = 0.02) -> dict[str, list[float]]
     """Per-tag and per-pair values of one bundle's curves (lists, to pool over bundles)."""
     out: dict[str, list[float]] = {"residual": [], "step": [], "corr_adjacent": [],
                                    "corr_two": [], "corr_four": [], "corr_shifted": []}
+    n_u = len(U_EDGES) - 1
+    for k in range(n_u):
+        out[f"residual_u{k}"] = []
+        out[f"step_u{k}"] = []
+    abs_u = c.abs_u()
     for t in range(len(c.x_m)):
         r = c.residual_rad[t]
         if np.isfinite(r).sum() < MIN_COMMON:
@@ -197,6 +227,17 @@ def curve_stats(c: TagCurves, *, step_m: float = 0.02) -> dict[str, list[float]]
         dr = _wrap(np.diff(r, axis=1))
         if np.isfinite(dr).any():
             out["step"].append(float(np.sqrt(np.nanmean(dr**2))))
+        band = np.digitize(abs_u[t], U_EDGES) - 1
+        band_step = np.digitize(0.5 * (abs_u[t, 1:] + abs_u[t, :-1]), U_EDGES) - 1
+        for k in range(n_u):
+            v = r[:, band == k]
+            v = v[np.isfinite(v)]
+            if len(v) >= MIN_COMMON:
+                out[f"residual_u{k}"].append(float(np.sqrt(np.mean(v**2))))
+            v = dr[:, band_step == k]
+            v = v[np.isfinite(v)]
+            if len(v) >= MIN_COMMON:
+                out[f"step_u{k}"].append(float(np.sqrt(np.mean(v**2))))
     n = len(c.x_m)
     for gap, name in ((1, "corr_adjacent"), (2, "corr_two"), (4, "corr_four")):
         for t in range(n - gap):
@@ -230,6 +271,8 @@ class RealismStats:
     corr_four: float
     corr_shifted: float
     corr_adjacent_q: tuple[float, float]
+    residual_by_u: list[float]
+    step_by_u: list[float]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -265,7 +308,9 @@ def pooled_stats(bundles: list[Bundle], *, step_m: float = 0.02) -> RealismStats
         step_rad=med("step"), step_q=q("step"),
         corr_adjacent=mean("corr_adjacent"), corr_two=mean("corr_two"),
         corr_four=mean("corr_four"), corr_shifted=mean("corr_shifted"),
-        corr_adjacent_q=q("corr_adjacent"))
+        corr_adjacent_q=q("corr_adjacent"),
+        residual_by_u=[med(f"residual_u{k}") for k in range(len(U_EDGES) - 1)],
+        step_by_u=[med(f"step_u{k}") for k in range(len(U_EDGES) - 1)])
 
 
 STAT_ROWS = [
@@ -321,20 +366,49 @@ def markdown(rep: dict[str, Any]) -> str:
         for c in cols) + " |")
     lines.append("| tags / bundles | " + " | ".join(
         f"{rep['stats'][c]['tags']} / {rep['stats'][c]['bundles']}" for c in cols) + " |")
+    if all("residual_by_u" in rep["stats"][c] for c in cols):
+        lines += ["", "## The profile over the viewing angle", "",
+                  "Residual rms at the true position / its change per 2 cm (rad, median "
+                  "tag) per band of |u|, the sine of the angle from the track's normal "
+                  "(`residual_by_u`, `step_by_u`).", "",
+                  "| |u| | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        for k in range(len(U_EDGES) - 1):
+            lines.append(f"| {U_EDGES[k]:g}–{U_EDGES[k + 1]:g} | " + " | ".join(
+                f"{_f(rep['stats'][c]['residual_by_u'][k])} / "
+                f"{_f(rep['stats'][c]['step_by_u'][k])}" for c in cols) + " |")
     if rep.get("accuracy"):
         acc = rep["accuracy"]
+        n_sets = acc.get("sim_sets", acc.get("sim_seeds"))
         lines += ["", "## Exact-order accuracy, real vs simulated D2 geometry", "",
                   f"Real: `{acc['real_set']}` ({acc['real_runs']} runs, every method on "
-                  f"every run). Simulated: `adarf-d2`, environment `{acc['environment']}`, "
-                  f"{acc['sim_seeds']} seeds. Exact / ±1 order accuracy pooled over tags.",
-                  "", "| method | real exact | sim exact | difference | real ±1 | sim ±1 |",
-                  "|---|---|---|---|---|---|"]
+                  f"every run). Simulated: `adarf-d2`, environment `{acc['environment']}`"]
+        if "distances_m" in acc:
+            lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags "
+                          "at the real set's distances ("
+                          + ", ".join(f"{d:g}" for d in acc["distances_m"]) + " m). A real "
+                          "set is one row of physical tags recorded again at each "
+                          "distance, so its accuracy is one draw of a row: \"sets 10/50/90 "
+                          "%\" is the spread of the simulated rows' accuracies, \"sets ≤ "
+                          "real\" the share of them at or below the real figure. Exact / "
+                          "±1 order accuracy pooled over tags.")
+        else:
+            lines[-1] += f", {n_sets} seeds. Exact / ±1 order accuracy pooled over tags."
+        sets_cols = "distances_m" in acc
+        lines += ["", "| method | real exact | sim exact | difference | "
+                  + ("sim sets 10/50/90 % | sets ≤ real | " if sets_cols else "")
+                  + "real ±1 | sim ±1 |",
+                  "|---|---|---|---|" + ("---|---|" if sets_cols else "") + "---|---|"]
         for m, r in acc["methods"].items():
             d = (r["sim_exact"] - r["real_exact"]
                  if r["sim_exact"] is not None and r["real_exact"] is not None else None)
+            extra = ""
+            if sets_cols:
+                q = r["sim_set_q"]
+                extra = (f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} | "
+                         f"{r['sim_sets_at_or_below_real']:.2f} | ")
             lines.append(f"| {m} | {_f(r['real_exact'])} | {_f(r['sim_exact'])} | "
-                         f"{'–' if d is None else f'{d:+.3f}'} | {_f(r['real_within1'])} | "
-                         f"{_f(r['sim_within1'])} |")
+                         f"{'–' if d is None else f'{d:+.3f}'} | {extra}"
+                         f"{_f(r['real_within1'])} | {_f(r['sim_within1'])} |")
     for i, fit in enumerate(rep.get("fits", [])):
         lines += ["", f"## Fit of the matched room, round {i + 1} (on {fit['set']})", "",
                   f"`{fit.get('command', 'tagorder bench realism --fit')}`; seeds "
@@ -371,11 +445,37 @@ def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> 
 ACCURACY_METHODS = ["default", "adarf-l1", "mobitagbot-mf", "mobitagbot", "tagoram-dah", "stpp"]
 
 
-def accuracy(data: Path, real_set: str, sim_seeds: int, environment: str, *,
+def real_distances(data: Path, real_set: str) -> list[float]:
+    """The distinct tag-row distances from the antenna track of a real set's runs (m,
+    rounded to 1 cm; the median truth depth of each run)."""
+    from tagorder.io import load_truth
+
+    folder = Path(data) / real_set
+    out = set()
+    for p in sorted(folder.iterdir()):
+        if (p / "truth.json").is_file():
+            t = load_truth(p / "truth.json")
+            out.add(round(float(np.median(np.asarray(t.xyz_m)[:, 1])), 2))
+    if not out:
+        raise ValueError(f"no bundles with truth.json under {folder}")
+    return sorted(out)
+
+
+def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
              methods: list[str] | None = None, workers: int = 2,
              real_json: Path | None = None) -> dict[str, Any]:
-    """Each method's exact / ±1 accuracy on the real set and on ``sim_seeds`` simulated
-    scenes of ``adarf-d2`` in ``environment``.
+    """Each method's exact / ±1 accuracy on the real set and on ``sim_sets`` simulated
+    *sets* of ``adarf-d2`` in ``environment``.
+
+    A real set is one row of physical tags recorded again at several distances: every run
+    of D2 test holds the same 8 tags in the same order, and a tag's error is its own and
+    much the same in every run (``bench/results/realism.md``). So its accuracy is one
+    draw of a row of tags, not an average over independent ones. A simulated set is the
+    same: one seed (one row: its tags' phase patterns, the shelf's reflectors) at each of
+    the real set's distances (:func:`real_distances`). The report gives the accuracy
+    pooled over all simulated sets, the spread of the sets' accuracies (10th, 50th and
+    90th percentiles) and the share of simulated sets at or below the real one, so a real
+    figure can be read against the room's spread of rows rather than against its mean.
 
     ``real_json``: take the real numbers from this ``tagorder bench real`` output (it must
     hold ``real_set`` and every method) instead of running the methods on the set again.
@@ -395,18 +495,25 @@ def accuracy(data: Path, real_set: str, sim_seeds: int, environment: str, *,
         rr = real.run(Path("."), Path(data), methods=methods, sets=[real_set],
                       workers=workers, write=False)
     agg = rr["sets"][real_set]
-    jobs = [(("adarf-d2", methods, {"environment": environment}), s)
-            for s in range(sim_seeds)]
+    dists = real_distances(data, real_set)
+    jobs = [(("adarf-d2", methods, {"environment": environment, "shelf_distance_m": d}), s)
+            for s in range(sim_sets) for d in dists]
     rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
     out: dict[str, Any] = {}
     for m in methods:
-        ex = sum(r[m][0] for r in rows)
-        w1 = sum(r[m][1] for r in rows)
-        n = sum(r[m][2] for r in rows)
-        out[m] = {"real_exact": agg[m]["exact"], "real_within1": agg[m]["within1"],
-                  "sim_exact": ex / n if n else None, "sim_within1": w1 / n if n else None}
-    return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_seeds": sim_seeds,
-            "environment": environment, "methods": out}
+        ex = np.array([r[m][0] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
+        w1 = np.array([r[m][1] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
+        n = np.array([r[m][2] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
+        per_set = ex / np.maximum(n, 1)
+        real_exact = agg[m]["exact"]
+        out[m] = {"real_exact": real_exact, "real_within1": agg[m]["within1"],
+                  "sim_exact": float(ex.sum() / n.sum()) if n.sum() else None,
+                  "sim_within1": float(w1.sum() / n.sum()) if n.sum() else None,
+                  "sim_set_exact": [float(v) for v in per_set],
+                  "sim_set_q": [float(np.percentile(per_set, q)) for q in (10, 50, 90)],
+                  "sim_sets_at_or_below_real": float(np.mean(per_set <= real_exact + 1e-9))}
+    return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_sets": sim_sets,
+            "distances_m": dists, "environment": environment, "methods": out}
 
 
 def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,

@@ -29,8 +29,9 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
         accuracy: Annotated[bool, typer.Option(
             "--accuracy", help="Also compare each method's exact accuracy, real vs "
                                "simulated.")] = False,
-        accuracy_seeds: Annotated[int, typer.Option(help="Simulated scenes for the "
-                                                    "accuracy comparison.")] = 20,
+        accuracy_seeds: Annotated[int, typer.Option(
+            help="Simulated sets for the accuracy comparison: each one row of tags (one "
+                 "seed) at every distance of the real set.")] = 20,
         real_json: Annotated[Path | None, typer.Option(
             help="Take the real accuracy from this `tagorder bench real` real.json.")]
         = None,
@@ -57,8 +58,10 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
             console.print(f"{label:58s}" + "".join(
                 f"{rep['stats'][c][key]:16.3f}" for c in cols))
         for m, r in rep.get("accuracy", {}).get("methods", {}).items():
+            q = r.get("sim_set_q")
             console.print(f"  {m:14s} exact real {r['real_exact']:.3f}  "
-                          f"sim {r['sim_exact']:.3f}")
+                          f"sim {r['sim_exact']:.3f}"
+                          + (f"  sets 10/50/90 % {q[0]:.2f}/{q[1]:.2f}/{q[2]:.2f}" if q else ""))
         console.print(f"written: {out / 'realism.md'}, {out / 'realism.json'}")
 
     @bench_app.command("transplant")

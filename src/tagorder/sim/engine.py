@@ -296,9 +296,11 @@ def _bundle(scene: Scene, layout: Layout, kin: Kinematics, reads: Reads,
             y_m=(scene.shelf_distance_m - 0.2, scene.shelf_distance_m + 0.2), z_m=tuple(z_rng))
         shelf_y = None
     else:
+        xm = scene.search_x_margin_m
         region = SearchRegion(
-            x_m=(float(xyz[:, 0].min() - 0.3), float(xyz[:, 0].max() + 0.3)),
-            y_m=(scene.shelf_distance_m - 0.2, scene.shelf_distance_m + 0.2),
+            x_m=(float(xyz[:, 0].min() - xm), float(xyz[:, 0].max() + xm)),
+            y_m=scene.search_y_m or (scene.shelf_distance_m - 0.2,
+                                     scene.shelf_distance_m + 0.2),
             z_m=tuple(z_rng))
         shelf_y = scene.shelf_distance_m
     region = SearchRegion(*(tuple(round(float(v), 3) for v in r) for r in

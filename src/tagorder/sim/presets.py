@@ -274,13 +274,17 @@ def _adarf_d2(rng: np.random.Generator) -> dict[str, Any]:
     height, 8 channels 920.625-924.125 MHz, an Impinj-like reader (phase noise 0.015 rad,
     at most 0.05 rad), exact positions (a rail: no drift, no wobble), in the ``matched``
     room (:mod:`tagorder.sim.room`). The recordings are 2-D, so the search region's z is
-    the tags' height."""
+    the tags' height; its x and y are what ``tagorder import --format adarf`` writes for the
+    recordings (the aperture +- 0.1 m, y from 0.3 to 1.2 m), so the methods know no more
+    of the depth here than there."""
     h = 0.8
+    distance = float(np.round(rng.uniform(0.45, 0.85), 3))
+    margin = float(np.round(rng.uniform(0.20, 0.24), 3))
     return dict(
         environment="matched", n_tags=8, spacing_min_m=0.08, spacing_max_m=0.08,
-        shelf_distance_m=float(np.round(rng.uniform(0.45, 0.85), 3)), tag_y_jitter_m=0.002,
+        shelf_distance_m=distance, tag_y_jitter_m=0.002,
         tag_height_m=h, tag_height_jitter_m=0.0, shadowing=False,
-        path_margin_m=float(np.round(rng.uniform(0.20, 0.24), 3)),
+        path_margin_m=margin, search_x_margin_m=margin + 0.1, search_y_m=(0.3, 1.2),
         antenna_ports=(1,), antenna_offsets_m=((0.0, 0.0, h),),
         antenna_boresights=((0.0, 1.0, 0.0),), frequencies_hz=ADARF_CHANNELS_HZ,
         channel_dwell_s=0.1, motion="stop-and-go", stop_step_m=0.02, stop_dwell_s=0.8,

@@ -29,7 +29,14 @@ They are point scatterers (bistatic radar equation, :mod:`tagorder.sim.propagati
 Their number per metre (not per tag) keeps the room the same whatever the tag spacing.
 
 Each tag also has its own angle-dependent phase response (:func:`tag_phase_pattern`).
-The values are fitted by grid searches (:func:`tagorder.bench.realism.fit_room`, every
+Session 8 found what the statistics above missed: on the real recordings the error is
+small and slow at broadside and grows 4-5x toward the aperture's edges, in rms and in
+its change per 2 cm (``residual_by_u``, ``step_by_u`` of :mod:`tagorder.bench.realism`),
+while these reflectors and a pattern in the sine of the angle gave a flat profile whose
+change per 2 cm was largest at broadside. The ``matched`` room now takes the pattern in
+the angle's tangent, growing toward grazing angles, with reflectors half as strong; the
+pattern carries most of the error and the reflectors most of the neighbours' correlation.
+Before that, the values were fitted by grid searches (:func:`tagorder.bench.realism.fit_room`, every
 round recorded in ``bench/results/realism.md``) on the development sets' statistics, with
 the fit's own seeds (1000-), never the seeds the comparison reports: three rounds on
 D2-train's 6-tag geometry, then, because the simulated residual grows with the number of
@@ -98,16 +105,21 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
 
     A tag antenna's phase response depends on the direction it is read from, and more so
     when it is stuck on a book (its dielectric and foil) beside other tags: a smooth
-    function of the direction, different for each tag. Modelled per tag as a sum of three
-    cosines of ``u``, the sine of the angle between the reader's direction (seen from the
-    tag) and the shelf normal in the horizontal plane::
+    function of the direction, different for each tag, the same on every channel and at
+    every reading distance (what the real recordings show, issue 9). Modelled per tag as
+    a sum of three cosines of a direction coordinate ``w``::
 
-        psi_t(u) = sigma * sqrt(2 / 3) * sum_j cos(2 pi f_tj u + phi_tj)
+        psi_t(w) = sigma * (1 + growth * u**2) * sqrt(2 / 3) * sum_j cos(2 pi f_tj w + phi_tj)
 
-    with ``f_tj`` uniform in ``tag_pattern_cycles`` (cycles per unit of ``u``),
-    ``phi_tj`` uniform, so that ``psi_t`` has rms ``sigma = tag_pattern_phase_rad``.
-    (``u`` changes by ~0.03 per 2 cm of reader travel at 0.65 m, so one cycle per unit
-    of ``u`` makes the error's correlation length ~10 cm of reader travel.)
+    ``u`` is the sine of the angle between the reader's direction (seen from the tag) and
+    the shelf normal in the horizontal plane; ``w`` is ``u`` (``tag_pattern_axis='sine'``)
+    or the angle's tangent (``'tangent'``: the reader's offset along the rail over its
+    distance, so the pattern changes at an even pace in reader travel, where one in ``u``
+    slows toward the edges as ``cos**3`` of the angle). ``f_tj`` is uniform in
+    ``tag_pattern_cycles`` (cycles per unit of ``w``), ``phi_tj`` uniform; ``sigma =
+    tag_pattern_phase_rad`` is the rms at broadside and ``growth = tag_pattern_growth``
+    makes it grow toward grazing angles, as the real error does (0.3 rad at broadside to
+    1.2-1.5 rad at |u| = 0.75 on AdaRF's D2, ``bench/results/realism.md``).
 
     Parameters
     ----------
@@ -120,8 +132,13 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
     """
     v = np.asarray(tag_to_reader_m, dtype=float)
     u = v[:, 0] / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
+    if scene.tag_pattern_axis == "tangent":
+        w = v[:, 0] / np.maximum(np.abs(v[:, 1]), 1e-9)
+    else:
+        w = u
     lo, hi = scene.tag_pattern_cycles
     f = rng.uniform(lo, hi, (n_tags, 3))
     phi = rng.uniform(0, 2 * np.pi, (n_tags, 3))
-    arg = 2 * np.pi * f[tag] * u[:, None] + phi[tag]
-    return scene.tag_pattern_phase_rad * np.sqrt(2.0 / 3.0) * np.cos(arg).sum(axis=1)
+    arg = 2 * np.pi * f[tag] * w[:, None] + phi[tag]
+    amp = scene.tag_pattern_phase_rad * (1.0 + scene.tag_pattern_growth * u * u)
+    return amp * np.sqrt(2.0 / 3.0) * np.cos(arg).sum(axis=1)

@@ -30,21 +30,31 @@ ENVIRONMENT_FIELDS = (
     "floor_reflection", "back_reflection", "side_reflection", "rear_reflection",
     "n_scatterers_range", "scatterer_strength_m", "dynamic_multipath",
     "shelf_clutter_per_m", "shelf_reflectors_per_m", "shelf_reflector_rho_m",
-    "shelf_reflector_min_distance_m", "tag_pattern_phase_rad",
+    "shelf_reflector_min_distance_m", "tag_pattern_phase_rad", "tag_pattern_cycles",
+    "tag_pattern_axis", "tag_pattern_growth",
 )
 
 NO_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=0.0,
                                            shelf_reflector_rho_m=(0.0, 0.0),
                                            shelf_reflector_min_distance_m=0.1,
-                                           tag_pattern_phase_rad=0.0)
+                                           tag_pattern_phase_rad=0.0,
+                                           tag_pattern_cycles=(1.0, 2.0),
+                                           tag_pattern_axis="sine", tag_pattern_growth=0.0)
 """The shelf reflectors and tag phase patterns switched off (all rooms but ``matched``)."""
 
 MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
-                                                shelf_reflector_rho_m=(0.04, 0.08),
+                                                shelf_reflector_rho_m=(0.02, 0.04),
                                                 shelf_reflector_min_distance_m=0.1,
-                                                tag_pattern_phase_rad=0.6)
-"""The shelf reflectors and tag phase patterns of the ``matched`` room (the fit:
-``tagorder.bench.realism.fit_room``, recorded in ``bench/results/realism.md``)."""
+                                                tag_pattern_phase_rad=0.25,
+                                                tag_pattern_cycles=(0.6, 1.4),
+                                                tag_pattern_axis="tangent",
+                                                tag_pattern_growth=12.0)
+"""The shelf reflectors and tag phase patterns of the ``matched`` room. Session 8 refit it
+to the real recordings' error *profile over the viewing angle* (``bench/results/
+realism.md``, "The profile over the viewing angle"): there the error is small and slow at
+broadside and grows 4-5x toward |u| = 0.75, in rms and in its change per 2 cm, which the
+earlier room (reflectors of 0.04-0.08 m, a 0.6 rad pattern in the sine of the angle) did
+not show. Earlier fits: ``tagorder.bench.realism.fit_room``, recorded in the same file."""
 
 ENVIRONMENTS: dict[str, dict[str, Any]] = {
     # No reflections at all: the direct path only.
@@ -241,8 +251,16 @@ class Scene:
     tag_pattern_phase_rad : float, resolved
         RMS of each tag's own angle-dependent phase response (its antenna and what it is
         stuck on, :func:`tagorder.sim.room.tag_phase_pattern`), rad; 0 = none.
-    tag_pattern_cycles : (float, float)
-        Range of its spatial frequencies, cycles per unit of the sine of the angle.
+    tag_pattern_cycles : (float, float), resolved
+        Range of its spatial frequencies, cycles per unit of ``tag_pattern_axis``.
+    tag_pattern_axis : {'sine', 'tangent'}, resolved
+        What the pattern is a function of: ``'sine'`` the sine of the angle between the
+        reader's direction and the shelf normal (rooms before session 8), ``'tangent'``
+        its tangent (the reader's offset along the rail over its distance: a pattern of
+        even pace in reader travel at every angle).
+    tag_pattern_growth : float, resolved
+        The pattern's amplitude is ``tag_pattern_phase_rad * (1 + growth * u**2)`` (u the
+        sine of the angle): 0 = flat.
     person_strength_m, person_y_m, person_z_m, person_speed_m_s : float
         The person's scattering length, lane (y), torso height and walking speed along +x.
     person_start_s : float or None
@@ -282,6 +300,10 @@ class Scene:
         ± this (where a tag can be when first read).
     search_z_m : (float, float) or None
         survey.json's search_region z; None = the tag band +-0.15 m.
+    search_y_m : (float, float) or None
+        survey.json's search_region y (a known track); None = ``shelf_distance_m`` +-0.2 m.
+    search_x_margin_m : float
+        The search region's x spans the shelf tags +- this (a known track).
     """
 
     preset: str = "custom"
@@ -365,7 +387,9 @@ class Scene:
     shelf_reflector_depth_m: float = 0.4
     shelf_reflector_margin_m: float = 0.4
     tag_pattern_phase_rad: float | None = None
-    tag_pattern_cycles: tuple[float, float] = (1.0, 2.0)
+    tag_pattern_cycles: tuple[float, float] | None = None
+    tag_pattern_axis: str | None = None
+    tag_pattern_growth: float | None = None
     person_strength_m: float = 0.3
     person_y_m: float = -0.4
     person_z_m: float = 1.0
@@ -394,6 +418,8 @@ class Scene:
     n_laps: float = 2.0
     track_reach_m: float = 1.6
     search_z_m: tuple[float, float] | None = None
+    search_y_m: tuple[float, float] | None = None
+    search_x_margin_m: float = 0.3
 
     # ------------------------------------------------------------------ resolution
     def __post_init__(self) -> None:
@@ -424,6 +450,8 @@ class Scene:
                            tuple(tuple(float(v) for v in o) for o in self.antenna_boresights))
         if self.search_z_m is not None:
             object.__setattr__(self, "search_z_m", tuple(float(v) for v in self.search_z_m))
+        if self.search_y_m is not None:
+            object.__setattr__(self, "search_y_m", tuple(float(v) for v in self.search_y_m))
         if self.frequencies_hz is not None:
             object.__setattr__(self, "frequencies_hz",
                                tuple(float(f) for f in self.frequencies_hz))
@@ -485,6 +513,13 @@ class Scene:
             raise bad("speed_variation", "must be in [0, 1)")
         if not 0 <= self.read_miss_prob < 1:
             raise bad("read_miss_prob", "must be in [0, 1)")
+        if self.tag_pattern_axis not in ("sine", "tangent"):
+            raise bad("tag_pattern_axis", "expected 'sine' or 'tangent'")
+        if not self.tag_pattern_growth >= 0:
+            raise bad("tag_pattern_growth", "must be >= 0")
+        if self.search_y_m is not None and not (len(self.search_y_m) == 2
+                                                and self.search_y_m[0] <= self.search_y_m[1]):
+            raise bad("search_y_m", "expected (low, high) with low <= high")
         if not 0 <= self.pi_flip_prob <= 1:
             raise bad("pi_flip_prob", "must be in [0, 1]")
         if self.n_stray_tags < 0:

@@ -15,8 +15,8 @@ Settings (each ``seeds`` seeded scenes; all methods of a setting see the same sc
 - **Table 3**: baggage on the belt at peak (5–20 cm apart) and off-peak (20–60 cm) spacing:
   STPP, OTrack, G-RSSI.
 - **Latency**: ordering 100 tags on the belt (the localizer alone and the whole pipeline).
-- **Stress** rows (not in the paper): the 'prevalent' multipath environment, 16 hopping
-  channels, the π ambiguity.
+- **Stress** rows (not in the paper): the 'prevalent' and 'matched' multipath environments,
+  16 hopping channels, the π ambiguity.
 - **Home ground** (issue 9): ``stpp-home`` (20 books 8–12 cm apart at 1 m, two antennas at
   0.30 / 0.60 m, 16 channels, continuous motion, low multipath) at STPP's cart speed
   0.3 m/s, at the simulator's read rate and at 0.3 of it (``read_miss_prob`` 0.7); STPP
@@ -207,6 +207,7 @@ def settings(quick: bool = False) -> list[Setting]:
             out.append(Setting(period, "table3", CONV, {"n_tags": 20, **_spacing(*sp)},
                                _three("table3"), param=period))
         stress = [("library prevalent", LIB, {"environment": "prevalent"}),
+                  ("library matched", LIB, {"environment": "matched"}),
                   ("belt prevalent", CONV, {"environment": "prevalent", "n_tags": 20,
                                             **_spacing(0.02, 0.10)}),
                   ("library 16 hopping channels", LIB, {"frequencies_hz": None,

@@ -39,6 +39,22 @@ def test_fast_misplaced_books_found():
     assert r["tagorder-grouped"]["misplaced_recall"] >= 0.85
 
 
+def test_fast_no_false_alarm_on_clean_close_shelves_in_the_matched_room(monkeypatch):
+    """Issue 9: on clean 1-3 cm shelves at most one false alarm per 20 shelves. In the
+    matched room, in continuous motion with 16 channels, the per-row σ alone
+    (``sigma='model'``) flagged 45 books on 20 such shelves (bench/results/README.md); the
+    default's σ (the larger of it and the block sandwich) must flag none on these three,
+    and the per-row σ alone is the control that shows the check can fail."""
+    from tagorder.bench import accuracy as acc
+
+    ov = {"environment": "matched", "spacing_min_m": 0.01, "spacing_max_m": 0.03}
+    st = Setting("t", "t", PREV, ov, ["default", "default-model-sigma"])
+    monkeypatch.setitem(acc.EXTRA, "default-model-sigma", ("default", {"sigma": "model"}))
+    scenes = [run_scene(st, s) for s in (100, 101, 102)]
+    assert sum(sc["default"]["fp"] for sc in scenes) == 0
+    assert sum(sc["default-model-sigma"]["fp"] for sc in scenes) >= 2
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("preset,lo,hi,exact,within1", [
     (PREV, 0.01, 0.03, 0.95, None),

@@ -354,6 +354,46 @@ def test_pair_residuals_and_sigma_are_the_numpy_expressions():
         assert pair_sigma_x(prob, xyz, r) == pytest.approx(sigma, rel=1e-12)
 
 
+def test_sandwich_sigma_is_the_numpy_expression():
+    """default's block-sandwich σ_x equals H⁻¹ S H⁻¹ written in numpy (x and the depth
+    direction; each pair's score w·r·g summed over 10 cm blocks of path, all rows)."""
+    from tagorder.localize.default import pair_residuals, sandwich_sigma_x
+    from tagorder.localize.registry import get_method
+    from tagorder.model.geometry import resolve_antenna_positions
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=2, environment="matched")
+    reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
+    m = get_method("default")
+    for tag in list(reads.by_tag())[:5]:
+        va = m.virtual_antennas(tag)
+        prob = m.problem(va, tag, None)
+        ps = prob.pairs
+        xyz = va.xyz_m.mean(axis=0) + np.array([0.01, 1.0, 0.1])
+        r = pair_residuals(prob, xyz)
+        v = xyz[None, :] - prob.ant_xyz_m
+        u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-6)[:, None]
+        G = prob.k_rad_m[ps.b, None] * u[ps.b] - prob.k_rad_m[ps.a, None] * u[ps.a]
+        e = np.r_[0.0, xyz[1:] - prob.ant_xyz_m[:, 1:].mean(axis=0)]
+        e /= np.linalg.norm(e)
+        g = np.stack([G[:, 0], G @ e], axis=1)
+        H = (g * ps.weight[:, None]).T @ g
+        mid = 0.5 * (va.path_m[ps.a] + va.path_m[ps.b])
+        blk = np.floor((mid - mid.min()) / 0.1).astype(int)
+        S = np.zeros((blk.max() + 1, 2))
+        np.add.at(S, blk, g * (ps.weight * r)[:, None])
+        Hi = np.linalg.inv(H)
+        want = np.sqrt((Hi @ S.T @ S @ Hi)[0, 0])
+        assert sandwich_sigma_x(prob, va.path_m, xyz, r) == pytest.approx(want, rel=1e-9)
+
+
+def test_default_sigma_option_is_checked():
+    from tagorder.localize.default import DefaultLocalizer
+
+    with pytest.raises(ValueError, match="sigma must be"):
+        DefaultLocalizer(sigma="fisher")
+
+
 @pytest.mark.parametrize("track", ["straight", "turning", "still"])
 def test_antenna_positions_are_the_interpolated_poses_plus_rotated_offsets(track):
     """antenna_positions (constant columns kept, one heading's cosine broadcast) equals the

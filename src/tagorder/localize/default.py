@@ -19,13 +19,19 @@ order. So:
    received amplitude 10^(RSSI/20); it was measured *worse* on the real recordings
    (D2 test 0.69 vs 0.93 exact on 12 runs), so it is an option, not the default.
 3. **π ambiguity** detected per tag and handled with doubled phases (shared preprocessing).
-4. **Along-shelf σ from the data.** At the peak, σ_x² = τ · σ_r² / Σ w g²: σ_r² is the
-   weighted variance of the pair residuals, g = ∂(k·Δd)/∂x, and τ = 1 + 2 Σ_ℓ ρ_ℓ is the
-   residuals' integrated autocorrelation along the path (:func:`correlation_factor`,
-   Geyer's initial positive sequence, per gap set); ``sigma_scale`` multiplies the result
-   (1 by default: no constant fitted to data). The 2 and 4 cm sets share antennas and
-   their overlap is not discounted, so σ may be small by up to √2; on the real recordings
-   the confidence it gives is calibrated to within 0.15 (``bench/results/real.md``).
+4. **Along-shelf σ from the data**, the larger of two estimates (``sigma='larger'``):
+   (a) σ_x² = τ · σ_r² / Σ w g², σ_r² the weighted variance of the pair residuals,
+   g = ∂(k·Δd)/∂x, τ = 1 + 2 Σ_ℓ ρ_ℓ the residuals' integrated autocorrelation along each
+   row (:func:`correlation_factor`, Geyer's initial positive sequence, per gap set;
+   :func:`pair_sigma_x`); (b) a block sandwich H⁻¹ S H⁻¹ in x and depth, the pairs'
+   scores w·r·g summed over 10 cm of path across *all* rows (:func:`sandwich_sigma_x`).
+   (a) treats the rows (channels) as independent looks; a tag's own direction-dependent
+   error is the same on every channel, which (b) counts once. On the real stop-and-go
+   recordings (a) alone was calibrated to within 0.15, but in continuous motion with 16
+   channels (the refit ``matched`` room, session 8) it was far too sure: 34-45 false alarms
+   on 10-20 clean 1-3 cm shelves, where the larger of the two gives none
+   (``bench/results/README.md``, "The default's σ (session 8)"). ``sigma_scale``
+   multiplies the result (1 by default: no constant fitted to data).
 5. **Peak search**: the shared coarse-to-fine search compiled whole, on a coarser grid
    and with local-maximum lobes and compass refinement, since pair images are smooth
    (:mod:`.hologram.pairsearch`; 1/8 of the evaluations of the shared schedule; on the
@@ -58,7 +64,8 @@ from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
-__all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x"]
+__all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
+           "sandwich_sigma_x"]
 
 COARSE_STEP_M = (0.09, 0.18, 0.0)
 """The default method's coarse grid (x, y, z), metres: 4.5 and 6 times the shared search's.
@@ -213,6 +220,108 @@ def _pair_sigma(ant, k, a, b, w, xyz, r, max_lag):  # pragma: no cover - compile
     return math.sqrt(_correlation_factor(r, seq, max_lag) / info)
 
 
+def sandwich_sigma_x(prob: Problem, path_m: np.ndarray, xyz_m: np.ndarray,
+                     residual_rad: np.ndarray, *, block_m: float = 0.1) -> float:
+    """Standard deviation of x at the peak from the pairs' scores summed in blocks of path,
+    metres (a block "sandwich" estimate, H⁻¹ S H⁻¹, in x and depth).
+
+    Each pair's score is w·r·g, with g = ∂(k_b d_b − k_a d_a)/∂(x, depth) (depth: the
+    direction from the antennas' mean height and depth to the tag, across the track) and r
+    its residual; the scores of all rows are summed per ``block_m`` of path (the pair's
+    mid-point), so an error common to every channel at one place counts once, however
+    many channels saw it, and S is the sum of the blocks' outer products. H = Σ w g gᵀ.
+    Blocks longer than the residuals' correlation are taken as independent.
+
+    Parameters
+    ----------
+    prob : Problem
+        A PAIRS problem.
+    path_m : ndarray, shape (K,)
+        Path coordinate of each virtual antenna (m).
+    xyz_m : ndarray, shape (3,)
+    residual_rad : ndarray, shape (P,)
+        :func:`pair_residuals` at ``xyz_m``.
+
+    Returns inf when the pairs carry no information on x.
+    """
+    ps = prob.pairs
+    assert ps is not None
+    mid = 0.5 * (np.asarray(path_m, dtype=np.float64)[ps.a]
+                 + np.asarray(path_m, dtype=np.float64)[ps.b])
+    return float(_sandwich_sigma(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight,
+                                 np.ascontiguousarray(xyz_m, dtype=np.float64),
+                                 np.ascontiguousarray(residual_rad, dtype=np.float64),
+                                 np.ascontiguousarray(mid), float(block_m)))
+
+
+@nb.njit(cache=True, nogil=True)
+def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover - compiled
+    """:func:`sandwich_sigma_x` compiled."""
+    n_ant = ant.shape[0]
+    u = np.empty((n_ant, 3))
+    my = 0.0
+    mz = 0.0
+    for i in range(n_ant):
+        vx = xyz[0] - ant[i, 0]
+        vy = xyz[1] - ant[i, 1]
+        vz = xyz[2] - ant[i, 2]
+        d = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+        u[i, 0] = vx / d
+        u[i, 1] = vy / d
+        u[i, 2] = vz / d
+        my += ant[i, 1]
+        mz += ant[i, 2]
+    ey = xyz[1] - my / n_ant
+    ez = xyz[2] - mz / n_ant
+    en = math.sqrt(ey * ey + ez * ez)
+    if en > 1e-9:
+        ey /= en
+        ez /= en
+    else:
+        ey, ez = 1.0, 0.0
+    n = len(a)
+    if n == 0:
+        return np.inf
+    lo = mid[0]
+    hi = mid[0]
+    for p in range(n):
+        lo = min(lo, mid[p])
+        hi = max(hi, mid[p])
+    n_blk = int((hi - lo) / block_m) + 1
+    sx = np.zeros(n_blk)
+    se = np.zeros(n_blk)
+    hxx = 0.0
+    hxe = 0.0
+    hee = 0.0
+    for p in range(n):
+        i = a[p]
+        j = b[p]
+        gx = k[j] * u[j, 0] - k[i] * u[i, 0]
+        ge = (k[j] * u[j, 1] - k[i] * u[i, 1]) * ey + (k[j] * u[j, 2] - k[i] * u[i, 2]) * ez
+        hxx += w[p] * gx * gx
+        hxe += w[p] * gx * ge
+        hee += w[p] * ge * ge
+        q = int((mid[p] - lo) / block_m)
+        sx[q] += w[p] * r[p] * gx
+        se[q] += w[p] * r[p] * ge
+    det = hxx * hee - hxe * hxe
+    if not det > 1e-12 * max(hxx * hee, 1e-300):
+        if not hxx > 0:
+            return np.inf
+        mxx = 0.0
+        for q in range(n_blk):
+            mxx += sx[q] * sx[q]
+        return math.sqrt(mxx) / hxx
+    # row x of H^-1: (hee, -hxe) / det; var_x = h M h^T
+    h0 = hee / det
+    h1 = -hxe / det
+    var = 0.0
+    for q in range(n_blk):
+        t = h0 * sx[q] + h1 * se[q]
+        var += t * t
+    return math.sqrt(var)
+
+
 class DefaultLocalizer(HologramLocalizer):
     """``default``: tagorder's method (module docstring).
 
@@ -224,6 +333,11 @@ class DefaultLocalizer(HologramLocalizer):
         Virtual-antenna weights (a pair's is the product of its two).
     sigma_scale : float
         Factor on the computed along-shelf σ.
+    sigma : {'larger', 'model', 'sandwich'}
+        The along-shelf σ: ``'model'`` the pairs' Fisher information inflated by the
+        residuals' autocorrelation along each row (:func:`pair_sigma_x`), ``'sandwich'``
+        the block sandwich over all rows (:func:`sandwich_sigma_x`, 10 cm blocks),
+        ``'larger'`` (default) the larger of the two (module docstring, item 4).
     search : {'lean', 'grid'}
         The peak search: ``'lean'`` (default) is :mod:`~.hologram.pairsearch`'s schedule for
         smooth pair images (lobes are local maxima, compass refinement) from a coarse grid
@@ -250,7 +364,9 @@ class DefaultLocalizer(HologramLocalizer):
     def __init__(self, *, gaps_m: tuple[float, ...] | list[float] = (0.02, 0.04),
                  weighting: Literal["rssi", "resultant", "none"] = "resultant",
                  sigma_scale: float = 1.0, max_gap_m: float = 0.25,
-                 search: Literal["lean", "grid"] = "lean", **options: Any) -> None:
+                 search: Literal["lean", "grid"] = "lean",
+                 sigma: Literal["model", "sandwich", "larger"] = "larger",
+                 **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -264,6 +380,9 @@ class DefaultLocalizer(HologramLocalizer):
                              f"got {weighting!r}")
         if not sigma_scale > 0:
             raise ValueError(f"sigma_scale must be positive, got {sigma_scale!r}")
+        if sigma not in ("model", "sandwich", "larger"):
+            raise ValueError(f"sigma must be 'model', 'sandwich' or 'larger', got {sigma!r}")
+        self.sigma = sigma
         self.gaps_m = gaps
         self.weighting = weighting
         self.sigma_scale = float(sigma_scale)
@@ -304,7 +423,13 @@ class DefaultLocalizer(HologramLocalizer):
         pk = self._search(prob, region)
         xyz = pk.xyz_m
         r = pair_residuals(prob, xyz)
-        sigma_x = self.sigma_scale * pair_sigma_x(prob, xyz, r)
+        if self.sigma == "model":
+            sigma_x = pair_sigma_x(prob, xyz, r)
+        else:
+            sigma_x = sandwich_sigma_x(prob, va.path_m, xyz, r)
+            if self.sigma == "larger":
+                sigma_x = max(sigma_x, pair_sigma_x(prob, xyz, r))
+        sigma_x *= self.sigma_scale
         x, y, z = (float(v) for v in xyz)
         return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=float(pk.value),
                            info={"peak": pk.value, "sharpness": pk.sharpness,

@@ -387,11 +387,31 @@ def test_sandwich_sigma_is_the_numpy_expression():
         assert sandwich_sigma_x(prob, va.path_m, xyz, r) == pytest.approx(want, rel=1e-9)
 
 
+def test_default_sigma_is_the_larger_of_the_two():
+    """``sigma='larger'`` (the default) keeps, per tag, the larger of the per-row σ and the
+    sandwich; positions do not depend on the σ."""
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=3, environment="matched", n_tags=8)
+    res = {k: {e.epc: e for e in locate_bundle(b, "default", options={"sigma": k}).tags}
+           for k in ("model", "sandwich", "larger")}
+    assert res["larger"]
+    for epc, e in res["larger"].items():
+        want = max(res["model"][epc].info["sigma_x_m"], res["sandwich"][epc].info["sigma_x_m"])
+        assert e.info["sigma_x_m"] == want
+        assert e.x_m == res["model"][epc].x_m
+    assert any(res["sandwich"][k].info["sigma_x_m"] > res["model"][k].info["sigma_x_m"]
+               for k in res["larger"])
+
+
 def test_default_sigma_option_is_checked():
-    from tagorder.localize.default import DefaultLocalizer
+    from tagorder.localize.default import DefaultLocalizer, sandwich_sigma_x
 
     with pytest.raises(ValueError, match="sigma must be"):
         DefaultLocalizer(sigma="fisher")
+    with pytest.raises(ValueError, match="block_m"):
+        sandwich_sigma_x(None, np.zeros(1), np.zeros(3), np.zeros(1), block_m=0.0)
 
 
 @pytest.mark.parametrize("track", ["straight", "turning", "still"])

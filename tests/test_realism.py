@@ -211,7 +211,44 @@ def test_accuracy_simulates_sets_at_the_real_distances(tmp_path, free_sims):
     assert r["sim_sets_at_or_below_real"] == np.mean(np.array(r["sim_set_exact"]) <= 0.5)
     md = markdown({"command": "x", "seconds": 1.0, "sim_seeds": 1, "stats": {},
                    "accuracy": acc})
+    with pytest.raises(ValueError, match="at least one simulated set"):
+        accuracy(data, "fake", 0, "free", methods=["default"], real_json=real_json)
     assert "sim sets 10/50/90 %" in md and "sets ≤ real" in md
     (data / "empty").mkdir()
     with pytest.raises(ValueError, match="no bundles"):
         real_distances(data, "empty")
+
+
+def test_accuracy_sets_pool_each_seed_over_its_distances(tmp_path, monkeypatch, free_sims):
+    """Each simulated set is one seed at every real distance: the per-set accuracy sums
+    that seed's scenes (a stub scorer whose counts depend on the seed and the distance
+    tells a wrong grouping apart)."""
+    import json
+
+    import tagorder.bench._pool as pool
+    from tagorder.bench.realism import accuracy, real_distances
+    from tagorder.io import write_bundle
+
+    data = tmp_path / "data"
+    for i, s in enumerate(free_sims):
+        write_bundle(s.bundle, data / "fake" / f"run{i}")
+    dists = real_distances(data, "fake")
+    assert len(dists) == 2
+
+    def stub(fn, jobs, *, workers, progress_every=0):
+        out = []
+        for (_, methods, ov), seed in jobs:
+            k = dists.index(ov["shelf_distance_m"])
+            out.append({m: (seed + 2 * k, 0, 10) for m in methods})  # exact count
+        return out
+
+    monkeypatch.setattr(pool, "run_scenes", stub)
+    real_json = tmp_path / "real.json"
+    real_json.write_text(json.dumps({"runs": {"fake": 2}, "sets": {"fake": {
+        "default": {"exact": 0.25, "within1": 0.5}}}}))
+    r = accuracy(data, "fake", 3, "free", methods=["default"], workers=1,
+                 real_json=real_json)["methods"]["default"]
+    # set s: (s + 0) + (s + 2) exact of 20 tags
+    assert r["sim_set_exact"] == [(2 * s + 2) / 20 for s in range(3)]
+    assert r["sim_exact"] == pytest.approx(sum(2 * s + 2 for s in range(3)) / 60)
+    assert r["sim_sets_at_or_below_real"] == pytest.approx(2 / 3)

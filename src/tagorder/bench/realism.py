@@ -26,7 +26,8 @@ each *row* (antenna port, channel):
     ``residual`` and ``step`` per band of ``|u|`` (:data:`U_EDGES`), u the sine of the
     angle between the reader's direction seen from the tag and the normal to the antenna
     track: the error's profile over the viewing angle (median over tags of each tag's rms
-    in the band). On the real recordings both grow 4-5x from broadside to |u| = 0.75;
+    in the band). On the real recordings the rms grows 2.4-3.2x and the step 3.1-3.8x
+    from broadside to |u| = 0.6-0.75;
     a method of phase differences between nearby locations (``default``, AdaRF's L1)
     weighs broadside most, one offset per row over the aperture (DAH, MobiTagbot) the
     edges, so the profile decides which of them a room favours.
@@ -405,7 +406,7 @@ def markdown(rep: dict[str, Any]) -> str:
             if sets_cols:
                 q = r["sim_set_q"]
                 extra = (f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} | "
-                         f"{r['sim_sets_at_or_below_real']:.2f} | ")
+                         f"{_f(r['sim_sets_at_or_below_real'])} | ")
             lines.append(f"| {m} | {_f(r['real_exact'])} | {_f(r['sim_exact'])} | "
                          f"{'–' if d is None else f'{d:+.3f}'} | {extra}"
                          f"{_f(r['real_within1'])} | {_f(r['sim_within1'])} |")
@@ -484,6 +485,9 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
     from tagorder.bench._pool import run_scenes
     from tagorder.localize import available_methods
 
+    if sim_sets < 1:
+        raise ValueError(f"the accuracy comparison needs at least one simulated set, "
+                         f"got {sim_sets}")
     methods = [m for m in (methods or ACCURACY_METHODS) if m in available_methods()]
     if real_json is not None:
         rr = json.loads(Path(real_json).read_text(encoding="utf-8"))
@@ -511,7 +515,9 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
                   "sim_within1": float(w1.sum() / n.sum()) if n.sum() else None,
                   "sim_set_exact": [float(v) for v in per_set],
                   "sim_set_q": [float(np.percentile(per_set, q)) for q in (10, 50, 90)],
-                  "sim_sets_at_or_below_real": float(np.mean(per_set <= real_exact + 1e-9))}
+                  "sim_sets_at_or_below_real": (
+                      None if real_exact is None
+                      else float(np.mean(per_set <= real_exact + 1e-9)))}
     return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_sets": sim_sets,
             "distances_m": dists, "environment": environment, "methods": out}
 
@@ -575,8 +581,13 @@ FIT_DWELL_S = 0.25
 (the statistics use per-location means, and the noise is ~0.015 rad), 3x faster."""
 FIT_SEEDS = range(1000, 1006)
 """Seeds of the fit's simulated scenes (never the seeds the comparison reports)."""
-FIT_GRID = {"shelf_reflector_rho_max_m": (0.06, 0.08), "tag_pattern_phase_rad": (0.45, 0.6)}
-"""The grid searched (scattering lengths are drawn from [max / 2, max])."""
+FIT_GRID = {"shelf_reflector_rho_max_m": (0.03, 0.04, 0.05),
+            "tag_pattern_phase_rad": (0.2, 0.25, 0.3)}
+"""The grid searched (scattering lengths are drawn from [max / 2, max]), about the room
+refit in session 8. That refit matched the profile over the viewing angle by hand (its
+prototypes are in ``realism.md``'s notes); the loss below does not hold the profile, and
+rounds 1-4 in ``realism.md`` searched the earlier room (a pattern in the sine of the angle,
+no growth, reflectors of 0.06-0.09 m), so their commands do not reproduce on this one."""
 
 
 def _fit_geometry(bundles: list[Bundle]) -> dict[str, Any]:

@@ -244,6 +244,8 @@ def sandwich_sigma_x(prob: Problem, path_m: np.ndarray, xyz_m: np.ndarray,
 
     Returns inf when the pairs carry no information on x.
     """
+    if not block_m > 0:
+        raise ValueError(f"block_m must be positive, got {block_m!r}")
     ps = prob.pairs
     assert ps is not None
     mid = 0.5 * (np.asarray(path_m, dtype=np.float64)[ps.a]
@@ -306,12 +308,7 @@ def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover 
         se[q] += w[p] * r[p] * ge
     det = hxx * hee - hxe * hxe
     if not det > 1e-12 * max(hxx * hee, 1e-300):
-        if not hxx > 0:
-            return np.inf
-        mxx = 0.0
-        for q in range(n_blk):
-            mxx += sx[q] * sx[q]
-        return math.sqrt(mxx) / hxx
+        return np.inf  # x and depth not separable: no information on x alone
     # row x of H^-1: (hee, -hxe) / det; var_x = h M h^T
     h0 = hee / det
     h1 = -hxe / det

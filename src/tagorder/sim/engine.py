@@ -296,7 +296,8 @@ def _bundle(scene: Scene, layout: Layout, kin: Kinematics, reads: Reads,
             y_m=(scene.shelf_distance_m - 0.2, scene.shelf_distance_m + 0.2), z_m=tuple(z_rng))
         shelf_y = None
     else:
-        xm = scene.search_x_margin_m
+        xm = (scene.search_x_margin_m if scene.search_x_beyond_path_m is None
+              else scene.path_margin_m + scene.search_x_beyond_path_m)
         region = SearchRegion(
             x_m=(float(xyz[:, 0].min() - xm), float(xyz[:, 0].max() + xm)),
             y_m=scene.search_y_m or (scene.shelf_distance_m - 0.2,

@@ -284,7 +284,7 @@ def _adarf_d2(rng: np.random.Generator) -> dict[str, Any]:
         environment="matched", n_tags=8, spacing_min_m=0.08, spacing_max_m=0.08,
         shelf_distance_m=distance, tag_y_jitter_m=0.002,
         tag_height_m=h, tag_height_jitter_m=0.0, shadowing=False,
-        path_margin_m=margin, search_x_margin_m=margin + 0.1, search_y_m=(0.3, 1.2),
+        path_margin_m=margin, search_x_beyond_path_m=0.1, search_y_m=(0.3, 1.2),
         antenna_ports=(1,), antenna_offsets_m=((0.0, 0.0, h),),
         antenna_boresights=((0.0, 1.0, 0.0),), frequencies_hz=ADARF_CHANNELS_HZ,
         channel_dwell_s=0.1, motion="stop-and-go", stop_step_m=0.02, stop_dwell_s=0.8,

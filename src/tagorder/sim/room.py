@@ -30,8 +30,8 @@ Their number per metre (not per tag) keeps the room the same whatever the tag sp
 
 Each tag also has its own angle-dependent phase response (:func:`tag_phase_pattern`).
 Session 8 found what the statistics above missed: on the real recordings the error is
-small and slow at broadside and grows 4-5x toward the aperture's edges, in rms and in
-its change per 2 cm (``residual_by_u``, ``step_by_u`` of :mod:`tagorder.bench.realism`),
+small and slow at broadside and grows toward the aperture's edges, about 3x in rms and
+3-4x in its change per 2 cm (``residual_by_u``, ``step_by_u`` of :mod:`tagorder.bench.realism`),
 while these reflectors and a pattern in the sine of the angle gave a flat profile whose
 change per 2 cm was largest at broadside. The ``matched`` room now takes the pattern in
 the angle's tangent, growing toward grazing angles, with reflectors half as strong; the
@@ -52,6 +52,14 @@ from tagorder.sim.scene import Scene
 
 Z_HALF_M = 0.1
 """Half-height of the band the reflectors are placed in, about the row's height (m)."""
+
+GROWTH_U_MAX = 0.75
+"""The pattern's growth toward grazing angles stops at this |u|: the real recordings
+measure it up to |u| = 0.75 (``bench/results/realism.md``), nothing beyond."""
+
+TAN_MAX = 3.0
+"""The ``'tangent'`` axis is bounded at +-3 (|u| = 0.95): the tangent grows without bound
+at grazing angles (a reader beside the tag, a turntable's or a belt's geometry)."""
 
 
 def shelf_reflectors(scene: Scene, tag_xyz_m: np.ndarray, rng: np.random.Generator
@@ -118,8 +126,10 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
     slows toward the edges as ``cos**3`` of the angle). ``f_tj`` is uniform in
     ``tag_pattern_cycles`` (cycles per unit of ``w``), ``phi_tj`` uniform; ``sigma =
     tag_pattern_phase_rad`` is the rms at broadside and ``growth = tag_pattern_growth``
-    makes it grow toward grazing angles, as the real error does (0.3 rad at broadside to
-    1.2-1.5 rad at |u| = 0.75 on AdaRF's D2, ``bench/results/realism.md``).
+    makes it grow toward grazing angles, up to |u| = :data:`GROWTH_U_MAX` and constant
+    beyond, as the real error does (AdaRF's D2: a residual of 0.34-0.48 rad at |u| < 0.15
+    and 1.07-1.16 rad at 0.6-0.75 after one offset per row, ``bench/results/realism.md``).
+    ``w`` on the tangent axis is bounded at +-:data:`TAN_MAX`.
 
     Parameters
     ----------
@@ -133,12 +143,13 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
     v = np.asarray(tag_to_reader_m, dtype=float)
     u = v[:, 0] / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
     if scene.tag_pattern_axis == "tangent":
-        w = v[:, 0] / np.maximum(np.abs(v[:, 1]), 1e-9)
+        w = np.clip(v[:, 0] / np.maximum(np.abs(v[:, 1]), 1e-9), -TAN_MAX, TAN_MAX)
     else:
         w = u
     lo, hi = scene.tag_pattern_cycles
     f = rng.uniform(lo, hi, (n_tags, 3))
     phi = rng.uniform(0, 2 * np.pi, (n_tags, 3))
     arg = 2 * np.pi * f[tag] * w[:, None] + phi[tag]
-    amp = scene.tag_pattern_phase_rad * (1.0 + scene.tag_pattern_growth * u * u)
+    uc = np.minimum(np.abs(u), GROWTH_U_MAX)
+    amp = scene.tag_pattern_phase_rad * (1.0 + scene.tag_pattern_growth * uc * uc)
     return amp * np.sqrt(2.0 / 3.0) * np.cos(arg).sum(axis=1)

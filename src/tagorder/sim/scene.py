@@ -52,7 +52,7 @@ MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
 """The shelf reflectors and tag phase patterns of the ``matched`` room. Session 8 refit it
 to the real recordings' error *profile over the viewing angle* (``bench/results/
 realism.md``, "The profile over the viewing angle"): there the error is small and slow at
-broadside and grows 4-5x toward |u| = 0.75, in rms and in its change per 2 cm, which the
+broadside and grows toward |u| = 0.75, ~3x in rms and 3-4x in its change per 2 cm, which the
 earlier room (reflectors of 0.04-0.08 m, a 0.6 rad pattern in the sine of the angle) did
 not show. Earlier fits: ``tagorder.bench.realism.fit_room``, recorded in the same file."""
 
@@ -304,6 +304,10 @@ class Scene:
         survey.json's search_region y (a known track); None = ``shelf_distance_m`` +-0.2 m.
     search_x_margin_m : float
         The search region's x spans the shelf tags +- this (a known track).
+    search_x_beyond_path_m : float or None
+        If set, the search region's x spans the shelf tags +- (``path_margin_m`` + this):
+        the reader's path +- this, what ``tagorder import --format adarf`` writes (a known
+        track; overrides ``search_x_margin_m``).
     """
 
     preset: str = "custom"
@@ -420,6 +424,7 @@ class Scene:
     search_z_m: tuple[float, float] | None = None
     search_y_m: tuple[float, float] | None = None
     search_x_margin_m: float = 0.3
+    search_x_beyond_path_m: float | None = None
 
     # ------------------------------------------------------------------ resolution
     def __post_init__(self) -> None:
@@ -513,6 +518,16 @@ class Scene:
             raise bad("speed_variation", "must be in [0, 1)")
         if not 0 <= self.read_miss_prob < 1:
             raise bad("read_miss_prob", "must be in [0, 1)")
+        if not self.tag_pattern_phase_rad >= 0:
+            raise bad("tag_pattern_phase_rad", "must be >= 0")
+        if not (len(self.tag_pattern_cycles) == 2
+                and 0 <= self.tag_pattern_cycles[0] <= self.tag_pattern_cycles[1]):
+            raise bad("tag_pattern_cycles", "expected (low, high) with 0 <= low <= high")
+        if not (math.isfinite(self.search_x_margin_m) and self.search_x_margin_m >= 0):
+            raise bad("search_x_margin_m", "must be finite and >= 0")
+        if self.search_x_beyond_path_m is not None and not (
+                math.isfinite(self.search_x_beyond_path_m) and self.search_x_beyond_path_m >= 0):
+            raise bad("search_x_beyond_path_m", "must be finite and >= 0")
         if self.tag_pattern_axis not in ("sine", "tangent"):
             raise bad("tag_pattern_axis", "expected 'sine' or 'tangent'")
         if not self.tag_pattern_growth >= 0:

@@ -477,7 +477,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
         report = merge_previous(report, out_dir / "stpp.json",
                                 command=f"{command} ({report['wall_s']} s wall)",
                                 keep=("command", "wall_s", "latency", "fig12_kernel",
-                                      "seeds_per_setting"))
+                                      "seeds_per_setting", "machine", "python"))
     (out_dir / "stpp.json").write_text(json.dumps(report, indent=1, default=str))
     (out_dir / "stpp.md").write_text(markdown(report))
     return report

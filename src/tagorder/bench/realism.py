@@ -505,9 +505,9 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
     rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
     out: dict[str, Any] = {}
     for m in methods:
-        ex = np.array([r[m][0] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
-        w1 = np.array([r[m][1] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
-        n = np.array([r[m][2] for r in rows]).reshape(sim_sets, len(dists)).sum(axis=1)
+        # jobs run seed by seed, each over every distance: one row per set
+        ex, w1, n = np.array([r[m] for r in rows], dtype=np.float64).reshape(
+            sim_sets, len(dists), 3).sum(axis=1).T
         per_set = ex / np.maximum(n, 1)
         real_exact = agg[m]["exact"]
         out[m] = {"real_exact": real_exact, "real_within1": agg[m]["within1"],

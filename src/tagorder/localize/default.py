@@ -175,6 +175,22 @@ def grouped_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) 
     return float(np.sqrt(correlation_factor(residual_rad, rows) / info))
 
 
+@nb.njit(cache=True, nogil=True)
+def _unit_vectors(ant, xyz):  # pragma: no cover - compiled
+    """Unit vectors from each antenna to ``xyz``, shape (K, 3) (norms floored at 1 µm)."""
+    n_ant = ant.shape[0]
+    u = np.empty((n_ant, 3))
+    for i in range(n_ant):
+        vx = xyz[0] - ant[i, 0]
+        vy = xyz[1] - ant[i, 1]
+        vz = xyz[2] - ant[i, 2]
+        d = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+        u[i, 0] = vx / d
+        u[i, 1] = vy / d
+        u[i, 2] = vz / d
+    return u
+
+
 def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> float:
     """Standard deviation of x at the peak, metres (module docstring, item 4).
 
@@ -193,13 +209,7 @@ def _pair_sigma(ant, k, a, b, w, xyz, r, max_lag):  # pragma: no cover - compile
     in pair order (the last bits differ from numpy's pairwise sums), the pairs' sequences
     (a new one wherever ``a`` does not step by one: pairs run in (gap, row, path) order)
     for :func:`correlation_factor`."""
-    n_ant = ant.shape[0]
-    ux = np.empty(n_ant)
-    for i in range(n_ant):
-        vx = xyz[0] - ant[i, 0]
-        vy = xyz[1] - ant[i, 1]
-        vz = xyz[2] - ant[i, 2]
-        ux[i] = vx / max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+    ux = _unit_vectors(ant, xyz)[:, 0]
     n = len(a)
     wsum = 0.0
     wr2 = 0.0
@@ -260,17 +270,10 @@ def sandwich_sigma_x(prob: Problem, path_m: np.ndarray, xyz_m: np.ndarray,
 def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover - compiled
     """:func:`sandwich_sigma_x` compiled."""
     n_ant = ant.shape[0]
-    u = np.empty((n_ant, 3))
+    u = _unit_vectors(ant, xyz)
     my = 0.0
     mz = 0.0
     for i in range(n_ant):
-        vx = xyz[0] - ant[i, 0]
-        vy = xyz[1] - ant[i, 1]
-        vz = xyz[2] - ant[i, 2]
-        d = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
-        u[i, 0] = vx / d
-        u[i, 1] = vy / d
-        u[i, 2] = vz / d
         my += ant[i, 1]
         mz += ant[i, 2]
     ey = xyz[1] - my / n_ant

@@ -24,8 +24,12 @@ demo: install
 test-deps:
 	bash scripts/test-deps.sh
 
+# Compile numba's kernels of the default method's per-tag path once before the suite: in a
+# fresh clone that takes 80-100 s on a 2-core machine, which would otherwise land inside the
+# first service test's wait for its survey to be processed.
 test: install test-deps
 	$(BIN)/python -m ruff check src tests
+	$(BIN)/python -c "from tagorder.pipeline.warm import warm_up; assert warm_up(), 'warm-up failed'"
 	$(BIN)/python -m pytest -q
 
 test-slow: install

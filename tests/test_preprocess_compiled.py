@@ -323,20 +323,27 @@ def test_make_pairs_of_several_gaps_are_each_gaps_pairs_in_turn():
         make_pairs(theta, path, rs, gap_m=(0.02, 0.003))
 
 
-def test_pair_residuals_and_sigma_are_the_numpy_expressions():
-    """default's residuals at the peak equal the former numpy expression to the bit, its
-    σ_x to the last bits (sums in pair order instead of numpy's pairwise ones)."""
-    from tagorder.localize.default import correlation_factor, pair_residuals, pair_sigma_x
+def _default_problems(n_tags: int, seed: int, **overrides):
+    """(virtual antennas, pair problem) of ``default`` for the first ``n_tags`` tags of a
+    simulated ``mobitagbot-prevalent`` scene."""
     from tagorder.localize.registry import get_method
     from tagorder.model.geometry import resolve_antenna_positions
     from tagorder.sim import simulate
 
-    b = simulate("mobitagbot-prevalent", seed=1)
+    b = simulate("mobitagbot-prevalent", seed=seed, **overrides)
     reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
     m = get_method("default")
-    for tag in list(reads.by_tag())[:6]:
+    for tag in list(reads.by_tag())[:n_tags]:
         va = m.virtual_antennas(tag)
-        prob = m.problem(va, tag, None)
+        yield va, m.problem(va, tag, None)
+
+
+def test_pair_residuals_and_sigma_are_the_numpy_expressions():
+    """default's residuals at the peak equal the former numpy expression to the bit, its
+    σ_x to the last bits (sums in pair order instead of numpy's pairwise ones)."""
+    from tagorder.localize.default import correlation_factor, pair_residuals, pair_sigma_x
+
+    for va, prob in _default_problems(6, seed=1):
         ps = prob.pairs
         xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 0.8, 0.1])
         d = np.linalg.norm(prob.ant_xyz_m - xyz[None, :], axis=1)
@@ -358,16 +365,8 @@ def test_sandwich_sigma_is_the_numpy_expression():
     """default's block-sandwich σ_x equals H⁻¹ S H⁻¹ written in numpy (x and the depth
     direction; each pair's score w·r·g summed over 10 cm blocks of path, all rows)."""
     from tagorder.localize.default import pair_residuals, sandwich_sigma_x
-    from tagorder.localize.registry import get_method
-    from tagorder.model.geometry import resolve_antenna_positions
-    from tagorder.sim import simulate
 
-    b = simulate("mobitagbot-prevalent", seed=2, environment="matched")
-    reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
-    m = get_method("default")
-    for tag in list(reads.by_tag())[:5]:
-        va = m.virtual_antennas(tag)
-        prob = m.problem(va, tag, None)
+    for va, prob in _default_problems(5, seed=2, environment="matched"):
         ps = prob.pairs
         xyz = va.xyz_m.mean(axis=0) + np.array([0.01, 1.0, 0.1])
         r = pair_residuals(prob, xyz)

@@ -388,13 +388,15 @@ def test_sandwich_sigma_is_the_numpy_expression():
 
 def test_default_sigma_is_the_larger_of_the_two():
     """``sigma='larger'`` (the default) keeps, per tag, the larger of the per-row σ and the
-    sandwich; positions do not depend on the σ."""
+    sandwich; positions do not depend on the σ (the short pairs' placement: the long
+    one's σ is bounded by it, ``tests/test_baseline.py``)."""
     from tagorder.pipeline import locate_bundle
     from tagorder.sim import simulate
 
     b = simulate("mobitagbot-prevalent", seed=3, environment="matched", n_tags=8)
-    res = {k: {e.epc: e for e in locate_bundle(b, "default", options={"sigma": k}).tags}
-           for k in ("model", "sandwich", "larger")}
+    res = {k: {e.epc: e for e in locate_bundle(
+        b, "default", options={"sigma": k, "baseline": "short"}).tags}
+        for k in ("model", "sandwich", "larger")}
     assert res["larger"]
     for epc, e in res["larger"].items():
         want = max(res["model"][epc].info["sigma_x_m"], res["sandwich"][epc].info["sigma_x_m"])

@@ -41,6 +41,15 @@ order. So:
 6. **Confidence** = the probability that the tag is on the right side of both its measured
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
+7. **Baseline chosen by the survey** (``baseline='adaptive'``, :mod:`.baseline`): every
+   tag is also placed with long pairs (gaps 2–32 cm, :data:`LONG_GAPS_M`), and each tag's
+   residual variogram predicts the error variance of both placements. Only where a sign
+   test over the survey's tags (p < 0.05) says most of them are better placed by the long
+   pairs does the survey take them: a white-noise-dominated survey (a fast reader's few
+   reads per bin), where short differences amplify the noise. On every real set the test
+   keeps the short pairs; in a noisier copy of MobiTagbot's prevalent room (0.5 rad phase
+   noise, 1–3 cm) the long pairs order 0.99 exactly where the short ones order 0.84
+   (``bench/results/README.md``, "The adaptive baseline (session 9)").
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -57,15 +66,30 @@ import numba as nb
 import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
+from tagorder.localize.baseline import _unit_and_depth, predicted_var_x, prefer_long, va_covariance
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
 from tagorder.localize.hologram.pairs import make_pairs
+from tagorder.localize.hologram.pairsearch import pair_search
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
            "sandwich_sigma_x"]
+
+LONG_WINDOW_M = (0.1, 0.2)
+"""Half-widths (x, depth) of the long pairs' search about the short pairs' peak, metres."""
+
+LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
+"""The long pairs' coarse grid (x, y, z), metres: the shared search's usual one."""
+
+SANDWICH_BLOCK_M = 0.1
+"""The σ sandwich's block of path, metres (longer for a pair set with longer gaps)."""
+
+LONG_GAPS_M = (0.02, 0.04, 0.08, 0.16, 0.32, 0.64)
+"""The long pair set of the adaptive baseline, metres (:mod:`.baseline`): gaps doubling up
+to 64 cm."""
 
 COARSE_STEP_M = (0.09, 0.18, 0.0)
 """The default method's coarse grid (x, y, z), metres: 4.5 and 6 times the shared search's.
@@ -175,22 +199,6 @@ def grouped_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) 
     return float(np.sqrt(correlation_factor(residual_rad, rows) / info))
 
 
-@nb.njit(cache=True, nogil=True)
-def _unit_vectors(ant, xyz):  # pragma: no cover - compiled
-    """Unit vectors from each antenna to ``xyz``, shape (K, 3) (norms floored at 1 µm)."""
-    n_ant = ant.shape[0]
-    u = np.empty((n_ant, 3))
-    for i in range(n_ant):
-        vx = xyz[0] - ant[i, 0]
-        vy = xyz[1] - ant[i, 1]
-        vz = xyz[2] - ant[i, 2]
-        d = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
-        u[i, 0] = vx / d
-        u[i, 1] = vy / d
-        u[i, 2] = vz / d
-    return u
-
-
 def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> float:
     """Standard deviation of x at the peak, metres (module docstring, item 4).
 
@@ -209,7 +217,7 @@ def _pair_sigma(ant, k, a, b, w, xyz, r, max_lag):  # pragma: no cover - compile
     in pair order (the last bits differ from numpy's pairwise sums), the pairs' sequences
     (a new one wherever ``a`` does not step by one: pairs run in (gap, row, path) order)
     for :func:`correlation_factor`."""
-    ux = _unit_vectors(ant, xyz)[:, 0]
+    ux = _unit_and_depth(ant, xyz)[0][:, 0]
     n = len(a)
     wsum = 0.0
     wr2 = 0.0
@@ -269,21 +277,7 @@ def sandwich_sigma_x(prob: Problem, path_m: np.ndarray, xyz_m: np.ndarray,
 @nb.njit(cache=True, nogil=True)
 def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover - compiled
     """:func:`sandwich_sigma_x` compiled."""
-    n_ant = ant.shape[0]
-    u = _unit_vectors(ant, xyz)
-    my = 0.0
-    mz = 0.0
-    for i in range(n_ant):
-        my += ant[i, 1]
-        mz += ant[i, 2]
-    ey = xyz[1] - my / n_ant
-    ez = xyz[2] - mz / n_ant
-    en = math.sqrt(ey * ey + ez * ez)
-    if en > 1e-9:
-        ey /= en
-        ez /= en
-    else:
-        ey, ez = 1.0, 0.0
+    u, ey, ez = _unit_and_depth(ant, xyz)
     n = len(a)
     if n == 0:
         return np.inf
@@ -344,6 +338,14 @@ class DefaultLocalizer(HologramLocalizer):
         of ``coarse_step_m`` = (9, 18, 0) cm; ``'grid'`` is the shared
         :func:`~.hologram.search` (pass ``coarse_step_m=(0.02, 0.03, 0.0)`` for its usual
         grid). Both compiled; ``bench/results/README.md`` compares them.
+    baseline : {'adaptive', 'short', 'long'}
+        Which pairs place the tags: ``'short'`` the ``gaps_m`` pairs, ``'long'`` the
+        ``long_gaps_m`` pairs, ``'adaptive'`` (default) the long ones only where the
+        survey's own residuals say its error is white enough for them
+        (:mod:`~tagorder.localize.baseline`; module docstring, item 7).
+    long_gaps_m : sequence of float
+        The long pair set's gaps (its longest pair is twice the longest gap, or
+        ``max_gap_m`` if that is longer).
     max_gap_m : float
         Longest pair: a virtual antenna is paired with the next one of its row at least a
         gap ahead if that one is within 1.5 times the row's revisit distance (in continuous
@@ -366,6 +368,8 @@ class DefaultLocalizer(HologramLocalizer):
                  sigma_scale: float = 1.0, max_gap_m: float = 0.25,
                  search: Literal["lean", "grid"] = "lean",
                  sigma: Literal["model", "sandwich", "larger"] = "larger",
+                 baseline: Literal["adaptive", "short", "long"] = "adaptive",
+                 long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -390,6 +394,13 @@ class DefaultLocalizer(HologramLocalizer):
             raise ValueError(f"max_gap_m must be at least twice the largest gap, "
                              f"got {max_gap_m!r}")
         self.max_gap_m = float(max_gap_m)
+        if baseline not in ("adaptive", "short", "long"):
+            raise ValueError(f"baseline must be 'adaptive', 'short' or 'long', got {baseline!r}")
+        long_gaps = tuple(float(g) for g in np.atleast_1d(long_gaps_m))
+        if not long_gaps or min(long_gaps) <= 0:
+            raise ValueError(f"long_gaps_m must be positive path distances, got {long_gaps_m!r}")
+        self.baseline = baseline
+        self.long_gaps_m = long_gaps
 
     def weights(self, va: VirtualArray) -> np.ndarray:
         """Per virtual antenna weight, shape (K,)."""
@@ -415,24 +426,106 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
+        if self.baseline == "adaptive":
+            choose_baseline(ests)
         order_confidence(ests)
         return ests, unplaced
 
-    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
-        va, prob, region = self._prepare(tag, ctx)
-        pk = self._search(prob, region)
+    def _placement(self, prob: Problem, va: VirtualArray, region: np.ndarray,
+                   gaps_m: tuple[float, ...], *, near_m: np.ndarray | None = None
+                   ) -> dict[str, Any]:
+        """Peak, σ and diagnostics of one pair problem (its pairs' gaps ``gaps_m``).
+
+        ``near_m``: search only within :data:`LONG_WINDOW_M` of this point, on the finer
+        grid :data:`LONG_COARSE_STEP_M` (long pairs' images have fringes a coarse grid
+        steps over)."""
+        if near_m is None:
+            pk = self._search(prob, region)
+        else:
+            reg = np.array(region, dtype=np.float64)
+            for ax in range(2):
+                lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
+                hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
+                if hi > lo:
+                    reg[ax] = (lo, hi)
+            assert prob.pairs is not None
+            pk = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, reg,
+                             coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m,
+                             lean=self.lean_search,
+                             **(self.lean_options if self.lean_search else {}))
         xyz = pk.xyz_m
         r = pair_residuals(prob, xyz)
         if self.sigma == "model":
             sigma_x = pair_sigma_x(prob, xyz, r)
         else:
-            sigma_x = sandwich_sigma_x(prob, va.path_m, xyz, r)
+            # blocks no shorter than the set's longest gap, so overlapping pairs share one
+            sigma_x = sandwich_sigma_x(prob, va.path_m, xyz, r,
+                                       block_m=max(SANDWICH_BLOCK_M, max(gaps_m)))
             if self.sigma == "larger":
                 sigma_x = max(sigma_x, pair_sigma_x(prob, xyz, r))
-        sigma_x *= self.sigma_scale
         x, y, z = (float(v) for v in xyz)
-        return TagEstimate(tag.epc, x, y, z, order_key=x, confidence=float(pk.value),
-                           info={"peak": pk.value, "sharpness": pk.sharpness,
-                                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
-                                 "virtual_antennas": len(va), "pairs": len(prob.pairs),
-                                 "phase_mult": va.mult, "sigma_x_m": sigma_x})
+        return {"x_m": x, "y_m": y, "z_m": z, "peak": pk.value, "sharpness": pk.sharpness,
+                "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
+                "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale}
+
+    def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
+        va, prob, region = self._prepare(tag, ctx)
+        place = self._placement(prob, va, region, self.gaps_m)
+        info: dict[str, Any] = {"virtual_antennas": len(va), "phase_mult": va.mult,
+                                "baseline": "short"}
+        long_prob = None if self.baseline == "short" else self._long_problem(va, prob)
+        if long_prob is not None:
+            xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
+            model = va_covariance(prob, va, xyz)
+            info["var_short_m2"] = predicted_var_x(prob, va, xyz, model)
+            info["var_long_m2"] = predicted_var_x(long_prob, va, xyz, model)
+            alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
+            # a smooth error the long pairs share does not show in their residuals:
+            # never claim more than the short pairs' σ, and count the two placements'
+            # disagreement as error too
+            alt["sigma_x_m"] = math.hypot(max(alt["sigma_x_m"], place["sigma_x_m"]),
+                                          alt["x_m"] - place["x_m"])
+            info["long"] = alt
+        info.update(place)
+        est = TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
+                          order_key=place["x_m"], confidence=float(place["peak"]), info=info)
+        if self.baseline == "long":
+            take_long(est)
+        return est
+
+    def _long_problem(self, va: VirtualArray, prob: Problem) -> Problem | None:
+        """``prob`` with the long pairs (None where there are none)."""
+        ps = make_pairs(prob.theta_rad, va.path_m, va.row_start, gap_m=self.long_gaps_m,
+                        weight=self.weights(va),
+                        max_gap_m=max(self.max_gap_m, 2 * max(self.long_gaps_m)))
+        if len(ps) == 0 or not ps.weight.sum() > 0:
+            return None
+        return replace(prob, pairs=ps)
+
+
+def choose_baseline(ests: list[TagEstimate]) -> None:
+    """The survey's baseline (:func:`~tagorder.localize.baseline.prefer_long`): where the
+    sign test prefers the long pairs, every tag that has them takes their placement (its
+    short one kept as ``info["short"]``). Records ``baseline`` and the test
+    (``baseline_test``: k, m, p) in each ``info``."""
+    vs = np.array([e.info.get("var_short_m2", np.nan) for e in ests], dtype=np.float64)
+    vl = np.array([e.info.get("var_long_m2", np.nan) for e in ests], dtype=np.float64)
+    use_long, k, m, p = prefer_long(vs, vl)
+    for e in ests:
+        e.info["baseline_test"] = (k, m, p)
+        if use_long:
+            take_long(e)
+
+
+def take_long(e: TagEstimate) -> None:
+    """Give ``e`` its long pairs' placement, if it has one (the short one kept as
+    ``info["short"]``)."""
+    alt = e.info.get("long")
+    if alt is None or e.info.get("baseline") == "long":
+        return
+    e.info["short"] = {key: e.info[key] for key in alt}
+    e.info.update(alt)
+    e.info["baseline"] = "long"
+    e.x_m, e.y_m, e.z_m = alt["x_m"], alt["y_m"], alt["z_m"]
+    e.order_key = alt["x_m"]
+    e.confidence = float(alt["peak"])

@@ -1,0 +1,175 @@
+"""The default method's baseline choice (``tagorder.localize.baseline``): the predicted
+error variance, the sign test, and what the survey-level choice does in rooms of both
+kinds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from tagorder.localize.baseline import (
+    LAG_BIN_M,
+    U_EDGES,
+    predicted_var_x,
+    prefer_long,
+    sign_test_p,
+    va_covariance,
+)
+
+
+def test_sign_test_p_is_the_binomial_tail():
+    for k, m in [(0, 5), (3, 8), (7, 8), (8, 8), (15, 20), (20, 20), (1, 1)]:
+        assert sign_test_p(k, m) == pytest.approx(binom.sf(k - 1, m, 0.5), rel=1e-12)
+    assert sign_test_p(0, 0) == 1.0
+
+
+def test_prefer_long_counts_only_tags_with_both_values():
+    vs = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, np.nan, 1.0, 1.0])
+    vl = np.array([0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.1, np.nan, -1.0])
+    use, k, m, p = prefer_long(vs, vl)
+    assert (k, m) == (6, 6) and p == pytest.approx(1 / 64) and use
+    use, k, m, p = prefer_long(vs[:4], vl[:4])  # 4 of 4: p = 1/16 > 0.05
+    assert (k, m) == (4, 4) and not use
+    assert prefer_long(np.array([]), np.array([]))[0] is False
+
+
+def _problems(n_tags: int, seed: int, **overrides):
+    """(virtual antennas, short pair problem, long pair problem) of ``default`` for the
+    first ``n_tags`` tags of a simulated ``mobitagbot-prevalent`` scene."""
+    from tagorder.localize.registry import get_method
+    from tagorder.model.geometry import resolve_antenna_positions
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=seed, **overrides)
+    reads = resolve_antenna_positions(b.reads, b.poses, b.survey)
+    m = get_method("default")
+    for tag in list(reads.by_tag())[:n_tags]:
+        va = m.virtual_antennas(tag)
+        prob = m.problem(va, tag, None)
+        yield va, prob, m._long_problem(va, prob)
+
+
+def test_predicted_var_is_the_numpy_quadratic_form():
+    """cᵀ Σ c in numpy: c the linearised influence of each virtual antenna's phase on x (x
+    and depth fitted, H⁻¹ of the pairs), Σ_ij = s_i s_j ρ(lag, same row?) within one
+    antenna, 0 across antennas, s_i² on the diagonal."""
+    for va, short, long in _problems(3, seed=4, environment="matched"):
+        xyz = va.xyz_m.mean(axis=0) + np.array([0.01, 1.0, 0.05])
+        scale, corr = va_covariance(short, va, xyz)
+        rows = np.repeat(np.arange(short.n_rows), np.diff(short.row_start))
+        ant = np.asarray(va.row_antenna)[rows]
+        lag = np.minimum((np.abs(va.path_m[:, None] - va.path_m[None, :]) / LAG_BIN_M
+                          ).astype(int), corr.shape[1] - 1)
+        rho = np.where(rows[:, None] == rows[None, :], corr[0][lag], corr[1][lag])
+        cov = np.where(ant[:, None] == ant[None, :], rho, 0.0) * np.outer(scale, scale)
+        np.fill_diagonal(cov, scale ** 2)
+        for prob in (short, long):
+            ps = prob.pairs
+            v = xyz[None, :] - prob.ant_xyz_m
+            u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-6)[:, None]
+            G = prob.k_rad_m[ps.b, None] * u[ps.b] - prob.k_rad_m[ps.a, None] * u[ps.a]
+            e = np.r_[0.0, xyz[1:] - prob.ant_xyz_m[:, 1:].mean(axis=0)]
+            e /= np.linalg.norm(e)
+            g = np.stack([G[:, 0], G @ e], axis=1)
+            Hi = np.linalg.inv((g * ps.weight[:, None]).T @ g)
+            a = ps.weight * (g @ Hi[:, 0])
+            c = np.bincount(ps.b, a, len(va)) - np.bincount(ps.a, a, len(va))
+            for r in range(short.n_rows):  # every pair lies in one row: offsets cancel
+                assert abs(c[short.row_start[r]:short.row_start[r + 1]].sum()) < 1e-9
+            assert predicted_var_x(prob, va, xyz, (scale, corr)) == pytest.approx(
+                float(c @ cov @ c), rel=1e-9)
+
+
+def test_residual_scale_follows_the_bands_of_u():
+    """Each virtual antenna's scale is its |u| band's rms residual."""
+    from tagorder.localize.baseline import _va_residuals
+
+    for va, short, _ in _problems(2, seed=5, environment="matched"):
+        xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 1.0, 0.05])
+        scale, _ = va_covariance(short, va, xyz)
+        e = _va_residuals(short.ant_xyz_m, short.k_rad_m, short.theta_rad,
+                          short.row_start.astype(np.int64), xyz)
+        v = xyz[None, :] - short.ant_xyz_m
+        band = np.digitize(np.abs(v[:, 0]) / np.linalg.norm(v, axis=1), U_EDGES) - 1
+        for b in np.unique(band):
+            m = band == b
+            if m.sum() >= 8:
+                assert np.allclose(scale[m], np.sqrt(np.mean(e[m] ** 2)))
+
+
+def _errors(preset: str, seeds, options, **overrides):
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    out = []
+    for s in seeds:
+        b = simulate(preset, seed=s, **overrides)
+        tx = {str(e).upper(): p[0] for e, p in zip(b.truth.epc, b.truth.xyz_m, strict=True)}
+        res = locate_bundle(b, "default", options=options)
+        out.append((b, res, tx))
+    return out
+
+
+def test_predicted_var_is_the_spread_in_white_noise():
+    """Where the error is white (no multipath, 0.3 rad per read, MobiTagbot's continuous
+    reader), the predicted variance of both placements is the observed one (measured
+    ratios 1.00 and 0.87 over 10 scenes; checked within a factor of 2 on 6)."""
+    runs = _errors("mobitagbot-prevalent", range(6), None, multipath=False,
+                   phase_noise_rad=0.3, phase_noise_max_rad=0.3, shadowing=False,
+                   environment="low", spacing_min_m=0.05, spacing_max_m=0.08)
+    for key in ("short", "long"):
+        e2, pv = [], []
+        for _, res, tx in runs:
+            for t in res.tags:
+                place = t.info if t.info["baseline"] == key else t.info[key]
+                e2.append((place["x_m"] - tx[t.epc.upper()]) ** 2)
+                pv.append(t.info[f"var_{key}_m2"])
+        ratio = float(np.mean(e2) / np.mean(pv))
+        assert 0.5 < ratio < 2.0, (key, ratio)
+
+
+def test_white_noise_surveys_take_the_long_pairs_and_order_better():
+    """A noisier copy of MobiTagbot's prevalent room (0.5 rad per read, 1-3 cm): every
+    survey takes the long pairs, which order better than the short ones (20 scenes:
+    1.00 against 0.81 exact)."""
+    kw = dict(phase_noise_rad=0.5, phase_noise_max_rad=1.5, spacing_min_m=0.01,
+              spacing_max_m=0.03)
+    from tagorder.score import score_result
+
+    adaptive = _errors("mobitagbot-prevalent", range(4), None, **kw)
+    short = _errors("mobitagbot-prevalent", range(4), {"baseline": "short"}, **kw)
+    ex = {"adaptive": [], "short": []}
+    for name, runs in (("adaptive", adaptive), ("short", short)):
+        for b, res, _ in runs:
+            ex[name].append(score_result(res.to_json(), b.truth).exact)
+    for _, res, _ in adaptive:
+        assert all(t.info["baseline"] == "long" for t in res.tags)
+        k, m, p = res.tags[0].info["baseline_test"]
+        assert p < 0.05 and k > m / 2
+        for t in res.tags:  # the short placement is kept, the long σ never below it
+            assert t.info["sigma_x_m"] >= t.info["short"]["sigma_x_m"]
+            assert t.info["sigma_x_m"] >= abs(t.x_m - t.info["short"]["x_m"])
+    assert np.mean(ex["adaptive"]) >= np.mean(ex["short"]) + 0.08, ex
+
+
+def test_stop_and_go_tag_pattern_room_keeps_the_short_pairs():
+    """The room matched to the real recordings at their geometry (stop-and-go, 8
+    channels): the survey keeps the short pairs, so its result is ``baseline='short'``'s."""
+    adaptive = _errors("adarf-d2", range(4), None, environment="matched")
+    short = _errors("adarf-d2", range(4), {"baseline": "short"}, environment="matched")
+    for (_, ra, _), (_, rs, _) in zip(adaptive, short, strict=True):
+        assert all(t.info["baseline"] == "short" for t in ra.tags)
+        assert [(t.epc, t.x_m, t.confidence) for t in ra.tags] == \
+            [(t.epc, t.x_m, t.confidence) for t in rs.tags]
+
+
+def test_baseline_options_are_checked():
+    from tagorder.localize.default import DefaultLocalizer
+
+    with pytest.raises(ValueError, match="baseline must be"):
+        DefaultLocalizer(baseline="medium")
+    with pytest.raises(ValueError, match="long_gaps_m"):
+        DefaultLocalizer(long_gaps_m=[])
+    short = DefaultLocalizer(baseline="short")
+    assert short.baseline == "short"

@@ -28,11 +28,15 @@ DEFAULT_ENVIRONMENT = "matched"
 """The room of the ``matched`` group and of every sweep: the one whose phase-error
 statistics match the real recordings (``tagorder bench realism``, tagorder.sim.room)."""
 EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
-         "tagoram-dah-first": ("tagoram-dah", {"reference": "first"})}
+         "tagoram-dah-first": ("tagoram-dah", {"reference": "first"}),
+         "default-short": ("default", {"baseline": "short"})}
 
 PAPER = {
     "matched": "the room matched to the real recordings (bench/results/realism.md); paper "
                "rooms for comparison: MobiTagbot Table 2/3 exact 84–88 % (prevalent)",
+    "baseline": "tagorder's adaptive baseline (session 9): default against its short pairs "
+                "alone (default-short) where MobiTagbot's continuous reader meets closer "
+                "spacing or more white noise than the paper's rooms",
     "prevalent-1m": "MobiTagbot Table 2/3 (prevalent, 1 m): exact MobiTagbot 84–88 %, Tagoram "
                     "66–74 %, STPP 38–52 %; ±1 MobiTagbot 98–100 %, Tagoram 88–92 %; Fig. 12 "
                     "error median/p90 MobiTagbot 3.4/4.8 cm, Tagoram 5.6/6.8, STPP 8.6/11.2",
@@ -69,9 +73,9 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
     env = {"environment": environment}
     main = [
         Setting(f"{environment} 1-3 cm", "matched", prev,
-                dict(env, spacing_min_m=0.01, spacing_max_m=0.03)),
+                dict(env, spacing_min_m=0.01, spacing_max_m=0.03), METHODS + ["default-short"]),
         Setting(f"{environment} 3-6 cm", "matched", prev,
-                dict(env, spacing_min_m=0.03, spacing_max_m=0.06)),
+                dict(env, spacing_min_m=0.03, spacing_max_m=0.06), METHODS + ["default-short"]),
         Setting("prevalent 1-3 cm", "prevalent-1m", prev,
                 {"spacing_min_m": 0.01, "spacing_max_m": 0.03}, METHODS + list(EXTRA)),
         Setting("prevalent 3-6 cm", "prevalent-1m", prev,
@@ -91,6 +95,14 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
     out = main + [
         Setting(f"{environment} misplaced 1-3", "misplaced", prev,
                 dict(env, n_misplaced=-1)),
+        Setting("prevalent 0.5-1.5 cm", "baseline", prev,
+                {"spacing_min_m": 0.005, "spacing_max_m": 0.015}, METHODS + ["default-short"]),
+        Setting("cluttered 0.5-1.5 cm", "baseline", prev,
+                {"environment": "cluttered", "spacing_min_m": 0.005, "spacing_max_m": 0.015},
+                METHODS + ["default-short"]),
+        Setting("prevalent noisy 1-3 cm", "baseline", prev,
+                {"phase_noise_rad": 0.5, "phase_noise_max_rad": 1.5, "spacing_min_m": 0.01,
+                 "spacing_max_m": 0.03}, METHODS + ["default-short"]),
         Setting("suppression 3 cm", "suppression", prev,
                 dict(env, spacing_min_m=0.03, spacing_max_m=0.03),
                 ["mobitagbot-mf", "mobitagbot", "mobitagbot-weight", "default"]),

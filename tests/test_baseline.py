@@ -22,6 +22,9 @@ def test_sign_test_p_is_the_binomial_tail():
     for k, m in [(0, 5), (3, 8), (7, 8), (8, 8), (15, 20), (20, 20), (1, 1)]:
         assert sign_test_p(k, m) == pytest.approx(binom.sf(k - 1, m, 0.5), rel=1e-12)
     assert sign_test_p(0, 0) == 1.0
+    # a 10 000-tag survey (the streaming aisle) must not overflow
+    assert sign_test_p(5100, 10_000) == pytest.approx(binom.sf(5099, 10_000, 0.5), rel=1e-9)
+    assert 0.0 <= sign_test_p(9000, 10_000) < 1e-300
 
 
 def test_prefer_long_counts_only_tags_with_both_values():
@@ -64,7 +67,8 @@ def test_predicted_var_is_the_numpy_quadratic_form():
         rho = np.where(rows[:, None] == rows[None, :], corr[0][lag], corr[1][lag])
         cov = np.where(ant[:, None] == ant[None, :], rho, 0.0) * np.outer(scale, scale)
         np.fill_diagonal(cov, scale ** 2)
-        for prob in (short, long):
+        got = predicted_var_x([short, long], va, xyz, (scale, corr))
+        for prob, value in zip((short, long), got, strict=True):
             ps = prob.pairs
             v = xyz[None, :] - prob.ant_xyz_m
             u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-6)[:, None]
@@ -77,8 +81,7 @@ def test_predicted_var_is_the_numpy_quadratic_form():
             c = np.bincount(ps.b, a, len(va)) - np.bincount(ps.a, a, len(va))
             for r in range(short.n_rows):  # every pair lies in one row: offsets cancel
                 assert abs(c[short.row_start[r]:short.row_start[r + 1]].sum()) < 1e-9
-            assert predicted_var_x(prob, va, xyz, (scale, corr)) == pytest.approx(
-                float(c @ cov @ c), rel=1e-9)
+            assert value == pytest.approx(float(c @ cov @ c), rel=1e-9)
 
 
 def test_residual_scale_follows_the_bands_of_u():
@@ -173,3 +176,21 @@ def test_baseline_options_are_checked():
         DefaultLocalizer(long_gaps_m=[])
     short = DefaultLocalizer(baseline="short")
     assert short.baseline == "short"
+
+
+def test_streamed_survey_takes_the_same_baseline(tmp_path):
+    """The choice is made in the whole-survey phase from each tag's diagnostics, so two
+    stream workers give the in-memory result, long pairs and all."""
+    from tagorder.io import load_bundle, write_bundle
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+    from tagorder.stream import locate_stream
+
+    b = simulate("mobitagbot-prevalent", seed=1, n_tags=10, phase_noise_rad=0.5,
+                 phase_noise_max_rad=1.5, spacing_min_m=0.01, spacing_max_m=0.03)
+    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
+    ref = locate_bundle(load_bundle(root), "default")
+    got = locate_stream(root, "default", workers=2, batch_tags=3)
+    assert got.to_json() == ref.to_json()
+    assert all(t.info["baseline"] == "long" for t in got.tags)
+    assert [t.info["sigma_x_m"] for t in got.tags] == [t.info["sigma_x_m"] for t in ref.tags]

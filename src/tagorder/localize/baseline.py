@@ -36,6 +36,7 @@ import math
 
 import numba as nb
 import numpy as np
+from scipy.special import bdtrc
 
 from tagorder.localize.hologram import Problem
 from tagorder.localize.preprocess import VirtualArray
@@ -181,9 +182,10 @@ def va_covariance(prob: Problem, va: VirtualArray, xyz_m: np.ndarray, *,
 
 
 @nb.njit(cache=True, nogil=True)
-def _predicted_var(ant, k, a, b, w, xyz, scale, corr, path, group, row,
-                   bin_m):  # pragma: no cover - compiled
-    """:func:`predicted_var_x` compiled."""
+def _influence(ant, k, a, b, w, xyz):  # pragma: no cover - compiled
+    """Net linearised influence c of each virtual antenna's phase on x (x and depth fitted;
+    c[i] sums +H⁻¹g_p·w_p over pairs ending at i and − over pairs starting there), and
+    False where x and depth are not separable."""
     u, ey, ez = _unit_and_depth(ant, xyz)
     n = len(a)
     gx = np.empty(n)
@@ -199,62 +201,79 @@ def _predicted_var(ant, k, a, b, w, xyz, scale, corr, path, group, row,
         hxx += w[p] * gx[p] * gx[p]
         hxe += w[p] * gx[p] * ge[p]
         hee += w[p] * ge[p] * ge[p]
+    c = np.zeros(ant.shape[0])
     det = hxx * hee - hxe * hxe
     if not det > 1e-12 * max(hxx * hee, 1e-300):
-        return np.inf
+        return c, False
     h0 = hee / det
     h1 = -hxe / det
-    n_ant = ant.shape[0]
-    c = np.zeros(n_ant)
     for p in range(n):
         v = w[p] * (h0 * gx[p] + h1 * ge[p])
         c[b[p]] += v
         c[a[p]] -= v
-    nz = np.flatnonzero(c != 0.0)
+    return c, True
+
+
+@nb.njit(cache=True, nogil=True)
+def _quadratic_forms(cs, scale, corr, path, group, row, bin_m):  # pragma: no cover
+    """cᵀΣc for each row of ``cs`` (shape (n_forms, K)) in one pass over the pairs of
+    virtual antennas (module docstring)."""
+    n_forms, n_ant = cs.shape
     n_bins = corr.shape[1]
-    var = 0.0
-    for ii in range(len(nz)):
-        i = nz[ii]
-        ci = c[i] * scale[i]
-        var += ci * ci
-        for jj in range(ii + 1, len(nz)):
-            j = nz[jj]
+    var = np.zeros(n_forms)
+    cw = np.empty((n_forms, n_ant))
+    for f in range(n_forms):
+        for i in range(n_ant):
+            cw[f, i] = cs[f, i] * scale[i]
+    for i in range(n_ant):
+        for f in range(n_forms):
+            var[f] += cw[f, i] * cw[f, i]
+        for j in range(i + 1, n_ant):
             if group[i] != group[j]:
                 continue
             q = min(int(abs(path[i] - path[j]) / bin_m), n_bins - 1)
-            t = 0 if row[i] == row[j] else 1
-            var += 2.0 * ci * c[j] * scale[j] * corr[t, q]
+            r = corr[0, q] if row[i] == row[j] else corr[1, q]
+            for f in range(n_forms):
+                var[f] += 2.0 * cw[f, i] * cw[f, j] * r
     return var
 
 
-def predicted_var_x(prob: Problem, va: VirtualArray, xyz_m: np.ndarray,
+def predicted_var_x(probs: list[Problem], va: VirtualArray, xyz_m: np.ndarray,
                     model: tuple[np.ndarray, np.ndarray], *,
-                    bin_m: float = LAG_BIN_M) -> float:
-    """Predicted variance of x of ``prob``'s pair estimate at ``xyz_m``, m², under the
-    residual error model ``model`` (:func:`va_covariance`; module docstring).
+                    bin_m: float = LAG_BIN_M) -> np.ndarray:
+    """Predicted variance of x of each pair problem's estimate at ``xyz_m``, m², shape
+    (len(probs),), under the residual error model ``model`` (:func:`va_covariance`;
+    module docstring). All problems share ``va``'s virtual antennas; one pass serves all.
 
-    Returns inf when the pairs carry no information on x. The value can be ≤ 0 where the
+    inf where a problem's pairs carry no information on x. A value can be ≤ 0 where the
     empirical correlation is not a valid one (few, noisy lags): :func:`prefer_long` leaves
     such a tag out.
     """
-    ps = prob.pairs
-    assert ps is not None
     scale, corr = model
-    rows = np.repeat(np.arange(len(prob.row_start) - 1), np.diff(prob.row_start))
+    xyz = np.ascontiguousarray(xyz_m, dtype=np.float64)
+    cs = np.zeros((len(probs), len(va)))
+    ok = np.zeros(len(probs), dtype=bool)
+    for f, prob in enumerate(probs):
+        ps = prob.pairs
+        assert ps is not None
+        cs[f], ok[f] = _influence(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight, xyz)
+    rows = np.repeat(np.arange(len(va.row_start) - 1), np.diff(va.row_start))
     group = np.ascontiguousarray(np.asarray(va.row_antenna)[rows], dtype=np.int64)
-    return float(_predicted_var(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight,
-                                np.ascontiguousarray(xyz_m, dtype=np.float64),
-                                np.ascontiguousarray(scale, dtype=np.float64),
-                                np.ascontiguousarray(corr, dtype=np.float64),
-                                np.ascontiguousarray(va.path_m, dtype=np.float64), group,
-                                rows.astype(np.int64), float(bin_m)))
+    var = _quadratic_forms(cs, np.ascontiguousarray(scale, dtype=np.float64),
+                           np.ascontiguousarray(corr, dtype=np.float64),
+                           np.ascontiguousarray(va.path_m, dtype=np.float64), group,
+                           rows.astype(np.int64), float(bin_m))
+    return np.where(ok, var, np.inf)
 
 
 def sign_test_p(k: int, m: int) -> float:
-    """One-sided sign test: P(K ≥ k) for K ~ Binomial(m, 1/2) (1 when m = 0)."""
-    if m <= 0:
+    """One-sided sign test: P(K ≥ k) for K ~ Binomial(m, 1/2) (1 when m = 0 or k ≤ 0;
+    scipy's binomial tail, so a survey of any size)."""
+    if m <= 0 or k <= 0:
         return 1.0
-    return sum(math.comb(m, i) for i in range(k, m + 1)) / 2.0 ** m
+    if k > m:
+        return 0.0
+    return float(bdtrc(k - 1, m, 0.5))
 
 
 def prefer_long(var_short: np.ndarray, var_long: np.ndarray, *,

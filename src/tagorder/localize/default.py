@@ -82,7 +82,10 @@ LONG_WINDOW_M = (0.1, 0.2)
 """Half-widths (x, depth) of the long pairs' search about the short pairs' peak, metres."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
-"""The long pairs' coarse grid (x, y, z), metres: the shared search's usual one."""
+"""The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
+schedule's 9 × 18 cm steps over their fringes: in white noise at the AdaRF geometry
+0.70 cm rms in x, 0.11 cm on this grid; 3 × 4.5 cm in a 6 × 12 cm window gave 0.15 cm at
+~2/3 of the cost, not adopted: the benchmarks ran with this one)."""
 
 SANDWICH_BLOCK_M = 0.1
 """The σ sandwich's block of path, metres (longer for a pair set with longer gaps)."""
@@ -477,8 +480,8 @@ class DefaultLocalizer(HologramLocalizer):
         if long_prob is not None:
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
             model = va_covariance(prob, va, xyz)
-            info["var_short_m2"] = predicted_var_x(prob, va, xyz, model)
-            info["var_long_m2"] = predicted_var_x(long_prob, va, xyz, model)
+            info["var_short_m2"], info["var_long_m2"] = (
+                float(v) for v in predicted_var_x([prob, long_prob], va, xyz, model))
             alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
             # a smooth error the long pairs share does not show in their residuals:
             # never claim more than the short pairs' σ, and count the two placements'

@@ -209,3 +209,19 @@ def test_write_and_load_round_trip(tmp_path) -> None:
     assert np.allclose(back.reads.phase_rad, b.reads.phase_rad)
     assert back.truth.misplaced == b.truth.misplaced
     assert back.survey.speed_calibration == b.survey.speed_calibration
+
+
+def test_scene_fields_of_the_wrong_type_are_named():
+    """A bool, int or float field given a value of another type (e.g. from ``--set`` JSON)
+    is a TypeError naming the field, not a numpy error in the run."""
+    from tagorder.sim import simulate
+
+    for field, value in [("pi_ambiguity", 1.0), ("n_misplaced", 2.0), ("n_tags", True),
+                         ("phase_noise_rad", "0.3"), ("shadowing", "yes")]:
+        with pytest.raises(TypeError, match=f"Scene.{field}="):
+            simulate("mobitagbot-prevalent", seed=0, **{field: value})
+    # ints are floats, numpy scalars are their types, None where allowed
+    b = simulate("mobitagbot-prevalent", seed=0, n_tags=4, shelf_distance_m=1,
+                 phase_noise_rad=np.float64(0.1), pi_ambiguity=np.bool_(False),
+                 n_channels=None)
+    assert len(b.truth.epc) == 4

@@ -427,6 +427,29 @@ class Scene:
     search_x_beyond_path_m: float | None = None
 
     # ------------------------------------------------------------------ resolution
+    def _check_types(self) -> None:
+        """Each scalar field (``bool``, ``int``, ``float``, optionally None) holds a value
+        of its type: ``TypeError`` naming the field, not a numpy error deep in the run (an
+        ``int`` or ``float`` field takes no bool, an ``int`` field no float; a ``float``
+        field takes an int)."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kind, _, rest = str(f.type).partition(" | ")
+            if v is None and rest == "None":
+                continue
+            if kind == "bool":
+                ok = isinstance(v, bool | np.bool_)
+            elif kind == "int":
+                ok = isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+            elif kind == "float":
+                ok = (isinstance(v, int | float | np.integer | np.floating)
+                      and not isinstance(v, bool | np.bool_))
+            else:
+                continue
+            if not ok:
+                raise TypeError(f"Scene.{f.name}={v!r}: expected {f.type}, "
+                                f"got {type(v).__name__}")
+
     def __post_init__(self) -> None:
         if self.environment not in ENVIRONMENTS:
             raise ValueError(f"environment={self.environment!r}: expected one of "
@@ -465,6 +488,8 @@ class Scene:
     def _validate(self) -> None:
         def bad(name: str, why: str) -> ValueError:
             return ValueError(f"Scene.{name}={getattr(self, name)!r}: {why}")
+
+        self._check_types()
 
         if self.channel_plan not in CHANNEL_PLANS:
             raise bad("channel_plan", f"expected one of {sorted(CHANNEL_PLANS)}")

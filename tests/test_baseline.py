@@ -35,6 +35,11 @@ def test_prefer_long_counts_only_tags_with_both_values():
     use, k, m, p = prefer_long(vs[:4], vl[:4])  # 4 of 4: p = 1/16 > 0.05
     assert (k, m) == (4, 4) and not use
     assert prefer_long(np.array([]), np.array([]))[0] is False
+    # ties count against the long pairs; inf and non-positive values are left out
+    use, k, m, _ = prefer_long(np.ones(8), np.r_[np.ones(4), np.full(4, 0.5)])
+    assert (k, m) == (4, 8) and not use
+    use, k, m, _ = prefer_long(np.r_[np.ones(6), np.inf, 0.0], np.r_[np.full(6, 0.5), 0.1, 0.1])
+    assert (k, m) == (6, 6) and use
 
 
 def _problems(n_tags: int, seed: int, **overrides):
@@ -172,8 +177,9 @@ def test_baseline_options_are_checked():
 
     with pytest.raises(ValueError, match="baseline must be"):
         DefaultLocalizer(baseline="medium")
-    with pytest.raises(ValueError, match="long_gaps_m"):
-        DefaultLocalizer(long_gaps_m=[])
+    for bad in ([], [0.02, 0.003], [0.02, float("nan")], [float("inf")]):
+        with pytest.raises(ValueError, match="long_gaps_m"):
+            DefaultLocalizer(long_gaps_m=bad)
     short = DefaultLocalizer(baseline="short")
     assert short.baseline == "short"
 
@@ -194,3 +200,23 @@ def test_streamed_survey_takes_the_same_baseline(tmp_path):
     assert got.to_json() == ref.to_json()
     assert all(t.info["baseline"] == "long" for t in got.tags)
     assert [t.info["sigma_x_m"] for t in got.tags] == [t.info["sigma_x_m"] for t in ref.tags]
+
+
+def test_forced_long_baseline_and_take_long_once():
+    """``baseline='long'`` gives every tag its long placement, the short one kept in
+    ``info["short"]``; taking it again changes nothing."""
+    from tagorder.localize.default import take_long
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    b = simulate("adarf-d2", seed=2, environment="matched")
+    short = {t.epc: t for t in locate_bundle(b, "default", options={"baseline": "short"}).tags}
+    long = locate_bundle(b, "default", options={"baseline": "long"}).tags
+    assert long and all(t.info["baseline"] == "long" for t in long)
+    for t in long:
+        assert t.info["short"]["x_m"] == short[t.epc].x_m
+        assert t.x_m == t.info["long"]["x_m"] and t.order_key == t.x_m
+        before = (t.x_m, t.info["sigma_x_m"], dict(t.info["short"]))
+        take_long(t)
+        assert (t.x_m, t.info["sigma_x_m"], t.info["short"]) == before
+    assert any(t.x_m != short[t.epc].x_m for t in long)

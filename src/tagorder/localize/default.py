@@ -42,14 +42,16 @@ order. So:
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
 7. **Baseline chosen by the survey** (``baseline='adaptive'``, :mod:`.baseline`): every
-   tag is also placed with long pairs (gaps 2–32 cm, :data:`LONG_GAPS_M`), and each tag's
-   residual variogram predicts the error variance of both placements. Only where a sign
-   test over the survey's tags (p < 0.05) says most of them are better placed by the long
-   pairs does the survey take them: a white-noise-dominated survey (a fast reader's few
-   reads per bin), where short differences amplify the noise. On every real set the test
-   keeps the short pairs; in a noisier copy of MobiTagbot's prevalent room (0.5 rad phase
-   noise, 1–3 cm) the long pairs order 0.99 exactly where the short ones order 0.84
-   (``bench/results/README.md``, "The adaptive baseline (session 9)").
+   tag is also placed with long pairs (gaps 2–64 cm, :data:`LONG_GAPS_M`), and each tag's
+   residual error model predicts the error variance of both placements. Only where a
+   one-sided sign test over the survey's tags (p < 0.05) says significantly more than half
+   of them are better placed by the long pairs does the survey take them: e.g. a
+   white-noise-dominated survey (a fast reader's few reads per bin), where short
+   differences amplify the noise. The test keeps the short pairs in 225 of the 226 real
+   development runs; in a noisier copy of MobiTagbot's prevalent room (0.5 rad phase
+   noise, 1–3 cm, 20 scenes) the long pairs order 1.00 exactly where the short ones order
+   0.81 (``bench/results/README.md``, "The adaptive baseline (session 9)"). Tags without
+   long pairs keep their short placement.
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -70,6 +72,7 @@ from tagorder.localize.baseline import _unit_and_depth, predicted_var_x, prefer_
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
+from tagorder.localize.hologram.pairs import TOLERANCE_M as PAIR_TOLERANCE_M
 from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.hologram.pairsearch import pair_search
 from tagorder.localize.preprocess import VirtualArray
@@ -400,8 +403,10 @@ class DefaultLocalizer(HologramLocalizer):
         if baseline not in ("adaptive", "short", "long"):
             raise ValueError(f"baseline must be 'adaptive', 'short' or 'long', got {baseline!r}")
         long_gaps = tuple(float(g) for g in np.atleast_1d(long_gaps_m))
-        if not long_gaps or min(long_gaps) <= 0:
-            raise ValueError(f"long_gaps_m must be positive path distances, got {long_gaps_m!r}")
+        if not long_gaps or not all(math.isfinite(g) and g > PAIR_TOLERANCE_M
+                                    for g in long_gaps):
+            raise ValueError(f"long_gaps_m must be finite path distances above "
+                             f"{PAIR_TOLERANCE_M:g} m, got {long_gaps_m!r}")
         self.baseline = baseline
         self.long_gaps_m = long_gaps
 

@@ -451,6 +451,7 @@ class Scene:
                                 f"got {type(v).__name__}")
 
     def __post_init__(self) -> None:
+        self._check_types()  # before anything below uses a field (and again, resolved)
         if self.environment not in ENVIRONMENTS:
             raise ValueError(f"environment={self.environment!r}: expected one of "
                              f"{sorted(ENVIRONMENTS)}")

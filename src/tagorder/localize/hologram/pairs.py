@@ -79,8 +79,12 @@ class PairSet:
         return np.cos(self.dtheta_rad), np.sin(self.dtheta_rad)
 
 
+TOLERANCE_M = 0.004
+"""How much shorter than its gap a pair may be, metres (:func:`make_pairs`)."""
+
+
 def make_pairs(theta_rad: np.ndarray, path_m: np.ndarray, row_start: np.ndarray, *,
-               gap_m: float | tuple[float, ...] | list[float], tolerance_m: float = 0.004,
+               gap_m: float | tuple[float, ...] | list[float], tolerance_m: float = TOLERANCE_M,
                weight: np.ndarray | None = None, mode: int = COSINE,
                max_gap_m: float | None = None) -> PairSet:
     """Pair each virtual antenna with the first one of its row at least ``gap_m`` (less

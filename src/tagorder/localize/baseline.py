@@ -92,6 +92,29 @@ def _unit_and_depth(ant, xyz):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
+def _pair_gradients(ant, k, a, b, w, xyz):  # pragma: no cover - compiled
+    """Each pair's g = ∂(k_b d_b − k_a d_a)/∂(x, depth) at ``xyz`` (two arrays, shape
+    (P,)) and the weighted information H = Σ w g gᵀ (hxx, hxe, hee), summed in pair order;
+    depth as :func:`_unit_and_depth`."""
+    u, ey, ez = _unit_and_depth(ant, xyz)
+    n = len(a)
+    gx = np.empty(n)
+    ge = np.empty(n)
+    hxx = 0.0
+    hxe = 0.0
+    hee = 0.0
+    for p in range(n):
+        i = a[p]
+        j = b[p]
+        gx[p] = k[j] * u[j, 0] - k[i] * u[i, 0]
+        ge[p] = (k[j] * u[j, 1] - k[i] * u[i, 1]) * ey + (k[j] * u[j, 2] - k[i] * u[i, 2]) * ez
+        hxx += w[p] * gx[p] * gx[p]
+        hxe += w[p] * gx[p] * ge[p]
+        hee += w[p] * ge[p] * ge[p]
+    return gx, ge, hxx, hxe, hee
+
+
+@nb.njit(cache=True, nogil=True)
 def _va_residuals(ant, k, theta, row_start, xyz):  # pragma: no cover - compiled
     """wrap(θ_i − k_i d_i) of each virtual antenna, less its row's circular mean."""
     e = np.empty(ant.shape[0])
@@ -193,21 +216,8 @@ def _influence(ant, k, a, b, w, xyz):  # pragma: no cover - compiled
     """Net linearised influence c of each virtual antenna's phase on x (x and depth fitted;
     c[i] sums +H⁻¹g_p·w_p over pairs ending at i and − over pairs starting there), and
     False where x and depth are not separable."""
-    u, ey, ez = _unit_and_depth(ant, xyz)
+    gx, ge, hxx, hxe, hee = _pair_gradients(ant, k, a, b, w, xyz)
     n = len(a)
-    gx = np.empty(n)
-    ge = np.empty(n)
-    hxx = 0.0
-    hxe = 0.0
-    hee = 0.0
-    for p in range(n):
-        i = a[p]
-        j = b[p]
-        gx[p] = k[j] * u[j, 0] - k[i] * u[i, 0]
-        ge[p] = (k[j] * u[j, 1] - k[i] * u[i, 1]) * ey + (k[j] * u[j, 2] - k[i] * u[i, 2]) * ez
-        hxx += w[p] * gx[p] * gx[p]
-        hxe += w[p] * gx[p] * ge[p]
-        hee += w[p] * ge[p] * ge[p]
     c = np.zeros(ant.shape[0])
     det = hxx * hee - hxe * hxe
     if not det > 1e-12 * max(hxx * hee, 1e-300):

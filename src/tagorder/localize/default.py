@@ -68,7 +68,13 @@ import numba as nb
 import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
-from tagorder.localize.baseline import _unit_and_depth, predicted_var_x, prefer_long, va_covariance
+from tagorder.localize.baseline import (
+    _pair_gradients,
+    _unit_and_depth,
+    predicted_var_x,
+    prefer_long,
+    va_covariance,
+)
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
@@ -283,7 +289,6 @@ def sandwich_sigma_x(prob: Problem, path_m: np.ndarray, xyz_m: np.ndarray,
 @nb.njit(cache=True, nogil=True)
 def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover - compiled
     """:func:`sandwich_sigma_x` compiled."""
-    u, ey, ez = _unit_and_depth(ant, xyz)
     n = len(a)
     if n == 0:
         return np.inf
@@ -295,20 +300,11 @@ def _sandwich_sigma(ant, k, a, b, w, xyz, r, mid, block_m):  # pragma: no cover 
     n_blk = int((hi - lo) / block_m) + 1
     sx = np.zeros(n_blk)
     se = np.zeros(n_blk)
-    hxx = 0.0
-    hxe = 0.0
-    hee = 0.0
+    gx, ge, hxx, hxe, hee = _pair_gradients(ant, k, a, b, w, xyz)
     for p in range(n):
-        i = a[p]
-        j = b[p]
-        gx = k[j] * u[j, 0] - k[i] * u[i, 0]
-        ge = (k[j] * u[j, 1] - k[i] * u[i, 1]) * ey + (k[j] * u[j, 2] - k[i] * u[i, 2]) * ez
-        hxx += w[p] * gx * gx
-        hxe += w[p] * gx * ge
-        hee += w[p] * ge * ge
         q = int((mid[p] - lo) / block_m)
-        sx[q] += w[p] * r[p] * gx
-        se[q] += w[p] * r[p] * ge
+        sx[q] += w[p] * r[p] * gx[p]
+        se[q] += w[p] * r[p] * ge[p]
     det = hxx * hee - hxe * hxe
     if not det > 1e-12 * max(hxx * hee, 1e-300):
         return np.inf  # x and depth not separable: no information on x alone

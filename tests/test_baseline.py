@@ -155,9 +155,11 @@ def test_white_noise_surveys_take_the_long_pairs_and_order_better():
         assert all(t.info["baseline"] == "long" for t in res.tags)
         k, m, p = res.tags[0].info["baseline_test"]
         assert p < 0.05 and k > m / 2
-        for t in res.tags:  # the short placement is kept, the long σ never below it
+        for t in res.tags:  # the short placement is kept, the long σ never below it,
+            # nor below the placements' disagreement less the survey's common shift
             assert t.info["sigma_x_m"] >= t.info["short"]["sigma_x_m"]
-            assert t.info["sigma_x_m"] >= abs(t.x_m - t.info["short"]["x_m"])
+            assert t.info["sigma_x_m"] >= abs(t.x_m - t.info["short"]["x_m"]
+                                              - t.info["shift_x_m"])
     assert np.mean(ex["adaptive"]) >= np.mean(ex["short"]) + 0.08, ex
 
 
@@ -220,3 +222,93 @@ def test_forced_long_baseline_and_take_long_once():
         take_long(t)
         assert (t.x_m, t.info["sigma_x_m"], t.info["short"]) == before
     assert any(t.x_m != short[t.epc].x_m for t in long)
+
+
+def _est(epc: str, x_short: float, x_long: float, sigma_short: float, sigma_own: float):
+    from tagorder.model.result import TagEstimate
+
+    info = {"x_m": x_short, "y_m": 1.0, "z_m": 0.3, "peak": 0.9, "sigma_x_m": sigma_short,
+            "baseline": "short",
+            "long": {"x_m": x_long, "y_m": 1.0, "z_m": 0.3, "peak": 0.8,
+                     "sigma_x_m": sigma_own, "sigma_own_x_m": sigma_own}}
+    return TagEstimate(epc, x_short, 1.0, 0.3, order_key=x_short, confidence=0.9, info=info)
+
+
+def test_long_sigma_counts_the_disagreement_but_not_the_surveys_common_shift():
+    """The long placement's σ: its own σ (never below the short one's) in quadrature with
+    its disagreement with the short placement, less the survey's median shift, which moves
+    no tag against its neighbours."""
+    from tagorder.localize.default import long_sigma, take_long
+
+    shift = -0.015  # every long placement 1.5 cm left of the short one ...
+    ests = [_est(f"T{i}", 0.1 * i, 0.1 * i + shift, 0.004, 0.005) for i in range(6)]
+    ests.append(_est("odd", 0.7, 0.7 + shift + 0.012, 0.004, 0.005))  # ... but one 1.2 cm more
+    long_sigma(ests)
+    for e in ests[:6]:
+        assert e.info["long"]["sigma_x_m"] == pytest.approx(0.005)
+        assert e.info["long"]["shift_x_m"] == pytest.approx(shift)
+    assert ests[6].info["long"]["sigma_x_m"] == pytest.approx(np.hypot(0.005, 0.012))
+    # taken, the placement carries that σ; the short one is kept; running again is a no-op
+    for e in ests:
+        take_long(e)
+    long_sigma(ests)
+    assert ests[6].info["sigma_x_m"] == pytest.approx(np.hypot(0.005, 0.012))
+    assert ests[6].info["short"]["x_m"] == 0.7 and ests[6].x_m == pytest.approx(0.697)
+    assert ests[0].info["sigma_x_m"] == pytest.approx(0.005)
+    # no tag with a long placement: nothing to do
+    lone = [_est("x", 0.1, 0.1, 0.004, 0.005)]
+    del lone[0].info["long"]
+    long_sigma(lone)
+    assert "long" not in lone[0].info
+
+
+def test_variogram_of_white_residuals_shows_no_correlation():
+    """Residuals that are white phase noise (0.5 rad) at the true position: the error
+    model's correlation is ~0 at every lag. (Wrapping the difference of the *scaled*
+    residuals at ±π, as session 9 did, gave +0.08 here.)"""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(0)
+    got = []
+    for va, short, _ in _problems(6, seed=6, environment="matched"):
+        xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 1.0, 0.05])
+        d = np.linalg.norm(short.ant_xyz_m - xyz[None, :], axis=1)
+        theta = np.angle(np.exp(1j * (short.k_rad_m * d + rng.normal(0, 0.5, len(d))
+                                      + rng.uniform(0, 2 * np.pi))))
+        scale, corr = va_covariance(replace(short, theta_rad=theta), va, xyz)
+        assert np.all((scale > 0.3) & (scale < 0.7))
+        got.append(corr[:, 1:].mean(axis=1))
+    # one tag's bins are noisy (a row's virtual antennas are ~15 cm apart): the mean of 6
+    # tags, one row and two rows (measured -0.006 here; the wrap of scaled values: +0.067)
+    assert abs(float(np.mean(got))) < 0.03, got
+
+
+def test_a_large_survey_samples_its_predictions():
+    """Every tag of a survey of up to SAMPLE_TAGS (or of unknown size) computes the
+    baseline predictions; of a larger one, a hash-chosen ~SAMPLE_TAGS, the same whatever
+    the EPC's case, so a streamed survey samples the same tags."""
+    from tagorder.localize.baseline import SAMPLE_TAGS, in_sample
+
+    rng = np.random.default_rng(1)
+    epcs = [f"{int(v):024X}" for v in rng.integers(0, 2**63, 10_000)]
+    assert all(in_sample(e, None) and in_sample(e, SAMPLE_TAGS) for e in epcs[:300])
+    picked = [e for e in epcs if in_sample(e, len(epcs))]
+    assert 0.8 * SAMPLE_TAGS < len(picked) < 1.2 * SAMPLE_TAGS
+    assert picked == [e for e in epcs if in_sample(e.lower(), len(epcs))]
+    # a 10-tag survey sampled down to ~4 (sample=4): only those carry predictions, and the
+    # test counts only them
+    from tagorder.localize import default as dm
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=1, n_tags=10)
+    chosen = {e for e in map(str, b.reads.epcs) if in_sample(e, 10, sample=4)}
+    assert 0 < len(chosen) < 10
+    orig = dm.in_sample
+    dm.in_sample = lambda epc, n: orig(epc, n, sample=4)
+    try:
+        res = locate_bundle(b, "default")
+    finally:
+        dm.in_sample = orig
+    assert {t.epc for t in res.tags if "var_long_m2" in t.info} == chosen
+    assert all(t.info["baseline_test"][1] <= len(chosen) for t in res.tags)

@@ -481,3 +481,13 @@ def test_the_stream_module_imports_nothing_heavy_until_used():
     assert s.DEFAULT_METHOD == DEFAULT_METHOD and s.StreamStats is RS
     with pytest.raises(AttributeError):
         s.no_such_name  # noqa: B018
+
+
+def test_stream_and_memory_sources_count_the_same_tags(sim_bundle):
+    """Both sources tell the method how many tags it will locate (the catalogued ones:
+    the two stray EPCs are not among them), which the default method's baseline sampling
+    depends on."""
+    from tagorder.pipeline.sources import MemorySource, StreamSource
+
+    assert StreamSource(sim_bundle).context().n_tags == 8
+    assert MemorySource(load_bundle(sim_bundle)).context().n_tags == 8

@@ -35,11 +35,16 @@ class Context:
     region_m : ndarray, shape (3, 2)
         Search bounds ``[[x_lo, x_hi], [y_lo, y_hi], [z_lo, z_hi]]`` in metres, from
         ``search_region``, else the ``shelf`` hint, else the antennas' reach.
+    n_tags : int or None
+        How many tags the survey has to locate, where the source knows it before the
+        first (None: unknown). The default method samples its baseline test's
+        predictions on a large survey (:func:`tagorder.localize.baseline.in_sample`).
     """
 
     survey: Survey
     poses: Poses
     region_m: np.ndarray
+    n_tags: int | None = None
 
     @property
     def frequencies_hz(self) -> np.ndarray | None:

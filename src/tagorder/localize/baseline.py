@@ -30,12 +30,15 @@ predict a smaller error with them (:func:`prefer_long`: a one-sided sign test at
 :data:`SIGN_TEST_ALPHA`; ties count against them), so one tag's noisy variogram cannot
 switch a whole shelf, and the short pairs that won on the real sets stay the rule unless
 the survey's own data say otherwise. On a large survey "significantly" is a small margin
-(at 10 000 tags, 51 %).
+(at 10 000 tags, 51 %). The test needs tens of tags, not thousands: on a survey of more
+than :data:`SAMPLE_TAGS` tags only a sample of about that many compute the predictions
+(:func:`in_sample`, by a hash of the EPC, so a streamed survey samples the same tags).
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 
 import numba as nb
 import numpy as np
@@ -44,14 +47,18 @@ from scipy.special import bdtrc
 from tagorder.localize.hologram import Problem
 from tagorder.localize.preprocess import VirtualArray
 
-__all__ = ["LAG_BIN_M", "SIGN_TEST_ALPHA", "U_EDGES", "predicted_var_x", "prefer_long",
-           "sign_test_p", "va_covariance"]
+__all__ = ["LAG_BIN_M", "SAMPLE_TAGS", "SIGN_TEST_ALPHA", "U_EDGES", "in_sample",
+           "predicted_var_x", "prefer_long", "sign_test_p", "va_covariance"]
 
 LAG_BIN_M = 0.01
 """Width of the variogram's lag bins, metres."""
 
 SIGN_TEST_ALPHA = 0.05
 """Level of the sign test (conventional; not fitted to any data)."""
+
+SAMPLE_TAGS = 256
+"""About how many tags of a large survey compute the baseline predictions (all of a
+survey of up to this many). At 256 tags the sign test takes the long pairs from 142 (55 %)."""
 
 U_EDGES = (0.0, 0.15, 0.3, 0.45, 0.6, 0.75, 1.0)
 """Bands of |u| (u: the sine of the angle off broadside) in which the residual's scale is
@@ -139,9 +146,10 @@ def _va_residuals(ant, k, theta, row_start, xyz):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
-def _variogram(e, path, group, row, bin_m, n_bins):  # pragma: no cover - compiled
-    """Sums and counts of wrap(e_i − e_j)² by lag bin, [0]: one row, [1]: two rows of one
-    antenna (``group``)."""
+def _variogram(e, scale, path, group, row, bin_m, n_bins):  # pragma: no cover - compiled
+    """Sums and counts of (e_i/s_i − e'_j/s_j)² by lag bin, [0]: one row, [1]: two rows of
+    one antenna (``group``); e'_j = e_j + 2πn, the turn that brings it within π of e_i (the
+    residuals are phases; their scaled values are not, so the wrap comes first)."""
     s = np.zeros((2, n_bins))
     c = np.zeros((2, n_bins))
     n = len(e)
@@ -151,15 +159,12 @@ def _variogram(e, path, group, row, bin_m, n_bins):  # pragma: no cover - compil
                 continue
             q = min(int(abs(path[i] - path[j]) / bin_m), n_bins - 1)
             t = 0 if row[i] == row[j] else 1
-            # Known flaw (session-9 review): the values are the *scaled* residuals e/s, for
-            # which this wrap at ±π is meaningless (in white noise it lowers D by ~8 %, a
-            # spurious +0.08 correlation). Without it 1 of 20 survey decisions changed in
-            # each matched-room group, so the fix waits for a rerun of the benchmarks.
-            d = e[i] - e[j]
-            if d > math.pi:
-                d -= 2.0 * math.pi
-            elif d < -math.pi:
-                d += 2.0 * math.pi
+            ej = e[j]
+            if e[i] - ej > math.pi:
+                ej += 2.0 * math.pi
+            elif e[i] - ej < -math.pi:
+                ej -= 2.0 * math.pi
+            d = e[i] / scale[i] - ej / scale[j]
             s[t, q] += d * d
             c[t, q] += 1.0
     return s, c
@@ -177,8 +182,9 @@ def va_covariance(prob: Problem, va: VirtualArray, xyz_m: np.ndarray, *,
         of the angle off broadside from the antenna to ``xyz_m``).
     corr : ndarray, shape (2, n_bins)
         Correlation of the scaled residuals e/scale of two virtual antennas of one antenna
-        by lag bin (``bin_m``; the last bin also every longer lag): [0] of one row, [1] of
-        two rows, 1 − D/2 of their variogram D, clipped to [−1, 1]. Empty bins take the
+        (the second taken within π of the first before scaling) by lag bin (``bin_m``;
+        the last bin also every longer lag): [0] of one row, [1] of two rows, 1 − D/2 of
+        their variogram D, clipped to [−1, 1]. Empty bins take the
         value interpolated between their filled neighbours; with no pair of two rows, [1]
         is [0].
     """
@@ -199,7 +205,7 @@ def va_covariance(prob: Problem, va: VirtualArray, xyz_m: np.ndarray, *,
     n_bins = int(span / bin_m) + 2
     rows = np.repeat(np.arange(len(prob.row_start) - 1), np.diff(prob.row_start))
     group = np.ascontiguousarray(np.asarray(va.row_antenna)[rows], dtype=np.int64)
-    sm, c = _variogram(e / scale, path, group, rows.astype(np.int64), float(bin_m), n_bins)
+    sm, c = _variogram(e, scale, path, group, rows.astype(np.int64), float(bin_m), n_bins)
     corr = np.zeros((2, n_bins))
     for t in range(2):
         ok = c[t] > 0
@@ -281,6 +287,16 @@ def predicted_var_x(probs: list[Problem], va: VirtualArray, xyz_m: np.ndarray,
                            np.ascontiguousarray(va.path_m, dtype=np.float64), group,
                            rows.astype(np.int64), float(bin_m))
     return np.where(ok, var, np.inf)
+
+
+def in_sample(epc: str, n_tags: int | None, *, sample: int = SAMPLE_TAGS) -> bool:
+    """Whether tag ``epc`` of a survey of ``n_tags`` tags computes its baseline
+    predictions: every tag where ``n_tags`` is at most ``sample`` or unknown (None), else
+    those whose EPC's CRC-32 falls in the first sample/n_tags of its range (about
+    ``sample`` tags, the same ones however the survey is split or streamed)."""
+    if n_tags is None or n_tags <= sample:
+        return True
+    return zlib.crc32(epc.upper().encode()) < sample / n_tags * 2.0 ** 32
 
 
 def sign_test_p(k: int, m: int) -> float:

@@ -71,6 +71,7 @@ from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.baseline import (
     _pair_gradients,
     _unit_and_depth,
+    in_sample,
     predicted_var_x,
     prefer_long,
     va_covariance,
@@ -87,8 +88,12 @@ from tagorder.model import TagEstimate, TagReads
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
            "sandwich_sigma_x"]
 
-LONG_WINDOW_M = (0.1, 0.2)
-"""Half-widths (x, depth) of the long pairs' search about the short pairs' peak, metres."""
+LONG_WINDOW_M = (0.06, 0.12, 0.10)
+"""Half-widths (x, depth, height) of the long pairs' search about the short pairs' peak,
+metres: a local search, which leaves the height to the short pairs' sweep. Session 10
+narrowed it from (0.1, 0.2, the whole region): half the long search's time on the aisle,
+the same exact order on 10 scenes of each of six settings (two shelf rows in one), the
+same or smaller x error."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
@@ -430,8 +435,12 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
+        long_sigma(ests)
         if self.baseline == "adaptive":
             choose_baseline(ests)
+        elif self.baseline == "long":
+            for e in ests:
+                take_long(e)
         order_confidence(ests)
         return ests, unplaced
 
@@ -447,7 +456,7 @@ class DefaultLocalizer(HologramLocalizer):
             pk = self._search(prob, region)
         else:
             reg = np.array(region, dtype=np.float64)
-            for ax in range(2):
+            for ax in range(len(LONG_WINDOW_M)):
                 lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
                 hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
                 if hi > lo:
@@ -480,22 +489,19 @@ class DefaultLocalizer(HologramLocalizer):
         long_prob = None if self.baseline == "short" else self._long_problem(va, prob)
         if long_prob is not None:
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
-            model = va_covariance(prob, va, xyz)
-            info["var_short_m2"], info["var_long_m2"] = (
-                float(v) for v in predicted_var_x([prob, long_prob], va, xyz, model))
+            if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags):
+                model = va_covariance(prob, va, xyz)
+                info["var_short_m2"], info["var_long_m2"] = (
+                    float(v) for v in predicted_var_x([prob, long_prob], va, xyz, model))
             alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
-            # a smooth error the long pairs share does not show in their residuals:
-            # never claim more than the short pairs' σ, and count the two placements'
-            # disagreement as error too
-            alt["sigma_x_m"] = math.hypot(max(alt["sigma_x_m"], place["sigma_x_m"]),
-                                          alt["x_m"] - place["x_m"])
+            # a smooth error the long pairs share does not show in their residuals: never
+            # claim more than the short pairs' σ (the placements' disagreement is added
+            # in the whole-survey phase, :func:`long_sigma`)
+            alt["sigma_own_x_m"] = max(alt["sigma_x_m"], place["sigma_x_m"])
             info["long"] = alt
         info.update(place)
-        est = TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
-                          order_key=place["x_m"], confidence=float(place["peak"]), info=info)
-        if self.baseline == "long":
-            take_long(est)
-        return est
+        return TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
+                           order_key=place["x_m"], confidence=float(place["peak"]), info=info)
 
     def _long_problem(self, va: VirtualArray, prob: Problem) -> Problem | None:
         """``prob`` with the long pairs (None where there are none)."""
@@ -505,6 +511,29 @@ class DefaultLocalizer(HologramLocalizer):
         if len(ps) == 0 or not ps.weight.sum() > 0:
             return None
         return replace(prob, pairs=ps)
+
+
+def long_sigma(ests: list[TagEstimate]) -> None:
+    """Each long placement's σ (``info["long"]["sigma_x_m"]``): its own σ, never below the
+    short one's (``sigma_own_x_m``), in quadrature with the two placements' disagreement
+    less the survey's common shift between them (the median of x_long − x_short).
+
+    The disagreement stands for the long pairs' bias that their residuals cannot show
+    (without it: 3–9 false alarms on 20 matched-room 3–6 cm shelves, none with it). A
+    shift of the whole survey moves no tag against its neighbours, so it is not counted:
+    counting it lowered P(out) of a clearly misplaced book in the emulated library survey
+    from ≥ 0.999 (short pairs) to 0.994–0.996, a hair above the 0.99 line (session 10).
+    Idempotent; tags already on their long placement keep it in step."""
+    pairs = [(e, e.info["long"], e.info.get("short", e.info)) for e in ests
+             if e.info.get("long") is not None and "sigma_own_x_m" in e.info["long"]]
+    if not pairs:
+        return
+    shift = float(np.median([alt["x_m"] - short["x_m"] for _, alt, short in pairs]))
+    for e, alt, short in pairs:
+        alt["sigma_x_m"] = math.hypot(alt["sigma_own_x_m"], alt["x_m"] - short["x_m"] - shift)
+        alt["shift_x_m"] = shift
+        if e.info.get("baseline") == "long":
+            e.info["sigma_x_m"] = alt["sigma_x_m"]
 
 
 def choose_baseline(ests: list[TagEstimate]) -> None:
@@ -527,7 +556,7 @@ def take_long(e: TagEstimate) -> None:
     alt = e.info.get("long")
     if alt is None or e.info.get("baseline") == "long":
         return
-    e.info["short"] = {key: e.info[key] for key in alt}
+    e.info["short"] = {key: e.info[key] for key in alt if key in e.info}
     e.info.update(alt)
     e.info["baseline"] = "long"
     e.x_m, e.y_m, e.z_m = alt["x_m"], alt["y_m"], alt["z_m"]

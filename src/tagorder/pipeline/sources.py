@@ -100,7 +100,8 @@ class MemorySource(Source):
     def context(self) -> Context:
         b = self.bundle
         return Context(b.survey, b.poses,
-                       search_region(b.survey, b.poses, b.reads.antenna_xyz_m))
+                       search_region(b.survey, b.poses, b.reads.antenna_xyz_m),
+                       n_tags=b.reads.n_tags)
 
     def tags(self) -> Iterator[TagReads]:
         return self.bundle.reads.by_tag()
@@ -153,7 +154,8 @@ class StreamSource(Source):
 
     def context(self) -> Context:
         return Context(self.survey, self.poses,
-                       search_region(self.survey, self.poses, self.scan.antenna_extent_m))
+                       search_region(self.survey, self.poses, self.scan.antenna_extent_m),
+                       n_tags=int(self.scan.known.sum()))
 
     def tags(self) -> Iterator[TagReads]:
         return iter_tags(self.scan, self.survey, self.poses, stats=self.stats)

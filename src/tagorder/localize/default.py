@@ -88,12 +88,13 @@ from tagorder.model import TagEstimate, TagReads
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
            "sandwich_sigma_x"]
 
-LONG_WINDOW_M = (0.06, 0.12, 0.10)
+LONG_WINDOW_M = (0.1, 0.2, 0.1)
 """Half-widths (x, depth, height) of the long pairs' search about the short pairs' peak,
-metres: a local search, which leaves the height to the short pairs' sweep. Session 10
-narrowed it from (0.1, 0.2, the whole region): half the long search's time on the aisle,
-the same exact order on 10 scenes of each of six settings (two shelf rows in one), the
-same or smaller x error."""
+metres. The height window (session 10; the whole region before) leaves the height to the
+short pairs' sweep: a third less time for the long search on the aisle, the same exact
+order on 10 scenes of each of six settings (two shelf rows in one). Narrower in x and depth
+(6 × 12 cm) is faster again but lost 9 points of exact order at a tenth of the read rate
+(10 scenes: 0.33 → 0.24), where the short peak is often further off."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean

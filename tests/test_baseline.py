@@ -248,18 +248,37 @@ def test_long_sigma_counts_the_disagreement_but_not_the_surveys_common_shift():
         assert e.info["long"]["sigma_x_m"] == pytest.approx(0.005)
         assert e.info["long"]["shift_x_m"] == pytest.approx(shift)
     assert ests[6].info["long"]["sigma_x_m"] == pytest.approx(np.hypot(0.005, 0.012))
-    # taken, the placement carries that σ; the short one is kept; running again is a no-op
+    # taken, the placement carries that σ; the short one is kept
     for e in ests:
         take_long(e)
-    long_sigma(ests)
     assert ests[6].info["sigma_x_m"] == pytest.approx(np.hypot(0.005, 0.012))
     assert ests[6].info["short"]["x_m"] == 0.7 and ests[6].x_m == pytest.approx(0.697)
     assert ests[0].info["sigma_x_m"] == pytest.approx(0.005)
-    # no tag with a long placement: nothing to do
-    lone = [_est("x", 0.1, 0.1, 0.004, 0.005)]
+    # run again after the placements moved: the taken ones follow (σ and shift)
+    for e in ests[:4]:
+        e.info["long"]["x_m"] += 0.01
+    long_sigma(ests)
+    assert ests[0].info["shift_x_m"] == ests[0].info["long"]["shift_x_m"]
+    assert ests[0].info["shift_x_m"] == pytest.approx(shift + 0.01)
+    assert ests[5].info["sigma_x_m"] == pytest.approx(np.hypot(0.005, 0.01))
+    # fewer than MIN_SHIFT_TAGS tags: no shift taken out (the median would be the tag's own
+    # disagreement), so a lone tag keeps its whole disagreement
+    from tagorder.localize.default import MIN_SHIFT_TAGS
+
+    few = [_est(f"F{i}", 0.1 * i, 0.1 * i + shift, 0.004, 0.005)
+           for i in range(MIN_SHIFT_TAGS - 1)]
+    long_sigma(few)
+    assert all(e.info["long"]["sigma_x_m"] == pytest.approx(np.hypot(0.005, shift))
+               and e.info["long"]["shift_x_m"] == 0.0 for e in few)
+    # tags without a long placement, or with one not made by the method: untouched
+    import copy
+
+    lone = [_est("x", 0.1, 0.1, 0.004, 0.005), _est("y", 0.2, 0.25, 0.004, 0.005)]
     del lone[0].info["long"]
+    del lone[1].info["long"]["sigma_own_x_m"]
+    before = copy.deepcopy([e.info for e in lone])
     long_sigma(lone)
-    assert "long" not in lone[0].info
+    assert [e.info for e in lone] == before
 
 
 def test_variogram_of_white_residuals_shows_no_correlation():
@@ -283,11 +302,15 @@ def test_variogram_of_white_residuals_shows_no_correlation():
     assert abs(float(np.mean(got))) < 0.03, got
 
 
-def test_a_large_survey_samples_its_predictions():
+def test_a_large_survey_samples_its_predictions(tmp_path):
     """Every tag of a survey of up to SAMPLE_TAGS (or of unknown size) computes the
     baseline predictions; of a larger one, a hash-chosen ~SAMPLE_TAGS, the same whatever
-    the EPC's case, so a streamed survey samples the same tags."""
+    the EPC's case, and the same tags when the survey is streamed to two workers."""
+    from tagorder.io import load_bundle, write_bundle
     from tagorder.localize.baseline import SAMPLE_TAGS, in_sample
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+    from tagorder.stream import locate_stream
 
     rng = np.random.default_rng(1)
     epcs = [f"{int(v):024X}" for v in rng.integers(0, 2**63, 10_000)]
@@ -295,20 +318,19 @@ def test_a_large_survey_samples_its_predictions():
     picked = [e for e in epcs if in_sample(e, len(epcs))]
     assert 0.8 * SAMPLE_TAGS < len(picked) < 1.2 * SAMPLE_TAGS
     assert picked == [e for e in epcs if in_sample(e.lower(), len(epcs))]
-    # a 10-tag survey sampled down to ~4 (sample=4): only those carry predictions, and the
-    # test counts only them
-    from tagorder.localize import default as dm
-    from tagorder.pipeline import locate_bundle
-    from tagorder.sim import simulate
-
+    # a 10-tag survey sampled down to ~4 (the method's sample_tags option): only those
+    # carry predictions, the test counts only them, and streaming samples the same tags
     b = simulate("mobitagbot-prevalent", seed=1, n_tags=10)
     chosen = {e for e in map(str, b.reads.epcs) if in_sample(e, 10, sample=4)}
     assert 0 < len(chosen) < 10
-    orig = dm.in_sample
-    dm.in_sample = lambda epc, n: orig(epc, n, sample=4)
-    try:
-        res = locate_bundle(b, "default")
-    finally:
-        dm.in_sample = orig
+    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
+    opts = {"sample_tags": 4}
+    res = locate_bundle(load_bundle(root), "default", options=opts)
     assert {t.epc for t in res.tags if "var_long_m2" in t.info} == chosen
     assert all(t.info["baseline_test"][1] <= len(chosen) for t in res.tags)
+    got = locate_stream(root, "default", options=opts, workers=2, batch_tags=3)
+    assert got.to_json() == res.to_json()
+    assert [t.info.get("var_long_m2") for t in got.tags] == \
+        [t.info.get("var_long_m2") for t in res.tags]
+    with pytest.raises(ValueError, match="sample_tags"):
+        locate_bundle(b, "default", options={"sample_tags": 0})

@@ -16,23 +16,24 @@ per-virtual-antenna residuals e (each row's circular mean removed) give an error
 (:func:`va_covariance`): a scale s_i, the rms residual of the virtual antenna's band of
 |u|, and a correlation ρ of the scaled residuals e/s by path lag, separately for two
 virtual antennas of one row and of two rows (channels) of one antenna (1 − D/2 of their
-empirical variogram D). Linearised at the peak, the estimate of x is Σ_i c_i e_i, with c
-the net influence of each virtual antenna's phase on x (in x and depth, as
+empirical variogram D; each pair's difference wrapped as a phase before scaling).
+Linearised at the peak, the estimate of x is Σ_i c_i e_i, with c the net influence of
+each virtual antenna's phase on x (in x and depth, as
 :func:`~tagorder.localize.default.sandwich_sigma_x`); each row's coefficients sum to zero
 (every pair adds +a_p at one end and −a_p at the other), so the row offsets drop out. Its
 variance is cᵀΣc with Σ_ij = s_i s_j ρ(τ_ij) within one antenna, 0 across antennas
 (:func:`predicted_var_x`): white residuals give Σ s² c², a smooth error the correlated
 part, with no model of either fitted. That is computed for the short and the long pair
-set of every tag.
+set of every tag (of a sample, on a large survey: below).
 
 The survey then takes the long pairs only if *significantly* more than half its tags
 predict a smaller error with them (:func:`prefer_long`: a one-sided sign test at level
 :data:`SIGN_TEST_ALPHA`; ties count against them), so one tag's noisy variogram cannot
 switch a whole shelf, and the short pairs that won on the real sets stay the rule unless
-the survey's own data say otherwise. On a large survey "significantly" is a small margin
-(at 10 000 tags, 51 %). The test needs tens of tags, not thousands: on a survey of more
-than :data:`SAMPLE_TAGS` tags only a sample of about that many compute the predictions
-(:func:`in_sample`, by a hash of the EPC, so a streamed survey samples the same tags).
+the survey's own data say otherwise. The test needs tens of tags, not thousands: on a
+survey of more than :data:`SAMPLE_TAGS` tags only a sample of about that many compute the
+predictions (:func:`in_sample`, by a hash of the EPC, so a streamed survey samples the
+same tags), and the long pairs need a majority of 55 % of them.
 """
 
 from __future__ import annotations

@@ -51,7 +51,11 @@ order. So:
    development runs; in a noisier copy of MobiTagbot's prevalent room (0.5 rad phase
    noise, 1–3 cm, 20 scenes) the long pairs order 1.00 exactly where the short ones order
    0.81 (``bench/results/README.md``, "The adaptive baseline (session 9)"). Tags without
-   long pairs keep their short placement.
+   long pairs keep their short placement. A long placement's σ is its own, never below
+   the short one's, in quadrature with the two placements' disagreement less the survey's
+   common shift between them (:func:`long_sigma`). A survey of more than
+   :data:`~tagorder.localize.baseline.SAMPLE_TAGS` tags computes the predictions on a
+   hash-chosen sample of about that many.
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -69,6 +73,7 @@ import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.baseline import (
+    SAMPLE_TAGS,
     _pair_gradients,
     _unit_and_depth,
     in_sample,
@@ -95,6 +100,10 @@ short pairs' sweep: a third less time for the long search on the aisle, the same
 order on 10 scenes of each of six settings (two shelf rows in one). Narrower in x and depth
 (6 × 12 cm) is faster again but lost 9 points of exact order at a tenth of the read rate
 (10 scenes: 0.33 → 0.24), where the short peak is often further off."""
+
+MIN_SHIFT_TAGS = 5
+"""Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
+(the adaptive baseline's sign test cannot take the long pairs with fewer either)."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
@@ -354,6 +363,10 @@ class DefaultLocalizer(HologramLocalizer):
     long_gaps_m : sequence of float
         The long pair set's gaps (its longest pair is twice the longest gap, or
         ``max_gap_m`` if that is longer).
+    sample_tags : int
+        With ``baseline='adaptive'``, about how many tags of a larger survey compute the
+        sign test's predictions (:func:`~tagorder.localize.baseline.in_sample`; default
+        :data:`~tagorder.localize.baseline.SAMPLE_TAGS`).
     max_gap_m : float
         Longest pair: a virtual antenna is paired with the next one of its row at least a
         gap ahead if that one is within 1.5 times the row's revisit distance (in continuous
@@ -378,7 +391,7 @@ class DefaultLocalizer(HologramLocalizer):
                  sigma: Literal["model", "sandwich", "larger"] = "larger",
                  baseline: Literal["adaptive", "short", "long"] = "adaptive",
                  long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
-                 **options: Any) -> None:
+                 sample_tags: int = SAMPLE_TAGS, **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -409,8 +422,12 @@ class DefaultLocalizer(HologramLocalizer):
                                     for g in long_gaps):
             raise ValueError(f"long_gaps_m must be finite path distances above "
                              f"{PAIR_TOLERANCE_M:g} m, got {long_gaps_m!r}")
+        if isinstance(sample_tags, bool) or not isinstance(sample_tags, int | np.integer) \
+                or sample_tags < 1:
+            raise ValueError(f"sample_tags must be a positive integer, got {sample_tags!r}")
         self.baseline = baseline
         self.long_gaps_m = long_gaps
+        self.sample_tags = int(sample_tags)
 
     def weights(self, va: VirtualArray) -> np.ndarray:
         """Per virtual antenna weight, shape (K,)."""
@@ -490,7 +507,8 @@ class DefaultLocalizer(HologramLocalizer):
         long_prob = None if self.baseline == "short" else self._long_problem(va, prob)
         if long_prob is not None:
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
-            if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags):
+            if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags,
+                                                         sample=self.sample_tags):
                 model = va_covariance(prob, va, xyz)
                 info["var_short_m2"], info["var_long_m2"] = (
                     float(v) for v in predicted_var_x([prob, long_prob], va, xyz, model))
@@ -498,7 +516,8 @@ class DefaultLocalizer(HologramLocalizer):
             # a smooth error the long pairs share does not show in their residuals: never
             # claim more than the short pairs' σ (the placements' disagreement is added
             # in the whole-survey phase, :func:`long_sigma`)
-            alt["sigma_own_x_m"] = max(alt["sigma_x_m"], place["sigma_x_m"])
+            alt["sigma_x_m"] = alt["sigma_own_x_m"] = max(alt["sigma_x_m"],
+                                                          place["sigma_x_m"])
             info["long"] = alt
         info.update(place)
         return TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
@@ -517,24 +536,29 @@ class DefaultLocalizer(HologramLocalizer):
 def long_sigma(ests: list[TagEstimate]) -> None:
     """Each long placement's σ (``info["long"]["sigma_x_m"]``): its own σ, never below the
     short one's (``sigma_own_x_m``), in quadrature with the two placements' disagreement
-    less the survey's common shift between them (the median of x_long − x_short).
+    less the survey's common shift between them (the median of x_long − x_short over its
+    tags; 0 with fewer than :data:`MIN_SHIFT_TAGS`, where the median would be largely the
+    tag's own disagreement).
 
     The disagreement stands for the long pairs' bias that their residuals cannot show
-    (without it: 3–9 false alarms on 20 matched-room 3–6 cm shelves, none with it). A
+    (without it: 3–9 false alarms on 20 matched-room 3–6 cm shelves; none with it, the
+    shift taken out or not, on seeds 100–119). A
     shift of the whole survey moves no tag against its neighbours, so it is not counted:
     counting it lowered P(out) of a clearly misplaced book in the emulated library survey
-    from ≥ 0.999 (short pairs) to 0.994–0.996, a hair above the 0.99 line (session 10).
+    from ≥ 0.9989 (short pairs) to 0.994–0.996, a hair above the 0.99 line (20 recordings,
+    session 10; now ≥ 0.9986).
     Idempotent; tags already on their long placement keep it in step."""
     pairs = [(e, e.info["long"], e.info.get("short", e.info)) for e in ests
              if e.info.get("long") is not None and "sigma_own_x_m" in e.info["long"]]
     if not pairs:
         return
-    shift = float(np.median([alt["x_m"] - short["x_m"] for _, alt, short in pairs]))
+    shift = (float(np.median([alt["x_m"] - short["x_m"] for _, alt, short in pairs]))
+             if len(pairs) >= MIN_SHIFT_TAGS else 0.0)
     for e, alt, short in pairs:
         alt["sigma_x_m"] = math.hypot(alt["sigma_own_x_m"], alt["x_m"] - short["x_m"] - shift)
         alt["shift_x_m"] = shift
         if e.info.get("baseline") == "long":
-            e.info["sigma_x_m"] = alt["sigma_x_m"]
+            e.info["sigma_x_m"], e.info["shift_x_m"] = alt["sigma_x_m"], shift
 
 
 def choose_baseline(ests: list[TagEstimate]) -> None:

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+import numpy as np
+
 from tagorder.io import import_any, load_bundle, load_metadata
 from tagorder.localize import Context
 from tagorder.model import Bundle, Catalog, Poses, Survey, TagReads
@@ -101,7 +103,7 @@ class MemorySource(Source):
         b = self.bundle
         return Context(b.survey, b.poses,
                        search_region(b.survey, b.poses, b.reads.antenna_xyz_m),
-                       n_tags=b.reads.n_tags)
+                       n_tags=int(np.unique(b.reads.epc_index).size))
 
     def tags(self) -> Iterator[TagReads]:
         return self.bundle.reads.by_tag()

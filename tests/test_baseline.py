@@ -122,7 +122,8 @@ def _errors(preset: str, seeds, options, **overrides):
 def test_predicted_var_is_the_spread_in_white_noise():
     """Where the error is white (no multipath, 0.3 rad per read, MobiTagbot's continuous
     reader), the predicted variance of both placements is the observed one (measured
-    ratios 1.00 and 0.87 over 10 scenes; checked within a factor of 2 on 6)."""
+    ratios 0.87 and 0.69 over 10 scenes since session 10's variogram fix, 1.00 and 0.87
+    before; checked within a factor of 2 on 6)."""
     runs = _errors("mobitagbot-prevalent", range(6), None, multipath=False,
                    phase_noise_rad=0.3, phase_noise_max_rad=0.3, shadowing=False,
                    environment="low", spacing_min_m=0.05, spacing_max_m=0.08)

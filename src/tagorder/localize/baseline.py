@@ -171,6 +171,13 @@ def _variogram(e, scale, path, group, row, bin_m, n_bins):  # pragma: no cover -
     return s, c
 
 
+def _rows_and_antennas(va: VirtualArray) -> tuple[np.ndarray, np.ndarray]:
+    """Each virtual antenna's row and antenna (the variogram's and the quadratic form's
+    grouping), int64, shape (K,) each."""
+    rows = np.repeat(np.arange(len(va.row_start) - 1, dtype=np.int64), np.diff(va.row_start))
+    return rows, np.ascontiguousarray(np.asarray(va.row_antenna)[rows], dtype=np.int64)
+
+
 def va_covariance(prob: Problem, va: VirtualArray, xyz_m: np.ndarray, *,
                   bin_m: float = LAG_BIN_M) -> tuple[np.ndarray, np.ndarray]:
     """The tag's residual error model at ``xyz_m``: a scale per virtual antenna and a
@@ -204,9 +211,8 @@ def va_covariance(prob: Problem, va: VirtualArray, xyz_m: np.ndarray, *,
     path = np.ascontiguousarray(va.path_m, dtype=np.float64)
     span = float(path.max() - path.min()) if len(path) else 0.0
     n_bins = int(span / bin_m) + 2
-    rows = np.repeat(np.arange(len(prob.row_start) - 1), np.diff(prob.row_start))
-    group = np.ascontiguousarray(np.asarray(va.row_antenna)[rows], dtype=np.int64)
-    sm, c = _variogram(e, scale, path, group, rows.astype(np.int64), float(bin_m), n_bins)
+    rows, group = _rows_and_antennas(va)
+    sm, c = _variogram(e, scale, path, group, rows, float(bin_m), n_bins)
     corr = np.zeros((2, n_bins))
     for t in range(2):
         ok = c[t] > 0
@@ -281,12 +287,11 @@ def predicted_var_x(probs: list[Problem], va: VirtualArray, xyz_m: np.ndarray,
         ps = prob.pairs
         assert ps is not None
         cs[f], ok[f] = _influence(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight, xyz)
-    rows = np.repeat(np.arange(len(va.row_start) - 1), np.diff(va.row_start))
-    group = np.ascontiguousarray(np.asarray(va.row_antenna)[rows], dtype=np.int64)
+    rows, group = _rows_and_antennas(va)
     var = _quadratic_forms(cs, np.ascontiguousarray(scale, dtype=np.float64),
                            np.ascontiguousarray(corr, dtype=np.float64),
                            np.ascontiguousarray(va.path_m, dtype=np.float64), group,
-                           rows.astype(np.int64), float(bin_m))
+                           rows, float(bin_m))
     return np.where(ok, var, np.inf)
 
 

@@ -542,11 +542,10 @@ def long_sigma(ests: list[TagEstimate]) -> None:
 
     The disagreement stands for the long pairs' bias that their residuals cannot show
     (without it: 3–9 false alarms on 20 matched-room 3–6 cm shelves; none with it, the
-    shift taken out or not, on seeds 100–119). A
-    shift of the whole survey moves no tag against its neighbours, so it is not counted:
-    counting it lowered P(out) of a clearly misplaced book in the emulated library survey
-    from ≥ 0.9989 (short pairs) to 0.994–0.996, a hair above the 0.99 line (20 recordings,
-    session 10; now ≥ 0.9986).
+    shift taken out or not, on seeds 100–119). A shift of the whole survey moves no tag
+    against its neighbours, so it is not counted: counting it lowered P(out) of a clearly
+    misplaced book in the emulated library survey from ≥ 0.9989 (short pairs) to
+    0.994–0.996, a hair above the 0.99 line (20 recordings, session 10; now ≥ 0.9986).
     Idempotent; tags already on their long placement keep it in step."""
     pairs = [(e, e.info["long"], e.info.get("short", e.info)) for e in ests
              if e.info.get("long") is not None and "sigma_own_x_m" in e.info["long"]]

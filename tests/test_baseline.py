@@ -1,45 +1,12 @@
-"""The default method's baseline choice (``tagorder.localize.baseline``): the predicted
-error variance, the sign test, and what the survey-level choice does in rooms of both
-kinds."""
+"""The default method's baseline choice (``tagorder.localize.baseline``): the split-half
+risk estimate, and what the survey-level choice does in rooms of both kinds."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.stats import binom
 
-from tagorder.localize.baseline import (
-    LAG_BIN_M,
-    U_EDGES,
-    predicted_var_x,
-    prefer_long,
-    sign_test_p,
-    va_covariance,
-)
-
-
-def test_sign_test_p_is_the_binomial_tail():
-    for k, m in [(0, 5), (3, 8), (7, 8), (8, 8), (15, 20), (20, 20), (1, 1)]:
-        assert sign_test_p(k, m) == pytest.approx(binom.sf(k - 1, m, 0.5), rel=1e-12)
-    assert sign_test_p(0, 0) == 1.0
-    # a 10 000-tag survey (the streaming aisle) must not overflow
-    assert sign_test_p(5100, 10_000) == pytest.approx(binom.sf(5099, 10_000, 0.5), rel=1e-9)
-    assert 0.0 <= sign_test_p(9000, 10_000) < 1e-300
-
-
-def test_prefer_long_counts_only_tags_with_both_values():
-    vs = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, np.nan, 1.0, 1.0])
-    vl = np.array([0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.1, np.nan, -1.0])
-    use, k, m, p = prefer_long(vs, vl)
-    assert (k, m) == (6, 6) and p == pytest.approx(1 / 64) and use
-    use, k, m, p = prefer_long(vs[:4], vl[:4])  # 4 of 4: p = 1/16 > 0.05
-    assert (k, m) == (4, 4) and not use
-    assert prefer_long(np.array([]), np.array([]))[0] is False
-    # ties count against the long pairs; inf and non-positive values are left out
-    use, k, m, _ = prefer_long(np.ones(8), np.r_[np.ones(4), np.full(4, 0.5)])
-    assert (k, m) == (4, 8) and not use
-    use, k, m, _ = prefer_long(np.r_[np.ones(6), np.inf, 0.0], np.r_[np.full(6, 0.5), 0.1, 0.1])
-    assert (k, m) == (6, 6) and use
+from tagorder.localize.baseline import split_risk, split_rows, sub_array
 
 
 def _problems(n_tags: int, seed: int, **overrides):
@@ -58,54 +25,6 @@ def _problems(n_tags: int, seed: int, **overrides):
         yield va, prob, m._long_problem(va, prob)
 
 
-def test_predicted_var_is_the_numpy_quadratic_form():
-    """cᵀ Σ c in numpy: c the linearised influence of each virtual antenna's phase on x (x
-    and depth fitted, H⁻¹ of the pairs), Σ_ij = s_i s_j ρ(lag, same row?) within one
-    antenna, 0 across antennas, s_i² on the diagonal."""
-    for va, short, long in _problems(3, seed=4, environment="matched"):
-        xyz = va.xyz_m.mean(axis=0) + np.array([0.01, 1.0, 0.05])
-        scale, corr = va_covariance(short, va, xyz)
-        rows = np.repeat(np.arange(short.n_rows), np.diff(short.row_start))
-        ant = np.asarray(va.row_antenna)[rows]
-        lag = np.minimum((np.abs(va.path_m[:, None] - va.path_m[None, :]) / LAG_BIN_M
-                          ).astype(int), corr.shape[1] - 1)
-        rho = np.where(rows[:, None] == rows[None, :], corr[0][lag], corr[1][lag])
-        cov = np.where(ant[:, None] == ant[None, :], rho, 0.0) * np.outer(scale, scale)
-        np.fill_diagonal(cov, scale ** 2)
-        got = predicted_var_x([short, long], va, xyz, (scale, corr))
-        for prob, value in zip((short, long), got, strict=True):
-            ps = prob.pairs
-            v = xyz[None, :] - prob.ant_xyz_m
-            u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-6)[:, None]
-            G = prob.k_rad_m[ps.b, None] * u[ps.b] - prob.k_rad_m[ps.a, None] * u[ps.a]
-            e = np.r_[0.0, xyz[1:] - prob.ant_xyz_m[:, 1:].mean(axis=0)]
-            e /= np.linalg.norm(e)
-            g = np.stack([G[:, 0], G @ e], axis=1)
-            Hi = np.linalg.inv((g * ps.weight[:, None]).T @ g)
-            a = ps.weight * (g @ Hi[:, 0])
-            c = np.bincount(ps.b, a, len(va)) - np.bincount(ps.a, a, len(va))
-            for r in range(short.n_rows):  # every pair lies in one row: offsets cancel
-                assert abs(c[short.row_start[r]:short.row_start[r + 1]].sum()) < 1e-9
-            assert value == pytest.approx(float(c @ cov @ c), rel=1e-9)
-
-
-def test_residual_scale_follows_the_bands_of_u():
-    """Each virtual antenna's scale is its |u| band's rms residual."""
-    from tagorder.localize.baseline import _va_residuals
-
-    for va, short, _ in _problems(2, seed=5, environment="matched"):
-        xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 1.0, 0.05])
-        scale, _ = va_covariance(short, va, xyz)
-        e = _va_residuals(short.ant_xyz_m, short.k_rad_m, short.theta_rad,
-                          short.row_start.astype(np.int64), xyz)
-        v = xyz[None, :] - short.ant_xyz_m
-        band = np.digitize(np.abs(v[:, 0]) / np.linalg.norm(v, axis=1), U_EDGES) - 1
-        for b in np.unique(band):
-            m = band == b
-            if m.sum() >= 8:
-                assert np.allclose(scale[m], np.sqrt(np.mean(e[m] ** 2)))
-
-
 def _errors(preset: str, seeds, options, **overrides):
     from tagorder.pipeline import locate_bundle
     from tagorder.sim import simulate
@@ -117,25 +36,6 @@ def _errors(preset: str, seeds, options, **overrides):
         res = locate_bundle(b, "default", options=options)
         out.append((b, res, tx))
     return out
-
-
-def test_predicted_var_is_the_spread_in_white_noise():
-    """Where the error is white (no multipath, 0.3 rad per read, MobiTagbot's continuous
-    reader), the predicted variance of both placements is the observed one (measured
-    ratios 0.87 and 0.69 over 10 scenes since session 10's variogram fix, 1.00 and 0.87
-    before; checked within a factor of 2 on 6)."""
-    runs = _errors("mobitagbot-prevalent", range(6), None, multipath=False,
-                   phase_noise_rad=0.3, phase_noise_max_rad=0.3, shadowing=False,
-                   environment="low", spacing_min_m=0.05, spacing_max_m=0.08)
-    for key in ("short", "long"):
-        e2, pv = [], []
-        for _, res, tx in runs:
-            for t in res.tags:
-                place = t.info if t.info["baseline"] == key else t.info[key]
-                e2.append((place["x_m"] - tx[t.epc.upper()]) ** 2)
-                pv.append(t.info[f"var_{key}_m2"])
-        ratio = float(np.mean(e2) / np.mean(pv))
-        assert 0.5 < ratio < 2.0, (key, ratio)
 
 
 def test_white_noise_surveys_take_the_long_pairs_and_order_better():
@@ -154,8 +54,8 @@ def test_white_noise_surveys_take_the_long_pairs_and_order_better():
             ex[name].append(score_result(res.to_json(), b.truth).exact)
     for _, res, _ in adaptive:
         assert all(t.info["baseline"] == "long" for t in res.tags)
-        k, m, p = res.tags[0].info["baseline_test"]
-        assert p < 0.05 and k > m / 2
+        risk, n = res.tags[0].info["baseline_test"]
+        assert risk < 0 and n == len(res.tags)
         for t in res.tags:  # the short placement is kept, the long σ never below it,
             # nor below the placements' disagreement less the survey's common shift
             assert t.info["sigma_x_m"] >= t.info["short"]["sigma_x_m"]
@@ -282,31 +182,10 @@ def test_long_sigma_counts_the_disagreement_but_not_the_surveys_common_shift():
     assert [e.info for e in lone] == before
 
 
-def test_variogram_of_white_residuals_shows_no_correlation():
-    """Residuals that are white phase noise (0.5 rad) at the true position: the error
-    model's correlation is ~0 at every lag. (Wrapping the difference of the *scaled*
-    residuals at ±π, as session 9 did, gave +0.08 here.)"""
-    from dataclasses import replace
-
-    rng = np.random.default_rng(0)
-    got = []
-    for va, short, _ in _problems(6, seed=6, environment="matched"):
-        xyz = va.xyz_m.mean(axis=0) + np.array([0.0, 1.0, 0.05])
-        d = np.linalg.norm(short.ant_xyz_m - xyz[None, :], axis=1)
-        theta = np.angle(np.exp(1j * (short.k_rad_m * d + rng.normal(0, 0.5, len(d))
-                                      + rng.uniform(0, 2 * np.pi))))
-        scale, corr = va_covariance(replace(short, theta_rad=theta), va, xyz)
-        assert np.all((scale > 0.3) & (scale < 0.7))
-        got.append(corr[:, 1:].mean(axis=1))
-    # one tag's bins are noisy (a row's virtual antennas are ~15 cm apart): the mean of 6
-    # tags, one row and two rows (measured -0.006 here; the wrap of scaled values: +0.067)
-    assert abs(float(np.mean(got))) < 0.03, got
-
-
-def test_a_large_survey_samples_its_predictions(tmp_path):
-    """Every tag of a survey of up to SAMPLE_TAGS (or of unknown size) computes the
-    baseline predictions; of a larger one, a hash-chosen ~SAMPLE_TAGS, the same whatever
-    the EPC's case, and the same tags when the survey is streamed to two workers."""
+def test_a_large_survey_splits_a_sample_of_its_tags(tmp_path):
+    """Every tag of a survey of up to SAMPLE_TAGS (or of unknown size) is split for the
+    risk estimate; of a larger one, a hash-chosen ~SAMPLE_TAGS, the same whatever the
+    EPC's case, and the same tags when the survey is streamed to two workers."""
     from tagorder.io import load_bundle, write_bundle
     from tagorder.localize.baseline import SAMPLE_TAGS, in_sample
     from tagorder.pipeline import locate_bundle
@@ -320,18 +199,135 @@ def test_a_large_survey_samples_its_predictions(tmp_path):
     assert 0.8 * SAMPLE_TAGS < len(picked) < 1.2 * SAMPLE_TAGS
     assert picked == [e for e in epcs if in_sample(e.lower(), len(epcs))]
     # a 10-tag survey sampled down to ~4 (the method's sample_tags option): only those
-    # carry predictions, the test counts only them, and streaming samples the same tags
+    # are split, the estimate counts only them, and streaming samples the same tags
     b = simulate("mobitagbot-prevalent", seed=1, n_tags=10)
     chosen = {e for e in map(str, b.reads.epcs) if in_sample(e, 10, sample=4)}
     assert 0 < len(chosen) < 10
     root = write_bundle(b, tmp_path / "b", reads_format="parquet")
     opts = {"sample_tags": 4}
     res = locate_bundle(load_bundle(root), "default", options=opts)
-    assert {t.epc for t in res.tags if "var_long_m2" in t.info} == chosen
-    assert all(t.info["baseline_test"][1] <= len(chosen) for t in res.tags)
+    assert {t.epc for t in res.tags if "split_x_m" in t.info} == chosen
+    assert all(t.info["baseline_test"][1] == len(chosen) for t in res.tags)
     got = locate_stream(root, "default", options=opts, workers=2, batch_tags=3)
     assert got.to_json() == res.to_json()
-    assert [t.info.get("var_long_m2") for t in got.tags] == \
-        [t.info.get("var_long_m2") for t in res.tags]
+    assert [t.info.get("split_x_m") for t in got.tags] == \
+        [t.info.get("split_x_m") for t in res.tags]
     with pytest.raises(ValueError, match="sample_tags"):
         locate_bundle(b, "default", options={"sample_tags": 0})
+
+
+def test_split_rows_alternate_each_antennas_channels_and_sub_array_keeps_them():
+    """The halves take alternate channels of every antenna; a half's virtual antennas are
+    exactly those rows' (renumbered), and its pair problem is the full one's restricted to
+    them."""
+    from tagorder.localize.registry import get_method
+
+    m = get_method("default")
+    for va, short, _ in _problems(3, seed=3, environment="matched"):
+        halves = split_rows(va)
+        assert halves is not None
+        a, b = halves
+        assert len(a) + len(b) == len(va.row_start) - 1 and not set(a) & set(b)
+        for ant in np.unique(va.row_antenna):
+            rows = np.flatnonzero(np.asarray(va.row_antenna) == ant)
+            by_f = rows[np.argsort(np.asarray(va.row_freq_hz)[rows])]
+            assert set(by_f[0::2]) <= set(a) and set(by_f[1::2]) <= set(b)
+        for rows in (a, b):
+            half = sub_array(va, rows)
+            take = np.concatenate([np.arange(va.row_start[r], va.row_start[r + 1])
+                                   for r in rows])
+            assert np.array_equal(half.phasor, va.phasor[take])
+            assert np.array_equal(half.path_m, va.path_m[take])
+            assert np.array_equal(half.row_freq_hz, np.asarray(va.row_freq_hz)[rows])
+            assert np.array_equal(np.diff(half.row_start),
+                                  np.diff(va.row_start)[rows])
+            assert np.array_equal(half.row, np.repeat(np.arange(len(rows)),
+                                                      np.diff(half.row_start)))
+            prob = m.problem(half, None, None)
+            assert np.array_equal(prob.theta_rad, short.theta_rad[take])
+    # one channel per antenna: nothing to split
+    va = next(v for v, _, _ in _problems(1, seed=3))
+    one = sub_array(va, np.array([0]))
+    assert split_rows(one) is None
+
+
+def test_split_risk_estimates_the_excess_risk_without_bias():
+    """Simulated placements with known errors: the short one white (σ_S), the long one a
+    tag-specific bias (b) plus white noise correlated with the short one's; each half twice
+    the full set's variance, the full placement their mean. The estimate is the true
+    E[L²] − E[S²], whatever its sign, and ignores tags with a missing value."""
+    rng = np.random.default_rng(7)
+    n = 200_000
+    for sigma_s, sigma_l, bias, rho in [(0.01, 0.004, 0.0, 0.3), (0.004, 0.002, 0.01, 0.5),
+                                         (0.006, 0.003, 0.004, 0.0)]:
+        cov = 2 * np.array([[sigma_s ** 2, rho * sigma_s * sigma_l],
+                            [rho * sigma_s * sigma_l, sigma_l ** 2]])
+        ha = rng.multivariate_normal([0, 0], cov, n)  # half A: (S, L) white errors
+        hb = rng.multivariate_normal([0, 0], cov, n)
+        b = rng.normal(0.0, bias, n) if bias else np.zeros(n)  # the long pairs' bias
+        shift = 0.003  # a common shift of every long placement: taken out
+        xs = (ha[:, 0] + hb[:, 0]) / 2
+        xl = (ha[:, 1] + hb[:, 1]) / 2 + b + shift
+        halves = np.stack([ha[:, 0], hb[:, 0], ha[:, 1] + b + shift, hb[:, 1] + b + shift], 1)
+        risk, m = split_risk(xs, xl, halves, shift_m=shift)
+        true = bias ** 2 + sigma_l ** 2 - sigma_s ** 2
+        assert m == n
+        assert risk == pytest.approx(true, abs=0.03 * max(sigma_s, bias) ** 2), (risk, true)
+    xs = np.array([0.1, 0.2, np.nan])
+    risk, m = split_risk(xs, xs, np.array([[0.1, 0.1, 0.1, 0.1], [0.2, 0.2, 0.2, np.nan],
+                                           [0.3, 0.3, 0.3, 0.3]]), shift_m=0.0)
+    assert (risk, m) == (0.0, 1)
+    risk, m = split_risk(np.array([]), np.array([]), np.zeros((0, 4)), shift_m=0.0)
+    assert m == 0 and np.isnan(risk)
+
+
+def test_split_halves_measure_the_white_error_of_both_placements():
+    """Where the error is white (no multipath, 0.3 rad per read, MobiTagbot's continuous
+    reader), (S_A − S_B)²/4 and (L_A − L_B)²/4 estimate the variance of each placement
+    about the survey's common shift (measured observed/estimated 1.38 and 1.26 over these
+    6 scenes; checked within a factor of 2)."""
+    runs = _errors("mobitagbot-prevalent", range(6), None, multipath=False,
+                   phase_noise_rad=0.3, phase_noise_max_rad=0.3, shadowing=False,
+                   environment="low", spacing_min_m=0.05, spacing_max_m=0.08)
+    for col, key in ((0, "short"), (2, "long")):
+        e2, est = [], []
+        for _, res, tx in runs:
+            place = [t.info if t.info["baseline"] == key else t.info[key] for t in res.tags]
+            err = np.array([p["x_m"] - tx[t.epc.upper()] for p, t in zip(place, res.tags,
+                                                                         strict=True)])
+            e2 += list((err - np.median(err)) ** 2)
+            h = np.array([t.info["split_x_m"] for t in res.tags])
+            est += list((h[:, col] - h[:, col + 1]) ** 2 / 4)
+        ratio = float(np.mean(e2) / np.mean(est))
+        assert 0.5 < ratio < 2.0, (key, ratio)
+
+
+def test_choose_baseline_follows_the_sign_of_the_estimate():
+    """Negative estimated excess risk: every tag with a long placement takes it; positive,
+    or no split tag: every tag keeps its short one."""
+    from tagorder.localize.default import choose_baseline, long_sigma
+
+    def survey(noise_m: float, bias_m: float):
+        rng = np.random.default_rng(3)
+        ests = []
+        for i in range(12):
+            h = rng.normal(0, noise_m, 2)  # the short halves: noisy
+            b = rng.normal(0, bias_m)  # the long pairs: a bias both halves share
+            e = _est(f"T{i}", 0.05 * i + h.mean(), 0.05 * i + b, 0.004, 0.005)
+            e.info["split_x_m"] = [0.05 * i + h[0], 0.05 * i + h[1], 0.05 * i + b,
+                                   0.05 * i + b]
+            ests.append(e)
+        long_sigma(ests)
+        choose_baseline(ests)
+        return ests
+
+    noisy = survey(0.01, 0.001)
+    assert all(e.info["baseline"] == "long" for e in noisy)
+    assert noisy[0].info["baseline_test"][0] < 0 and noisy[0].info["baseline_test"][1] == 12
+    biased = survey(0.001, 0.01)
+    assert all(e.info["baseline"] == "short" for e in biased)
+    assert biased[0].info["baseline_test"][0] > 0
+    bare = [_est(f"U{i}", 0.05 * i, 0.05 * i + 0.01, 0.004, 0.005) for i in range(6)]
+    choose_baseline(bare)
+    assert all(e.info["baseline"] == "short" for e in bare)
+    assert bare[0].info["baseline_test"][1] == 0

@@ -37,8 +37,8 @@ class Context:
         ``search_region``, else the ``shelf`` hint, else the antennas' reach.
     n_tags : int or None
         How many tags the survey has to locate, where the source knows it before the
-        first (None: unknown). The default method samples its baseline test's
-        predictions on a large survey (:func:`tagorder.localize.baseline.in_sample`).
+        first (None: unknown). The default method splits a sample of a large
+        survey's tags for its baseline choice (:func:`tagorder.localize.baseline.in_sample`).
     """
 
     survey: Survey

@@ -42,20 +42,22 @@ order. So:
    neighbours under those σ's, and the catalogue diff calls an item misplaced only when the
    probability that it is out of its slot is ≥ 0.99 (:mod:`tagorder.order.misplaced`).
 7. **Baseline chosen by the survey** (``baseline='adaptive'``, :mod:`.baseline`): every
-   tag is also placed with long pairs (gaps 2–64 cm, :data:`LONG_GAPS_M`), and each tag's
-   residual error model predicts the error variance of both placements. Only where a
-   one-sided sign test over the survey's tags (p < 0.05) says significantly more than half
-   of them are better placed by the long pairs does the survey take them: e.g. a
+   tag is also placed with long pairs (gaps 2–64 cm, :data:`LONG_GAPS_M`), and the tags
+   are placed again from each half of their channels. The halves share a smooth error and
+   not white noise, so their disagreement measures the placements' white error, and the
+   short and long placements' disagreement, less that, the long pairs' bias: the survey
+   takes the long pairs where their estimated excess risk, averaged over its tags, is
+   negative (:func:`~tagorder.localize.baseline.split_risk`; nothing fitted). E.g. a
    white-noise-dominated survey (a fast reader's few reads per bin), where short
-   differences amplify the noise. The test keeps the short pairs in 225 of the 226 real
-   development runs; in a noisier copy of MobiTagbot's prevalent room (0.5 rad phase
-   noise, 1–3 cm, 20 scenes) the long pairs order 1.00 exactly where the short ones order
-   0.81 (``bench/results/README.md``, "The adaptive baseline (session 9)"). Tags without
-   long pairs keep their short placement. A long placement's σ is its own, never below
-   the short one's, in quadrature with the two placements' disagreement less the survey's
-   common shift between them (:func:`long_sigma`). A survey of more than
-   :data:`~tagorder.localize.baseline.SAMPLE_TAGS` tags computes the predictions on a
-   hash-chosen sample of about that many.
+   differences amplify the noise. The rule keeps the short pairs in every one of the 226
+   real development runs (session 11; the sign test over predicted variances of sessions
+   9–10 switched one and missed most of the gain in MobiTagbot's rooms:
+   ``bench/results/README.md``, "Session 11"). Tags without long pairs keep their short
+   placement. A long placement's σ is its own, never below the short one's, in
+   quadrature with the two placements' disagreement less the survey's common shift
+   between them (:func:`long_sigma`). A survey of more than
+   :data:`~tagorder.localize.baseline.SAMPLE_TAGS` tags splits a hash-chosen sample of
+   about that many.
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -72,15 +74,7 @@ import numba as nb
 import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
-from tagorder.localize.baseline import (
-    SAMPLE_TAGS,
-    _pair_gradients,
-    _unit_and_depth,
-    in_sample,
-    predicted_var_x,
-    prefer_long,
-    va_covariance,
-)
+from tagorder.localize.baseline import SAMPLE_TAGS, in_sample, split_risk, split_rows, sub_array
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
@@ -102,8 +96,9 @@ order on 10 scenes of each of six settings (two shelf rows in one). Narrower in 
 (10 scenes: 0.33 → 0.24), where the short peak is often further off."""
 
 MIN_SHIFT_TAGS = 5
-"""Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
-(the adaptive baseline's sign test cannot take the long pairs with fewer either)."""
+"""Fewest tags with a long placement for :func:`long_sigma` (and the baseline's risk
+estimate, :func:`choose_baseline`) to take out their common shift; with fewer it stays in
+the disagreement, which leans the choice towards the short pairs."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
@@ -125,6 +120,59 @@ moved positions by at most 3.4 mm on the development sets, left every real set's
 unchanged and swapped 2 of 300 aisle tags (``bench/results/README.md``, "The compiled
 search"); (9, 18) cm then moved them by at most 0.9 mm more, with every real set's orders
 unchanged ("The compiled preparation (session 6)")."""
+
+
+@nb.njit(cache=True, nogil=True)
+def _unit_and_depth(ant, xyz):  # pragma: no cover - compiled
+    """Unit vectors from each antenna to ``xyz``, shape (K, 3) (norms floored at 1 µm),
+    and the unit depth direction (0, ey, ez): from the antennas' mean height and depth to
+    the tag, across the track ((1, 0) when the tag is on the track's axis)."""
+    n_ant = ant.shape[0]
+    u = np.empty((n_ant, 3))
+    my = 0.0
+    mz = 0.0
+    for i in range(n_ant):
+        vx = xyz[0] - ant[i, 0]
+        vy = xyz[1] - ant[i, 1]
+        vz = xyz[2] - ant[i, 2]
+        d = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+        u[i, 0] = vx / d
+        u[i, 1] = vy / d
+        u[i, 2] = vz / d
+        my += ant[i, 1]
+        mz += ant[i, 2]
+    ey = xyz[1] - my / max(n_ant, 1)
+    ez = xyz[2] - mz / max(n_ant, 1)
+    en = math.sqrt(ey * ey + ez * ez)
+    if en > 1e-9:
+        ey /= en
+        ez /= en
+    else:
+        ey, ez = 1.0, 0.0
+    return u, ey, ez
+
+
+@nb.njit(cache=True, nogil=True)
+def _pair_gradients(ant, k, a, b, w, xyz):  # pragma: no cover - compiled
+    """Each pair's g = ∂(k_b d_b − k_a d_a)/∂(x, depth) at ``xyz`` (two arrays, shape
+    (P,)) and the weighted information H = Σ w g gᵀ (hxx, hxe, hee), summed in pair order;
+    depth as :func:`_unit_and_depth`."""
+    u, ey, ez = _unit_and_depth(ant, xyz)
+    n = len(a)
+    gx = np.empty(n)
+    ge = np.empty(n)
+    hxx = 0.0
+    hxe = 0.0
+    hee = 0.0
+    for p in range(n):
+        i = a[p]
+        j = b[p]
+        gx[p] = k[j] * u[j, 0] - k[i] * u[i, 0]
+        ge[p] = (k[j] * u[j, 1] - k[i] * u[i, 1]) * ey + (k[j] * u[j, 2] - k[i] * u[i, 2]) * ez
+        hxx += w[p] * gx[p] * gx[p]
+        hxe += w[p] * gx[p] * ge[p]
+        hee += w[p] * ge[p] * ge[p]
+    return gx, ge, hxx, hxe, hee
 
 
 def pair_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -364,8 +412,8 @@ class DefaultLocalizer(HologramLocalizer):
         The long pair set's gaps (its longest pair is twice the longest gap, or
         ``max_gap_m`` if that is longer).
     sample_tags : int
-        With ``baseline='adaptive'``, about how many tags of a larger survey compute the
-        sign test's predictions (:func:`~tagorder.localize.baseline.in_sample`; default
+        With ``baseline='adaptive'``, about how many tags of a larger survey are split
+        for the risk estimate (:func:`~tagorder.localize.baseline.in_sample`; default
         :data:`~tagorder.localize.baseline.SAMPLE_TAGS`).
     max_gap_m : float
         Longest pair: a virtual antenna is paired with the next one of its row at least a
@@ -462,28 +510,29 @@ class DefaultLocalizer(HologramLocalizer):
         order_confidence(ests)
         return ests, unplaced
 
+    def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray):
+        """The peak of a pair problem within :data:`LONG_WINDOW_M` of ``near_m``, on the
+        finer grid :data:`LONG_COARSE_STEP_M` (long pairs' images have fringes a coarse
+        grid steps over)."""
+        reg = np.array(region, dtype=np.float64)
+        for ax in range(len(LONG_WINDOW_M)):
+            lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
+            hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
+            if hi > lo:
+                reg[ax] = (lo, hi)
+        assert prob.pairs is not None
+        return pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, reg,
+                           coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m,
+                           lean=self.lean_search,
+                           **(self.lean_options if self.lean_search else {}))
+
     def _placement(self, prob: Problem, va: VirtualArray, region: np.ndarray,
                    gaps_m: tuple[float, ...], *, near_m: np.ndarray | None = None
                    ) -> dict[str, Any]:
-        """Peak, σ and diagnostics of one pair problem (its pairs' gaps ``gaps_m``).
-
-        ``near_m``: search only within :data:`LONG_WINDOW_M` of this point, on the finer
-        grid :data:`LONG_COARSE_STEP_M` (long pairs' images have fringes a coarse grid
-        steps over)."""
-        if near_m is None:
-            pk = self._search(prob, region)
-        else:
-            reg = np.array(region, dtype=np.float64)
-            for ax in range(len(LONG_WINDOW_M)):
-                lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
-                hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
-                if hi > lo:
-                    reg[ax] = (lo, hi)
-            assert prob.pairs is not None
-            pk = pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, reg,
-                             coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m,
-                             lean=self.lean_search,
-                             **(self.lean_options if self.lean_search else {}))
+        """Peak, σ and diagnostics of one pair problem (its pairs' gaps ``gaps_m``);
+        ``near_m``: searched only about this point (:meth:`_search_near`)."""
+        pk = self._search(prob, region) if near_m is None else \
+            self._search_near(prob, region, near_m)
         xyz = pk.xyz_m
         r = pair_residuals(prob, xyz)
         if self.sigma == "model":
@@ -499,6 +548,29 @@ class DefaultLocalizer(HologramLocalizer):
                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
                 "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale}
 
+    def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
+                 near_m: np.ndarray) -> list[float] | None:
+        """x of the short and the long placement from each half of the tag's rows
+        (:func:`~tagorder.localize.baseline.split_rows`), searched about ``near_m``:
+        [S_A, S_B, L_A, L_B], metres; None where the rows cannot be split or a half has
+        no pairs of either set."""
+        halves = split_rows(va)
+        if halves is None:
+            return None
+        short, long = [], []
+        for rows in halves:
+            half = sub_array(va, rows)
+            try:
+                prob = self.problem(half, tag, ctx)
+            except NotLocatable:
+                return None
+            long_prob = self._long_problem(half, prob)
+            if long_prob is None:
+                return None
+            short.append(float(self._search_near(prob, region, near_m).xyz_m[0]))
+            long.append(float(self._search_near(long_prob, region, near_m).xyz_m[0]))
+        return short + long
+
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
         place = self._placement(prob, va, region, self.gaps_m)
@@ -509,9 +581,9 @@ class DefaultLocalizer(HologramLocalizer):
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
             if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags,
                                                          sample=self.sample_tags):
-                model = va_covariance(prob, va, xyz)
-                info["var_short_m2"], info["var_long_m2"] = (
-                    float(v) for v in predicted_var_x([prob, long_prob], va, xyz, model))
+                split = self._split_x(va, tag, ctx, region, xyz)
+                if split is not None:
+                    info["split_x_m"] = split
             alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
             # a smooth error the long pairs share does not show in their residuals: never
             # claim more than the short pairs' σ (the placements' disagreement is added
@@ -561,16 +633,23 @@ def long_sigma(ests: list[TagEstimate]) -> None:
 
 
 def choose_baseline(ests: list[TagEstimate]) -> None:
-    """The survey's baseline (:func:`~tagorder.localize.baseline.prefer_long`): where the
-    sign test prefers the long pairs, every tag that has them takes their placement (its
-    short one kept as ``info["short"]``). Records ``baseline`` and the test
-    (``baseline_test``: k, m, p) in each ``info``."""
-    vs = np.array([e.info.get("var_short_m2", np.nan) for e in ests], dtype=np.float64)
-    vl = np.array([e.info.get("var_long_m2", np.nan) for e in ests], dtype=np.float64)
-    use_long, k, m, p = prefer_long(vs, vl)
+    """The survey's baseline (:func:`~tagorder.localize.baseline.split_risk`): where the
+    split tags' mean estimated excess risk of the long placement is negative, every tag
+    that has one takes it (its short one kept as ``info["short"]``). Records ``baseline``
+    and the estimate (``baseline_test``: risk in m², number of split tags) in each
+    ``info``. Run after :func:`long_sigma`, whose common shift it takes out."""
+    split = [(e.info.get("short", e.info)["x_m"], e.info["long"]["x_m"], e.info["split_x_m"])
+             for e in ests if e.info.get("long") is not None and "split_x_m" in e.info]
+    shift = next((float(e.info["long"]["shift_x_m"]) for e in ests
+                  if "shift_x_m" in (e.info.get("long") or {})), 0.0)
+    if split:
+        xs, xl, halves = zip(*split, strict=True)
+        risk, n = split_risk(np.array(xs), np.array(xl), np.array(halves), shift_m=shift)
+    else:
+        risk, n = float("nan"), 0
     for e in ests:
-        e.info["baseline_test"] = (k, m, p)
-        if use_long:
+        e.info["baseline_test"] = (risk, n)
+        if n > 0 and risk < 0:
             take_long(e)
 
 

@@ -40,8 +40,8 @@ def _errors(preset: str, seeds, options, **overrides):
 
 def test_white_noise_surveys_take_the_long_pairs_and_order_better():
     """A noisier copy of MobiTagbot's prevalent room (0.5 rad per read, 1-3 cm): every
-    survey takes the long pairs, which order better than the short ones (20 scenes:
-    1.00 against 0.81 exact)."""
+    survey takes the long pairs, which order better than the short ones (the bench's
+    20 scenes: 0.995 against 0.808 exact; 4 here)."""
     kw = dict(phase_noise_rad=0.5, phase_noise_max_rad=1.5, spacing_min_m=0.01,
               spacing_max_m=0.03)
     from tagorder.score import score_result
@@ -218,8 +218,8 @@ def test_a_large_survey_splits_a_sample_of_its_tags(tmp_path):
 
 def test_split_rows_alternate_each_antennas_channels_and_sub_array_keeps_them():
     """The halves take alternate channels of every antenna; a half's virtual antennas are
-    exactly those rows' (renumbered), and its pair problem is the full one's restricted to
-    them."""
+    exactly those rows' (renumbered), and its problem's phases are the full one's
+    restricted to them."""
     from tagorder.localize.registry import get_method
 
     m = get_method("default")
@@ -284,8 +284,9 @@ def test_split_risk_estimates_the_excess_risk_without_bias():
 def test_split_halves_measure_the_white_error_of_both_placements():
     """Where the error is white (no multipath, 0.3 rad per read, MobiTagbot's continuous
     reader), (S_A − S_B)²/4 and (L_A − L_B)²/4 estimate the variance of each placement
-    about the survey's common shift (measured observed/estimated 1.38 and 1.26 over these
-    6 scenes; checked within a factor of 2)."""
+    about the survey's common shift: observed/estimated 1.38 and 1.27 over these 6 scenes
+    (the rest is error both halves share: the robot's wobble and the like). The bounds
+    fail for a half-difference scaled by 1/2 or 1/8 instead of 1/4 (ratios ~0.7, ~2.7)."""
     runs = _errors("mobitagbot-prevalent", range(6), None, multipath=False,
                    phase_noise_rad=0.3, phase_noise_max_rad=0.3, shadowing=False,
                    environment="low", spacing_min_m=0.05, spacing_max_m=0.08)
@@ -299,23 +300,24 @@ def test_split_halves_measure_the_white_error_of_both_placements():
             h = np.array([t.info["split_x_m"] for t in res.tags])
             est += list((h[:, col] - h[:, col + 1]) ** 2 / 4)
         ratio = float(np.mean(e2) / np.mean(est))
-        assert 0.5 < ratio < 2.0, (key, ratio)
+        assert 0.9 < ratio < 1.8, (key, ratio)
 
 
 def test_choose_baseline_follows_the_sign_of_the_estimate():
     """Negative estimated excess risk: every tag with a long placement takes it; positive,
-    or no split tag: every tag keeps its short one."""
-    from tagorder.localize.default import choose_baseline, long_sigma
+    fewer than MIN_SHIFT_TAGS split tags, or none: every tag keeps its short one."""
+    from tagorder.localize.default import MIN_SHIFT_TAGS, choose_baseline, long_sigma
 
-    def survey(noise_m: float, bias_m: float):
+    def survey(noise_m: float, bias_m: float, split: int = 12):
         rng = np.random.default_rng(3)
         ests = []
         for i in range(12):
             h = rng.normal(0, noise_m, 2)  # the short halves: noisy
             b = rng.normal(0, bias_m)  # the long pairs: a bias both halves share
             e = _est(f"T{i}", 0.05 * i + h.mean(), 0.05 * i + b, 0.004, 0.005)
-            e.info["split_x_m"] = [0.05 * i + h[0], 0.05 * i + h[1], 0.05 * i + b,
-                                   0.05 * i + b]
+            if i < split:
+                e.info["split_x_m"] = [0.05 * i + h[0], 0.05 * i + h[1], 0.05 * i + b,
+                                       0.05 * i + b]
             ests.append(e)
         long_sigma(ests)
         choose_baseline(ests)
@@ -327,6 +329,15 @@ def test_choose_baseline_follows_the_sign_of_the_estimate():
     biased = survey(0.001, 0.01)
     assert all(e.info["baseline"] == "short" for e in biased)
     assert biased[0].info["baseline_test"][0] > 0
+    # the same noisy survey with only MIN_SHIFT_TAGS split tags switches, with one fewer
+    # it does not: a tag or two's estimate, however negative, must not switch a survey
+    enough = survey(0.01, 0.001, split=MIN_SHIFT_TAGS)
+    assert enough[0].info["baseline_test"][1] == MIN_SHIFT_TAGS
+    assert all(e.info["baseline"] == "long" for e in enough)
+    few = survey(0.01, 0.001, split=MIN_SHIFT_TAGS - 1)
+    assert few[0].info["baseline_test"][1] == MIN_SHIFT_TAGS - 1
+    assert few[0].info["baseline_test"][0] < 0
+    assert all(e.info["baseline"] == "short" for e in few)
     bare = [_est(f"U{i}", 0.05 * i, 0.05 * i + 0.01, 0.004, 0.005) for i in range(6)]
     choose_baseline(bare)
     assert all(e.info["baseline"] == "short" for e in bare)

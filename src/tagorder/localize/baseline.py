@@ -16,31 +16,39 @@ from a variogram of each tag's residuals, whose per-lag correlations were too no
 trust and which read the short placement's own error as the long pairs'). Every tag has
 its short placement S and long placement L; a sample of tags is also placed twice more,
 once from each half of its rows (:func:`split_rows`: alternate channels of every
-antenna), giving S_A, S_B, L_A, L_B. The two halves see the same reader positions, so a
-smooth error (a function of the position: the tag's own pattern, reflectors in the shelf)
-is the same in both, while white noise is independent. Hence, per tag:
+antenna), each half as the whole tag is (short pairs searched over the region, long pairs
+about that half's short peak), giving S_A, S_B, L_A, L_B. The two halves see the same
+reader positions, so a smooth error (a function of the position: the tag's own pattern,
+reflectors in the shelf, the robot's wobble) is the same in both, while white noise (and
+a wrong choice of peak) is not. Write S = s + b_S + ε_S, L = s + b_L + ε_L (s the true x,
+b the smooth error's bias, ε the white error; each half's ε twice the full set's
+variance, the full placement about the mean of the halves). Per tag:
 
-- n_S = (S_A − S_B)² / 4 estimates the variance of S's white error (each half has twice
-  the full set's; their difference four times), and c = (S_A − S_B)(L_A − L_B) / 4 the
-  covariance of S's and L's;
+- n_S = (S_A − S_B)² / 4 has expectation var ε_S, and c = (S_A − S_B)(L_A − L_B) / 4
+  expectation cov(ε_S, ε_L);
 - d = L − S − δ is the two placements' disagreement, δ the survey's median of L − S (a
   shift of the whole survey moves no tag against its neighbours; δ = 0 with fewer than
-  :data:`~tagorder.localize.default.MIN_SHIFT_TAGS` tags). E[d²] = (b_L − b_S)² +
-  var(ε_L − ε_S), with b the smooth error's bias and ε the white error.
+  :data:`~tagorder.localize.default.MIN_SHIFT_TAGS` tags), with E[d²] = (b_L − b_S)² +
+  var ε_L + var ε_S − 2 cov(ε_S, ε_L).
 
-Taking the short pairs' tag-specific bias as negligible against the long pairs' (what
-they are for), the long placement's excess risk over the short one's,
-E[(b_L² + var ε_L) − var ε_S], is estimated without bias by d² − var(ε_L − ε_S) +
-var ε_L − var ε_S = d² − 2 n_S + 2 c (var ε_L cancels). :func:`split_risk` averages it over
-the split tags, and the survey takes the long pairs where the average is negative. Nothing
-in it is fitted. Where the short pairs carry a bias of the same sign as the long ones', the
-estimate leans towards the long pairs; the real development sets never show it (the rule
-keeps the short pairs in all 226 runs, dev script, session 11).
+So E[d² − 2 n_S + 2 c] = (b_L − b_S)² + var ε_L − var ε_S. With the short pairs'
+tag-specific bias negligible (b_S = 0: what they are for) that is the long placement's
+excess risk over the short one's, E[(b_L² + var ε_L) − var ε_S]. :func:`split_risk`
+averages it over the split tags, and the survey takes the long pairs where the average is
+negative (and at least MIN_SHIFT_TAGS tags were split). Nothing in it is fitted. Where
+b_S ≠ 0 the estimate exceeds the true excess risk by 2 b_S (b_S − b_L): it leans towards
+the long pairs where both biases share a sign and the long one is larger, towards the short
+pairs where the short one is larger or the signs differ (e.g. a tag whose short placement
+took a wrong peak in both halves: ``bench/results/README.md``, "Session 11"). On the real
+development sets the rule keeps the short pairs in all 226 runs (dev script, session 11).
+An antenna with an odd number of channels gives halves of unequal size (2 : 1 with 3
+channels), which makes n_S slightly too large (by 1/8 at 2 : 1).
 
 The estimate needs tens of tags, not thousands: on a survey of more than
 :data:`SAMPLE_TAGS` tags only a sample of about that many are split (:func:`in_sample`, by
-a hash of the EPC, so a streamed survey splits the same tags). A survey whose antennas each
-have a single row (one channel) cannot be split and keeps the short pairs.
+a hash of the EPC, so a streamed survey splits the same tags). A tag one of whose antennas
+has a single row (one channel) is not split; a survey with no split tag keeps the short
+pairs.
 """
 
 from __future__ import annotations
@@ -81,9 +89,9 @@ def split_rows(va: VirtualArray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def sub_array(va: VirtualArray, rows: np.ndarray) -> VirtualArray:
-    """The virtual antennas of ``va``'s rows ``rows`` (sorted row indices), renumbered
-    0..len(rows)-1 in the same order."""
-    rows = np.asarray(rows, dtype=np.int64)
+    """The virtual antennas of ``va``'s rows ``rows`` (row indices), renumbered
+    0..len(rows)-1 in ascending order."""
+    rows = np.unique(np.asarray(rows, dtype=np.int64))
     counts = np.diff(np.asarray(va.row_start, dtype=np.int64))
     keep = np.zeros(len(va), dtype=bool)
     for r in rows:

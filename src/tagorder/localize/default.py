@@ -96,9 +96,9 @@ order on 10 scenes of each of six settings (two shelf rows in one). Narrower in 
 (10 scenes: 0.33 → 0.24), where the short peak is often further off."""
 
 MIN_SHIFT_TAGS = 5
-"""Fewest tags with a long placement for :func:`long_sigma` (and the baseline's risk
-estimate, :func:`choose_baseline`) to take out their common shift; with fewer it stays in
-the disagreement, which leans the choice towards the short pairs."""
+"""Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
+(with fewer the median would be largely the tag's own disagreement), and fewest split tags
+for :func:`choose_baseline` to take the long pairs."""
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
@@ -406,7 +406,7 @@ class DefaultLocalizer(HologramLocalizer):
     baseline : {'adaptive', 'short', 'long'}
         Which pairs place the tags: ``'short'`` the ``gaps_m`` pairs, ``'long'`` the
         ``long_gaps_m`` pairs, ``'adaptive'`` (default) the long ones only where the
-        survey's own residuals say its error is white enough for them
+        survey's split-half estimate of their excess risk is negative
         (:mod:`~tagorder.localize.baseline`; module docstring, item 7).
     long_gaps_m : sequence of float
         The long pair set's gaps (its longest pair is twice the longest gap, or
@@ -548,10 +548,12 @@ class DefaultLocalizer(HologramLocalizer):
                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
                 "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale}
 
-    def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
-                 near_m: np.ndarray) -> list[float] | None:
+    def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray
+                 ) -> list[float] | None:
         """x of the short and the long placement from each half of the tag's rows
-        (:func:`~tagorder.localize.baseline.split_rows`), searched about ``near_m``:
+        (:func:`~tagorder.localize.baseline.split_rows`), each half placed as the whole
+        tag is (the short pairs' search over ``region``, the long pairs' about the half's
+        short peak, so the halves' disagreement includes a wrong choice of peak):
         [S_A, S_B, L_A, L_B], metres; None where the rows cannot be split or a half has
         no pairs of either set."""
         halves = split_rows(va)
@@ -567,8 +569,9 @@ class DefaultLocalizer(HologramLocalizer):
             long_prob = self._long_problem(half, prob)
             if long_prob is None:
                 return None
-            short.append(float(self._search_near(prob, region, near_m).xyz_m[0]))
-            long.append(float(self._search_near(long_prob, region, near_m).xyz_m[0]))
+            peak = self._search(prob, region).xyz_m
+            short.append(float(peak[0]))
+            long.append(float(self._search_near(long_prob, region, peak).xyz_m[0]))
         return short + long
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
@@ -581,7 +584,7 @@ class DefaultLocalizer(HologramLocalizer):
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
             if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags,
                                                          sample=self.sample_tags):
-                split = self._split_x(va, tag, ctx, region, xyz)
+                split = self._split_x(va, tag, ctx, region)
                 if split is not None:
                     info["split_x_m"] = split
             alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
@@ -637,7 +640,9 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
     split tags' mean estimated excess risk of the long placement is negative, every tag
     that has one takes it (its short one kept as ``info["short"]``). Records ``baseline``
     and the estimate (``baseline_test``: risk in m², number of split tags) in each
-    ``info``. Run after :func:`long_sigma`, whose common shift it takes out."""
+    ``info``. Fewer than :data:`MIN_SHIFT_TAGS` split tags keep the short pairs (one tag's
+    noisy estimate must not switch a survey). Run after :func:`long_sigma`, whose common
+    shift it takes out."""
     split = [(e.info.get("short", e.info)["x_m"], e.info["long"]["x_m"], e.info["split_x_m"])
              for e in ests if e.info.get("long") is not None and "split_x_m" in e.info]
     shift = next((float(e.info["long"]["shift_x_m"]) for e in ests
@@ -649,7 +654,7 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
         risk, n = float("nan"), 0
     for e in ests:
         e.info["baseline_test"] = (risk, n)
-        if n > 0 and risk < 0:
+        if n >= MIN_SHIFT_TAGS and risk < 0:
             take_long(e)
 
 

@@ -94,6 +94,7 @@ def test_aggregate_pools_tags_and_counts():
     assert a["x_err_median_cm"] == pytest.approx(2.0)
     assert a["misplaced_precision"] == pytest.approx(0.75)
     assert a["misplaced_recall"] == pytest.approx(0.75)
+    assert (a["misplaced_found"], a["false_alarms"], a["misplaced_missed"]) == (3, 1, 1)
     assert np.isfinite(a["time_per_scene_s"])
 
 

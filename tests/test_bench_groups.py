@@ -39,6 +39,17 @@ def test_merge_replaces_rerun_settings_in_place_and_keeps_the_full_runs_keys(tmp
     assert (out["command"], out["wall_s"]) == ("full", 100.0)
     again = merge_previous({**fresh, "settings": []}, path, command="x")
     assert again["settings"] == prev["settings"]
+    # a setting new to its group follows that group's last one, not the end of the list
+    grouped = {"command": "full", "settings": [{"name": "a1", "group": "a"},
+                                               {"name": "b1", "group": "b"},
+                                               {"name": "a2", "group": "a"},
+                                               {"name": "c1", "group": "c"}]}
+    path.write_text(json.dumps(grouped))
+    part = {"command": "p", "settings": [{"name": "a1", "group": "a", "v": 1},
+                                         {"name": "a3", "group": "a"},
+                                         {"name": "d1", "group": "d"}]}
+    out = merge_previous(part, path, command="p --only a")
+    assert [s["name"] for s in out["settings"]] == ["a1", "b1", "a2", "a3", "c1", "d1"]
 
 
 def test_select_groups_by_key_names_what_it_selects():

@@ -37,18 +37,23 @@ def merge_previous(report: dict[str, Any], previous: Path, *, command: str,
                    keep: Sequence[str] = ("command", "wall_s")) -> dict[str, Any]:
     """Merge a partial (``--only``) ``report`` into the ``previous`` JSON report, if any.
 
-    The fresh settings replace the previous ones of the same name (in their place; new
-    ones are appended), ``commands`` lists every command that contributed, and the keys in
-    ``keep`` (what the full run measured: its command, wall time, ...) stay the previous
-    report's. Returns ``report`` unchanged when ``previous`` does not exist.
+    The fresh settings replace the previous ones of the same name (in their place; a new
+    one follows the last of its group, or ends the list), ``commands`` lists every command
+    that contributed, and the keys in ``keep`` (what the full run measured: its command,
+    wall time, ...) stay the previous report's. Returns ``report`` unchanged when
+    ``previous`` does not exist.
     """
     if not previous.exists():
         return report
     prev = json.loads(previous.read_text())
     fresh = {s["name"]: s for s in report["settings"]}
     merged = dict(report)
-    merged["settings"] = [fresh.pop(s["name"], s) for s in prev["settings"]] + list(
-        fresh.values())
+    settings = [fresh.pop(s["name"], s) for s in prev["settings"]]
+    for s in fresh.values():  # a new setting goes after the last one of its group
+        at = max((i for i, t in enumerate(settings) if t.get("group") == s.get("group")),
+                 default=len(settings) - 1)
+        settings.insert(at + 1, s)
+    merged["settings"] = settings
     merged["commands"] = prev.get("commands", [prev["command"]]) + [command]
     for key in keep:
         merged[key] = prev.get(key)

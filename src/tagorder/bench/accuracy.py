@@ -95,6 +95,9 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
     out = main + [
         Setting(f"{environment} misplaced 1-3", "misplaced", prev,
                 dict(env, n_misplaced=-1)),
+        # issue 9's misplaced target as it states it: 1-3 misplaced books, 3-6 cm apart
+        Setting(f"{environment} misplaced 1-3, 3-6 cm", "misplaced", prev,
+                dict(env, n_misplaced=-1, spacing_min_m=0.03, spacing_max_m=0.06)),
         Setting("prevalent 0.5-1.5 cm", "baseline", prev,
                 {"spacing_min_m": 0.005, "spacing_max_m": 0.015}, METHODS + ["default-short"]),
         Setting("cluttered 0.5-1.5 cm", "baseline", prev,
@@ -187,6 +190,7 @@ def aggregate(scenes: list[dict[str, Any]], methods: list[str]) -> dict[str, Any
             "x_err_p90_cm": float(100 * np.percentile(xe, 90)) if len(xe) else None,
             "misplaced_precision": tp / (tp + fp) if tp + fp else None,
             "misplaced_recall": tp / (tp + fn) if tp + fn else None,
+            "misplaced_found": tp, "false_alarms": fp, "misplaced_missed": fn,
             "time_per_scene_s": float(np.median([r["time_s"] for r in rows])),
             "x_err_cdf_cm": [round(float(v), 3) for v in np.percentile(
                 100 * xe, np.arange(0, 101, 5))] if len(xe) else [],
@@ -256,7 +260,9 @@ def markdown(report: dict[str, Any]) -> str:
              f"(figure) setting, {report['wall_s']} s wall.\n",
              "exact / ±1: ordering accuracy (% of tags); |Δx|: along-shelf error (cm); "
              "P / R: misplaced-book precision / recall (%), pooled over scenes (P is 0 "
-             "where a method flagged books in scenes with none misplaced).\n"]
+             "where a method flagged books in scenes with none misplaced); FA: books "
+             "flagged that were not misplaced (false alarms), over all the setting's "
+             "scenes.\n"]
     if "commands" in report:
         lines.append("Groups rerun since: " + "; ".join(
             f"`{c}`" for c in report["commands"][1:]) + "\n")
@@ -267,13 +273,15 @@ def markdown(report: dict[str, Any]) -> str:
             lines.append(f"\n## {group}\n")
             if group in report["paper"]:
                 lines.append(f"Paper: {report['paper'][group]}\n")
-            lines.append("| setting | method | exact | ±1 | |Δx| median | |Δx| p90 | P | R |")
-            lines.append("|---|---|---|---|---|---|---|---|")
+            lines.append("| setting | method | exact | ±1 | |Δx| median | |Δx| p90 | P | R "
+                         "| FA |")
+            lines.append("|---|---|---|---|---|---|---|---|---|")
         for m, r in s["results"].items():
             lines.append(
                 f"| {s['name']} | {m} | {_pct(r['exact'])} | {_pct(r['within1'])} | "
                 f"{_cm(r['x_err_median_cm'])} | {_cm(r['x_err_p90_cm'])} | "
-                f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} |")
+                f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} | "
+                f"{r.get('false_alarms', '-')} |")
     lines += ["\n## Confidence reliability (every setting pooled)\n",
               "Tags grouped by stated confidence; observed = share placed exactly right "
               "(a calibrated method's observed rate matches its stated confidence).\n",

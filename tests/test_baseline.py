@@ -342,3 +342,24 @@ def test_choose_baseline_follows_the_sign_of_the_estimate():
     choose_baseline(bare)
     assert all(e.info["baseline"] == "short" for e in bare)
     assert bare[0].info["baseline_test"][1] == 0
+
+
+def test_a_split_tag_is_never_surer_than_its_halves_agree():
+    """A shelf 0.4 m from the reader in the matched room (lobes the halves disagree on):
+    every split tag's σ is at least half its halves' disagreement for the placement it
+    took, and the floor binds on some tags (it halved the false alarms on 10 clean shelves
+    there, 35 -> 18, and left the misplaced books found at 3-6 cm as they were; dev
+    script, session 11)."""
+    from tagorder.pipeline import locate_bundle
+    from tagorder.sim import simulate
+
+    b = simulate("mobitagbot-prevalent", seed=0, environment="matched", shelf_distance_m=0.4)
+    res = locate_bundle(b, "default")
+    bound = 0
+    for t in res.tags:
+        s_a, s_b, l_a, l_b = t.info["split_x_m"]
+        half = abs(s_a - s_b) / 2 if t.info["baseline"] == "short" else abs(l_a - l_b) / 2
+        assert t.info["sigma_x_m"] >= half - 1e-12
+        short = t.info.get("short", t.info)
+        bound += short["sigma_x_m"] == abs(s_a - s_b) / 2
+    assert bound >= 2

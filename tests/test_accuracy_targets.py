@@ -109,5 +109,9 @@ def test_bench_accuracy_quick_writes_results(tmp_path):
     assert {s["name"] for s in rep["settings"]} == {"matched 1-3 cm", "prevalent 1-3 cm",
                                                     "low 1-3 cm"}
     assert rep["settings"][0]["overrides"]["environment"] == "matched"  # the default room
-    assert "| prevalent 1-3 cm | default |" in (tmp_path / "accuracy.md").read_text()
+    md = (tmp_path / "accuracy.md").read_text()
+    assert "| prevalent 1-3 cm | default |" in md
+    # default's reliability per group, beside the pooled table
+    per_group = md.split("## default's reliability per group")[1]
+    assert "| matched | [" in per_group and "| low-1m | [" in per_group
     assert (tmp_path / "accuracy_cdf.png").stat().st_size > 0

@@ -98,6 +98,10 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
         # issue 9's misplaced target as it states it: 1-3 misplaced books, 3-6 cm apart
         Setting(f"{environment} misplaced 1-3, 3-6 cm", "misplaced", prev,
                 dict(env, n_misplaced=-1, spacing_min_m=0.03, spacing_max_m=0.06)),
+        # the same in MobiTagbot's cluttered room, where surveys take the long pairs
+        Setting("cluttered misplaced 1-3", "misplaced", prev,
+                {"environment": "cluttered", "n_misplaced": -1, "spacing_min_m": 0.01,
+                 "spacing_max_m": 0.03}),
         Setting("prevalent 0.5-1.5 cm", "baseline", prev,
                 {"spacing_min_m": 0.005, "spacing_max_m": 0.015}, METHODS + ["default-short"]),
         Setting("cluttered 0.5-1.5 cm", "baseline", prev,
@@ -293,6 +297,20 @@ def markdown(report: dict[str, Any]) -> str:
     for m, tables in pooled.items():
         for row in pool_reliability(tables):
             lines.append(f"| {m} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
+                         f"{row['observed']:.3f} |")
+    lines += ["\n## default's reliability per group\n",
+              "The pooled table can hide a room where the confidence errs one way behind "
+              "another where it errs the other: `default`'s (the confidence its misplaced "
+              "list is drawn from), pooled over each group's settings.\n",
+              "| group | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+    by_group: dict[str, list] = {}
+    for s in report["settings"]:
+        if "default" in s["results"]:
+            by_group.setdefault(s["group"], []).append(
+                s["results"]["default"].get("reliability", []))
+    for g, tables in by_group.items():
+        for row in pool_reliability(tables):
+            lines.append(f"| {g} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
                          f"{row['observed']:.3f} |")
     return "\n".join(lines) + "\n"
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tagorder.localize.baseline import split_bias2, split_risk, split_rows, sub_array
+from tagorder.localize.baseline import split_risk, split_rows, sub_array
 
 
 def _problems(n_tags: int, seed: int, **overrides):
@@ -41,10 +41,7 @@ def _errors(preset: str, seeds, options, **overrides):
 def test_white_noise_surveys_take_the_long_pairs_and_order_better():
     """A noisier copy of MobiTagbot's prevalent room (0.5 rad per read, 1-3 cm): every
     survey takes the long pairs, which order better than the short ones (the bench's
-    20 scenes: 0.995 against 0.808 exact; 4 here). Their σ is the survey's split-half
-    one (:func:`~tagorder.localize.default.split_sigma`), not the short pairs' amplified
-    noise: the gap errors of truth-adjacent tags over their σ have rms 0.43 here (0.20
-    with the short pairs' σ as the floor, session 11: the lower bound fails it)."""
+    20 scenes: 0.995 against 0.808 exact; 4 here)."""
     kw = dict(phase_noise_rad=0.5, phase_noise_max_rad=1.5, spacing_min_m=0.01,
               spacing_max_m=0.03)
     from tagorder.score import score_result
@@ -55,27 +52,16 @@ def test_white_noise_surveys_take_the_long_pairs_and_order_better():
     for name, runs in (("adaptive", adaptive), ("short", short)):
         for b, res, _ in runs:
             ex[name].append(score_result(res.to_json(), b.truth).exact)
-    z = []
-    for _, res, tx in adaptive:
+    for _, res, _ in adaptive:
         assert all(t.info["baseline"] == "long" for t in res.tags)
         risk, n = res.tags[0].info["baseline_test"]
         assert risk < 0 and n == len(res.tags)
-        for t in res.tags:  # the short placement is kept; the long σ is never below its
-            # own fit, the survey's white spread of a long placement, or the placements'
-            # disagreement less the survey's common shift
-            fit, w2, b2 = t.info["sigma_fit_x_m"], t.info["white2_m2"], t.info["bias2_m2"]
-            d = t.x_m - t.info["short"]["x_m"] - t.info["shift_x_m"]
-            assert t.info["sigma_x_m"] == pytest.approx(
-                max(np.sqrt(max(fit ** 2, w2) + max(b2, 0.0)), abs(d)))
-            assert "x_m" in t.info["short"] and w2 > 0
-        tags = sorted(res.tags, key=lambda t: tx[t.epc.upper()])
-        x = np.array([t.x_m for t in tags])
-        truth = np.array([tx[t.epc.upper()] for t in tags])
-        sig = np.array([t.info["sigma_x_m"] for t in tags])
-        z += list((np.diff(x) - np.diff(truth)) / np.hypot(sig[1:], sig[:-1]))
+        for t in res.tags:  # the short placement is kept, the long σ never below it,
+            # nor below the placements' disagreement less the survey's common shift
+            assert t.info["sigma_x_m"] >= t.info["short"]["sigma_x_m"]
+            assert t.info["sigma_x_m"] >= abs(t.x_m - t.info["short"]["x_m"]
+                                              - t.info["shift_x_m"])
     assert np.mean(ex["adaptive"]) >= np.mean(ex["short"]) + 0.08, ex
-    z_rms = float(np.sqrt(np.mean(np.square(z))))
-    assert 0.3 < z_rms < 1.5, z_rms
 
 
 def test_stop_and_go_tag_pattern_room_keeps_the_short_pairs():
@@ -287,21 +273,12 @@ def test_split_risk_estimates_the_excess_risk_without_bias():
         true = bias ** 2 + sigma_l ** 2 - sigma_s ** 2
         assert m == n
         assert risk == pytest.approx(true, abs=0.03 * max(sigma_s, bias) ** 2), (risk, true)
-        # and the mean squared bias difference, with no white noise in it
-        bias2, m = split_bias2(xs, xl, halves, shift_m=shift)
-        assert m == n
-        assert bias2 == pytest.approx(bias ** 2, abs=0.03 * max(sigma_s, bias) ** 2), \
-            (bias2, bias ** 2)
     xs = np.array([0.1, 0.2, np.nan])
     risk, m = split_risk(xs, xs, np.array([[0.1, 0.1, 0.1, 0.1], [0.2, 0.2, 0.2, np.nan],
                                            [0.3, 0.3, 0.3, 0.3]]), shift_m=0.0)
     assert (risk, m) == (0.0, 1)
     risk, m = split_risk(np.array([]), np.array([]), np.zeros((0, 4)), shift_m=0.0)
     assert m == 0 and np.isnan(risk)
-    assert split_bias2(xs, xs, np.array([[0.1, 0.1, 0.1, 0.1], [0.2, 0.2, 0.2, np.nan],
-                                         [0.3, 0.3, 0.3, 0.3]]), shift_m=0.0) == (0.0, 1)
-    bias2, m = split_bias2(np.array([]), np.array([]), np.zeros((0, 4)), shift_m=0.0)
-    assert m == 0 and np.isnan(bias2)
 
 
 def test_split_halves_measure_the_white_error_of_both_placements():
@@ -386,40 +363,3 @@ def test_a_split_tag_is_never_surer_than_its_halves_agree():
         short = t.info.get("short", t.info)
         bound += short["sigma_x_m"] == abs(s_a - s_b) / 2
     assert bound >= 2
-
-
-def test_a_survey_that_takes_the_long_pairs_measures_their_sigma_with_its_halves():
-    """White short halves (2 cm), long halves that agree except for one tag whose halves
-    took peaks 4 cm apart: every tag's σ is √(max(σ_fit², W²) + B²) with W² the split
-    tags' mean (L_A − L_B)²/4 (that one tag's wrong peak is a risk every tag runs), never
-    below its own disagreement; the short pairs' σ (4 mm) is no floor. A survey that
-    keeps the short pairs keeps the short σ."""
-    from tagorder.localize.default import choose_baseline, long_sigma
-
-    rng = np.random.default_rng(5)
-    ests = []
-    for i in range(12):
-        h = rng.normal(0, 0.02, 2)
-        lb = 0.04 if i == 3 else 0.0
-        e = _est(f"T{i}", 0.05 * i + h.mean(), 0.05 * i + lb / 2, 0.004, 0.001)
-        e.info["long"]["sigma_fit_x_m"] = 0.001
-        e.info["split_x_m"] = [0.05 * i + h[0], 0.05 * i + h[1], 0.05 * i, 0.05 * i + lb]
-        ests.append(e)
-    long_sigma(ests)
-    choose_baseline(ests)
-    assert all(e.info["baseline"] == "long" for e in ests)
-    w2 = 0.04 ** 2 / 4 / 12
-    assert ests[0].info["white2_m2"] == pytest.approx(w2)
-    for e in ests:
-        d = e.x_m - e.info["short"]["x_m"] - e.info["shift_x_m"]
-        want = max(np.sqrt(w2 + max(e.info["bias2_m2"], 0.0)), abs(d))
-        assert e.info["sigma_x_m"] == pytest.approx(want)
-        assert e.info["sigma_x_m"] >= np.sqrt(w2) > 0.004
-    kept = [_est(f"U{i}", 0.05 * i, 0.05 * i + 0.02 * (-1) ** i, 0.004, 0.001)
-            for i in range(12)]
-    for i, e in enumerate(kept):  # long pairs biased ±2 cm, halves agreeing: short kept
-        e.info["long"]["sigma_fit_x_m"] = 0.001
-        e.info["split_x_m"] = [0.05 * i, 0.05 * i, e.info["long"]["x_m"], e.info["long"]["x_m"]]
-    long_sigma(kept)
-    choose_baseline(kept)
-    assert all(e.info["baseline"] == "short" and e.info["sigma_x_m"] == 0.004 for e in kept)

@@ -41,12 +41,6 @@ the long pairs where both biases share a sign and the long one is larger, toward
 pairs where the short one is larger or the signs differ (e.g. a tag whose short placement
 took a wrong peak in both halves: ``bench/results/README.md``, "Session 11"). On the real
 development sets the rule keeps the short pairs in all 226 runs (dev script, session 11).
-The same halves give the long placement's σ where the survey takes it
-(:func:`split_bias2`): (S_A − L_A) − (S_B − L_B) = (S_A − S_B) − (L_A − L_B) is twice the
-white part of the disagreement of one half's placements with the other's, so with
-w = ((S_A − S_B) − (L_A − L_B)) / 2, E[d² − w²] = (b_L − b_S)², the placements' mean
-squared bias difference over the survey, with no white noise in it.
-
 An antenna with an odd number of channels gives halves of unequal size (2 : 1 with 3
 channels), which makes n_S slightly too large (by 1/8 at 2 : 1).
 
@@ -66,7 +60,7 @@ import numpy as np
 
 from tagorder.localize.preprocess import VirtualArray
 
-__all__ = ["SAMPLE_TAGS", "in_sample", "split_bias2", "split_risk", "split_rows", "sub_array"]
+__all__ = ["SAMPLE_TAGS", "in_sample", "split_risk", "split_rows", "sub_array"]
 
 SAMPLE_TAGS = 256
 """About how many tags of a large survey are split for the baseline's risk estimate (all of
@@ -139,43 +133,17 @@ def split_risk(x_short_m: np.ndarray, x_long_m: np.ndarray, halves_m: np.ndarray
         mean(d² − 2 n_S + 2 c) over the n tags whose values are all finite, m² (NaN where
         n = 0); the survey takes the long pairs where it is negative.
     """
-    ok, d, ds, dl = _terms(x_short_m, x_long_m, halves_m, shift_m)
-    n = int(ok.sum())
-    if n == 0:
-        return float("nan"), 0
-    return float(np.mean(d * d - 0.5 * ds * ds + 0.5 * ds * dl)), n
-
-
-def split_bias2(x_short_m: np.ndarray, x_long_m: np.ndarray, halves_m: np.ndarray, *,
-                shift_m: float) -> tuple[float, int]:
-    """The two placements' mean squared bias difference E[(b_L − b_S)²] (module docstring).
-
-    Parameters
-    ----------
-    x_short_m, x_long_m, halves_m, shift_m
-        As :func:`split_risk`.
-
-    Returns
-    -------
-    (bias2_m2, n)
-        mean(d² − w²) over the n tags whose values are all finite, m² (unbiased, so it can
-        be negative where the bias is small; NaN where n = 0).
-    """
-    ok, d, ds, dl = _terms(x_short_m, x_long_m, halves_m, shift_m)
-    n = int(ok.sum())
-    if n == 0:
-        return float("nan"), 0
-    w = 0.5 * (ds - dl)
-    return float(np.mean(d * d - w * w)), n
-
-
-def _terms(x_short_m, x_long_m, halves_m, shift_m):
-    """The finite tags (mask, shape (n,)) and their d, S_A − S_B and L_A − L_B."""
     xs = np.asarray(x_short_m, dtype=np.float64)
     xl = np.asarray(x_long_m, dtype=np.float64)
     h = np.asarray(halves_m, dtype=np.float64).reshape(len(xs), 4)
     ok = np.isfinite(xs) & np.isfinite(xl) & np.isfinite(h).all(axis=1)
-    return ok, xl[ok] - xs[ok] - shift_m, h[ok, 0] - h[ok, 1], h[ok, 2] - h[ok, 3]
+    n = int(ok.sum())
+    if n == 0:
+        return float("nan"), 0
+    d = xl[ok] - xs[ok] - shift_m
+    ds = h[ok, 0] - h[ok, 1]
+    dl = h[ok, 2] - h[ok, 3]
+    return float(np.mean(d * d - 0.5 * ds * ds + 0.5 * ds * dl)), n
 
 
 def in_sample(epc: str, n_tags: int | None, *, sample: int = SAMPLE_TAGS) -> bool:

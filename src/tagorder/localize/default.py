@@ -59,16 +59,9 @@ order. So:
    alarms (35 → 18) and left the misplaced books found at 3–6 cm as they were. So a tag
    of a survey larger than :data:`~tagorder.localize.baseline.SAMPLE_TAGS`, where only a
    hash-chosen sample of about that many is split, has the floor only if it is in the
-   sample (``sample_tags`` raises it). In a survey that takes the long pairs, a tag's σ
-   is measured by the halves (:func:`split_sigma`, session 12): its long pairs' own σ or
-   the survey's white spread of a long placement W² (the split tags' mean
-   (L_A − L_B)²/4), whichever is larger, in quadrature with the survey's mean squared
-   bias difference between the two placements
-   (:func:`~tagorder.localize.baseline.split_bias2`), and never below the tag's own
-   disagreement less the survey's common shift. Where the survey keeps the short pairs,
-   the long alternative's σ (``info["long"]``, and ``baseline='long'``'s) is bounded
-   instead: its own, never below the short one's, in quadrature with that disagreement
-   (:func:`long_sigma`).
+   sample (``sample_tags`` raises it). A long placement's σ is its own, never below the
+   short one's, in quadrature with the two placements' disagreement less the survey's
+   common shift between them (:func:`long_sigma`).
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -85,14 +78,7 @@ import numba as nb
 import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
-from tagorder.localize.baseline import (
-    SAMPLE_TAGS,
-    in_sample,
-    split_bias2,
-    split_risk,
-    split_rows,
-    sub_array,
-)
+from tagorder.localize.baseline import SAMPLE_TAGS, in_sample, split_risk, split_rows, sub_array
 from tagorder.localize.grouped import order_confidence
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem
@@ -610,10 +596,6 @@ class DefaultLocalizer(HologramLocalizer):
                 s_a, s_b, l_a, l_b = info["split_x_m"]
                 place["sigma_x_m"] = max(place["sigma_x_m"], abs(s_a - s_b) / 2)
                 alt["sigma_x_m"] = max(alt["sigma_x_m"], abs(l_a - l_b) / 2)
-            # the long pairs' σ from their own residuals (and halves), before the short
-            # pairs' σ is made its floor: a survey that takes them replaces the floor by
-            # its measured bias (:func:`choose_baseline`)
-            alt["sigma_fit_x_m"] = alt["sigma_x_m"]
             # a smooth error the long pairs share does not show in their residuals: never
             # claim more than the short pairs' σ (the placements' disagreement is added
             # in the whole-survey phase, :func:`long_sigma`)
@@ -678,43 +660,10 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
         risk, n = split_risk(np.array(xs), np.array(xl), np.array(halves), shift_m=shift)
     else:
         risk, n = float("nan"), 0
-    take = n >= MIN_SHIFT_TAGS and risk < 0
-    if take:
-        bias2 = split_bias2(np.array(xs), np.array(xl), np.array(halves), shift_m=shift)[0]
-        h = np.array(halves, dtype=np.float64)
-        fin = np.isfinite(h).all(axis=1)
-        white2 = float(np.mean((h[fin, 2] - h[fin, 3]) ** 2) / 4)
     for e in ests:
         e.info["baseline_test"] = (risk, n)
-        if take:
+        if n >= MIN_SHIFT_TAGS and risk < 0:
             take_long(e)
-            if e.info.get("baseline") == "long" and "sigma_fit_x_m" in e.info:
-                e.info["bias2_m2"], e.info["white2_m2"] = bias2, white2
-                e.info["sigma_x_m"] = split_sigma(e, bias2, white2)
-
-
-def split_sigma(e: TagEstimate, bias2_m2: float, white2_m2: float) -> float:
-    """σ of ``e``'s long placement in a survey that took the long pairs, metres:
-    √(max(σ_fit², W²) + B²), σ_fit the long pairs' own σ (their residuals, and the tag's
-    halves where it was split), W² = mean((L_A − L_B)²)/4 over the split tags (the
-    survey's white variance of a long placement, wrong peaks of the halves included: one
-    tag's halves are a single sample of it), B² the survey's mean squared bias difference
-    between its long and short placements (:func:`~tagorder.localize.baseline.split_bias2`,
-    floored at 0), and never below the tag's own disagreement |L − S − δ| (a wrong peak
-    of either).
-
-    The halves measure what :func:`long_sigma` can only bound. It floors the long σ at the
-    short pairs' σ, since a smooth error the long pairs share does not show in their
-    residuals; where the survey's white noise is what made it take the long pairs, that
-    floor is the short pairs' amplified noise, 3–6 times the long placement's error (gap
-    errors of truth-adjacent tags over their σ: rms 0.15–0.37 in MobiTagbot's rooms, seeds
-    100–119, dev script; ``bench/results/README.md``, "Session 12")."""
-    short = e.info.get("short", {})
-    d = e.info["x_m"] - short.get("x_m", e.info["x_m"]) - e.info.get("shift_x_m", 0.0)
-    fit = float(e.info["sigma_fit_x_m"])
-    b2 = bias2_m2 if math.isfinite(bias2_m2) else 0.0
-    w2 = white2_m2 if math.isfinite(white2_m2) else 0.0
-    return max(math.sqrt(max(fit * fit, w2) + max(b2, 0.0)), abs(d))
 
 
 def take_long(e: TagEstimate) -> None:

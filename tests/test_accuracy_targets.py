@@ -112,6 +112,7 @@ def test_bench_accuracy_quick_writes_results(tmp_path):
     md = (tmp_path / "accuracy.md").read_text()
     assert "| prevalent 1-3 cm | default |" in md
     # default's reliability per group, beside the pooled table
+    assert "## default's reliability per group" in md
     per_group = md.split("## default's reliability per group")[1]
     assert "| matched | [" in per_group and "| low-1m | [" in per_group
     assert (tmp_path / "accuracy_cdf.png").stat().st_size > 0

@@ -98,7 +98,8 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
         # issue 9's misplaced target as it states it: 1-3 misplaced books, 3-6 cm apart
         Setting(f"{environment} misplaced 1-3, 3-6 cm", "misplaced", prev,
                 dict(env, n_misplaced=-1, spacing_min_m=0.03, spacing_max_m=0.06)),
-        # the same in MobiTagbot's cluttered room, where surveys take the long pairs
+        # 1-3 misplaced books 1-3 cm apart in MobiTagbot's cluttered room, where surveys
+        # take the long pairs
         Setting("cluttered misplaced 1-3", "misplaced", prev,
                 {"environment": "cluttered", "n_misplaced": -1, "spacing_min_m": 0.01,
                  "spacing_max_m": 0.03}),

@@ -292,28 +292,27 @@ def markdown(report: dict[str, Any]) -> str:
               "(a calibrated method's observed rate matches its stated confidence).\n",
               "| method | bin | tags | stated | observed |", "|---|---|---|---|---|"]
     pooled: dict[str, list] = {}
+    by_group: dict[str, list] = {}
     for s in report["settings"]:
         for m, r in s["results"].items():
             pooled.setdefault(m, []).append(r.get("reliability", []))
-    for m, tables in pooled.items():
-        for row in pool_reliability(tables):
-            lines.append(f"| {m} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
-                         f"{row['observed']:.3f} |")
+            if m == "default":
+                by_group.setdefault(s["group"], []).append(r.get("reliability", []))
+    lines += _reliability_rows(pooled)
     lines += ["\n## default's reliability per group\n",
               "The pooled table can hide a room where the confidence errs one way behind "
               "another where it errs the other: `default`'s (the confidence its misplaced "
               "list is drawn from), pooled over each group's settings.\n",
               "| group | bin | tags | stated | observed |", "|---|---|---|---|---|"]
-    by_group: dict[str, list] = {}
-    for s in report["settings"]:
-        if "default" in s["results"]:
-            by_group.setdefault(s["group"], []).append(
-                s["results"]["default"].get("reliability", []))
-    for g, tables in by_group.items():
-        for row in pool_reliability(tables):
-            lines.append(f"| {g} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
-                         f"{row['observed']:.3f} |")
+    lines += _reliability_rows(by_group)
     return "\n".join(lines) + "\n"
+
+
+def _reliability_rows(tables: dict[str, list]) -> list[str]:
+    """One markdown row per (label, bin) of each label's pooled reliability tables."""
+    return [f"| {label} | {row['bin']} | {row['n']} | {row['stated']:.3f} | "
+            f"{row['observed']:.3f} |"
+            for label, ts in tables.items() for row in pool_reliability(ts)]
 
 
 def plot(report: dict[str, Any], out_dir: Path) -> None:

@@ -116,3 +116,19 @@ def test_bench_accuracy_quick_writes_results(tmp_path):
     per_group = md.split("## default's reliability per group")[1]
     assert "| matched | [" in per_group and "| low-1m | [" in per_group
     assert (tmp_path / "accuracy_cdf.png").stat().st_size > 0
+
+
+def test_a_targets_setting_runs_its_own_number_of_scenes(tmp_path, monkeypatch):
+    """The ``targets`` group's settings run their fixed number of scenes whatever
+    ``--seeds`` (issue 9's false alarms per 20 shelves need more than 20), and the report
+    says how many."""
+    from tagorder.bench import accuracy as acc
+
+    named = {s.name: s for s in acc.settings()}
+    assert named["matched 1-3 cm, 100 shelves"].scenes == 100
+    assert named["matched misplaced 1-3, 3-6 cm, 100 shelves"].methods == ["default"]
+    few = Setting("few", "targets", PREV, {"n_tags": 6}, ["default"], scenes=3)
+    monkeypatch.setattr(acc, "settings", lambda quick=False, environment="matched": [few])
+    rep = acc.run(tmp_path, seeds=1, workers=1, progress=False)
+    assert rep["settings"][0]["results"]["default"]["scenes"] == 3
+    assert "3 per `targets` setting" in (tmp_path / "accuracy.md").read_text()

@@ -45,6 +45,9 @@ PAPER = {
               "cm, Tagoram 3.8/4.2, STPP 7.4/8.8",
     "suppression": "Table 6 (±1, 3 cm spacing): without suppression 88–92 %, with 98–100 %; "
                    "Fig. 19 median/p90 4.3/6.4 cm without, 2.9/4.1 cm with",
+    "targets": "issue 9's misplaced targets, default on 100 shelves each (seeds 0-99): "
+               "clean 1-3 cm shelves, at most one false alarm per 20 (FA / 5); 1-3 "
+               "misplaced books a shelf, 3-6 cm apart, precision >= 99 %, recall >= 90 %",
     "distance": "Figs. 13/16: error grows with distance for all; MobiTagbot flattest",
     "channels": "Fig. 20: error falls with channels, flat beyond ~10",
     "spacing": "Fig. 22: flat above 3 cm, degrades at 1 and 0.5 cm (coupling)",
@@ -61,6 +64,9 @@ class Setting:
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     sweep: bool = False
     """Sweeps (the figures) run half the seeds of the headline settings (the tables)."""
+    scenes: int | None = None
+    """This many scenes (seeds 0, 1, …) whatever ``--seeds``: the ``targets`` group's
+    checks, where 20 scenes are too few to tell one false alarm per 20 shelves from three."""
 
 
 def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> list[Setting]:
@@ -114,6 +120,15 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
         Setting("suppression 3 cm", "suppression", prev,
                 dict(env, spacing_min_m=0.03, spacing_max_m=0.03),
                 ["mobitagbot-mf", "mobitagbot", "mobitagbot-weight", "default"]),
+    ]
+    # issue 9's misplaced targets on 100 shelves each, default only (seeds 0-99; the
+    # tables' 20 are the first of them)
+    out += [
+        Setting(f"{environment} 1-3 cm, 100 shelves", "targets", prev,
+                dict(env, spacing_min_m=0.01, spacing_max_m=0.03), ["default"], scenes=100),
+        Setting(f"{environment} misplaced 1-3, 3-6 cm, 100 shelves", "targets", prev,
+                dict(env, n_misplaced=-1, spacing_min_m=0.03, spacing_max_m=0.06),
+                ["default"], scenes=100),
     ]
     sweeps_from = len(out)
     for d in (0.4, 0.6, 0.8, 1.0, 1.2):
@@ -217,7 +232,7 @@ def run(out_dir: Path, *, seeds: int = 20, quick: bool = False, workers: int | N
     sets = settings(quick, environment)
     sets = select_groups(sets, only)
     jobs = [(s, seed) for s in sets
-            for seed in range(max(2, seeds // 2) if s.sweep else seeds)]
+            for seed in range(s.scenes or (max(2, seeds // 2) if s.sweep else seeds))]
     workers = workers or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {s.name: [] for s in sets}
@@ -260,9 +275,12 @@ def _cm(v: float | None) -> str:
 
 
 def markdown(report: dict[str, Any]) -> str:
+    fixed = sorted({r["scenes"] for st in report["settings"] if st["group"] == "targets"
+                    for r in st["results"].values()})
     lines = [f"# Accuracy benchmark\n\n`{report['command']}` — {report['seeds_per_setting']} "
              f"seeded scenes per table setting, {report['seeds_per_sweep_setting']} per sweep "
-             f"(figure) setting, {report['wall_s']} s wall.\n",
+             f"(figure) setting" + "".join(f", {n} per `targets` setting" for n in fixed)
+             + f", {report['wall_s']} s wall.\n",
              "exact / ±1: ordering accuracy (% of tags); |Δx|: along-shelf error (cm); "
              "P / R: misplaced-book precision / recall (%), pooled over scenes (P is 0 "
              "where a method flagged books in scenes with none misplaced); FA: books "
@@ -287,7 +305,7 @@ def markdown(report: dict[str, Any]) -> str:
                 f"{_cm(r['x_err_median_cm'])} | {_cm(r['x_err_p90_cm'])} | "
                 f"{_pct(r['misplaced_precision'])} | {_pct(r['misplaced_recall'])} | "
                 f"{r.get('false_alarms', '-')} |")
-    lines += ["\n## Confidence reliability (every setting pooled)\n",
+    lines += ["\n## Confidence reliability (every setting pooled but the `targets` group's)\n",
               "Tags grouped by stated confidence; observed = share placed exactly right "
               "(a calibrated method's observed rate matches its stated confidence).\n",
               "| method | bin | tags | stated | observed |", "|---|---|---|---|---|"]
@@ -295,7 +313,8 @@ def markdown(report: dict[str, Any]) -> str:
     by_group: dict[str, list] = {}
     for s in report["settings"]:
         for m, r in s["results"].items():
-            pooled.setdefault(m, []).append(r.get("reliability", []))
+            if s["group"] != "targets":  # scenes the tables' settings already have
+                pooled.setdefault(m, []).append(r.get("reliability", []))
             if m == "default":
                 by_group.setdefault(s["group"], []).append(r.get("reliability", []))
     lines += _reliability_rows(pooled)

@@ -62,6 +62,19 @@ order. So:
    sample (``sample_tags`` raises it). A long placement's σ is its own, never below the
    short one's, in quadrature with the two placements' disagreement less the survey's
    common shift between them (:func:`long_sigma`).
+8. **Angle taper** (session 13): a tag's error grows with the viewing angle (the real
+   recordings' residual at the true position: 0.34 rad at broadside, 1.07 rad at
+   |u| 0.6–0.75, ``bench/results/realism.md``), and its part odd in u cannot be told from a
+   shift of the tag. So the short pairs are searched again within
+   :data:`LONG_WINDOW_M` of the first peak with every virtual antenna's weight divided by
+   1 + g·u² (g = ``angle_taper``, :data:`ANGLE_TAPER`; u the sine of its angle from
+   broadside seen from the first peak), and the long pairs and the halves are weighted
+   alike. Chosen on the development data (``bench/results/README.md``, "Session 13"): all
+   D3 train runs 70.8 → 73.0 % exact, D2 train 99.2 → 100 %, D2 test unchanged at
+   95.3 % (it drops above g = 1); in the matched room at 3–6 cm the misplaced books found
+   144 → 147 of 160 with 4 → 0 false alarms (seeds 140–219), at the price of more false
+   alarms where the reader is close (0.4 m: 45 → 62 on 60 shelves) and of one more
+   search per tag.
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: the
 per-row coherent model, IRLS, and the joint refinement of neighbours (their residual
@@ -103,6 +116,24 @@ MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
 (with fewer the median would be largely the tag's own disagreement), and fewest split tags
 for :func:`choose_baseline` to take the long pairs."""
+
+ANGLE_TAPER = 0.5
+"""g of the default's angle taper (:meth:`DefaultLocalizer.weights`): each virtual
+antenna's weight divided by 1 + g·u² about the tag's first placement (module docstring,
+item 8)."""
+
+
+def _about(region: np.ndarray, near_m: np.ndarray) -> np.ndarray:
+    """``region`` (shape (3, 2), m) narrowed to :data:`LONG_WINDOW_M` about ``near_m`` on
+    every axis where that leaves an interval."""
+    reg = np.array(region, dtype=np.float64)
+    for ax in range(len(LONG_WINDOW_M)):
+        lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
+        hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
+        if hi > lo:
+            reg[ax] = (lo, hi)
+    return reg
+
 
 LONG_COARSE_STEP_M = (0.02, 0.03, 0.0)
 """The long pairs' coarse grid (x, y, z), metres: the shared search's usual one (the lean
@@ -415,6 +446,10 @@ class DefaultLocalizer(HologramLocalizer):
     long_gaps_m : sequence of float
         The long pair set's gaps (its longest pair is twice the longest gap, or
         ``max_gap_m`` if that is longer).
+    angle_taper : float
+        g of the angle taper (module docstring, item 8): weights divided by 1 + g·u²
+        about the first peak, and the short pairs searched again; 0 places each tag
+        with one search and untapered weights, as before session 13.
     sample_tags : int
         With ``baseline='adaptive'``, about how many tags of a larger survey are split
         for the risk estimate (:func:`~tagorder.localize.baseline.in_sample`; default
@@ -443,7 +478,8 @@ class DefaultLocalizer(HologramLocalizer):
                  sigma: Literal["model", "sandwich", "larger"] = "larger",
                  baseline: Literal["adaptive", "short", "long"] = "adaptive",
                  long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
-                 sample_tags: int = SAMPLE_TAGS, **options: Any) -> None:
+                 sample_tags: int = SAMPLE_TAGS, angle_taper: float = ANGLE_TAPER,
+                 **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -480,9 +516,24 @@ class DefaultLocalizer(HologramLocalizer):
         self.baseline = baseline
         self.long_gaps_m = long_gaps
         self.sample_tags = int(sample_tags)
+        if isinstance(angle_taper, bool) or not (isinstance(angle_taper, int | float | np.number)
+                                                 and math.isfinite(angle_taper)
+                                                 and angle_taper >= 0):
+            raise ValueError(f"angle_taper must be a finite number >= 0, got {angle_taper!r}")
+        self.angle_taper = float(angle_taper)
 
-    def weights(self, va: VirtualArray) -> np.ndarray:
-        """Per virtual antenna weight, shape (K,)."""
+    def weights(self, va: VirtualArray, near_m: np.ndarray | None = None) -> np.ndarray:
+        """Per virtual antenna weight, shape (K,); with ``near_m`` (a first placement, m)
+        and ``angle_taper`` g > 0, divided by 1 + g·u², u the sine of the antenna's angle
+        from broadside seen from there (module docstring, item 8)."""
+        w = self._weights(va)
+        if near_m is None or self.angle_taper == 0:
+            return w
+        d = va.xyz_m - np.asarray(near_m, dtype=np.float64)[None, :]
+        u = d[:, 0] / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        return w / (1.0 + self.angle_taper * u * u)
+
+    def _weights(self, va: VirtualArray) -> np.ndarray:
         w = np.abs(va.phasor)
         if self.weighting == "none":
             return np.ones(len(va))
@@ -494,10 +545,12 @@ class DefaultLocalizer(HologramLocalizer):
                 w = w * 10.0 ** ((r - r[fin].max()) / 20.0)
         return w
 
-    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context) -> Problem:
+    def problem(self, va: VirtualArray, tag: TagReads, ctx: Context, *,
+                near_m: np.ndarray | None = None) -> Problem:
+        """The short pairs' problem (weights :meth:`weights`, tapered about ``near_m``)."""
         base = va.problem(Combine.GROUPED)
         ps = make_pairs(base.theta_rad, va.path_m, va.row_start, gap_m=self.gaps_m,
-                        weight=self.weights(va), max_gap_m=self.max_gap_m)
+                        weight=self.weights(va, near_m), max_gap_m=self.max_gap_m)
         if len(ps) == 0 or not ps.weight.sum() > 0:
             raise NotLocatable("no two reads of one channel a pair's gap apart "
                                f"({', '.join(f'{g:g}' for g in self.gaps_m)} m)")
@@ -518,12 +571,7 @@ class DefaultLocalizer(HologramLocalizer):
         """The peak of a pair problem within :data:`LONG_WINDOW_M` of ``near_m``, on the
         finer grid :data:`LONG_COARSE_STEP_M` (long pairs' images have fringes a coarse
         grid steps over)."""
-        reg = np.array(region, dtype=np.float64)
-        for ax in range(len(LONG_WINDOW_M)):
-            lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
-            hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
-            if hi > lo:
-                reg[ax] = (lo, hi)
+        reg = _about(region, near_m)
         assert prob.pairs is not None
         return pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, reg,
                            coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m,
@@ -552,14 +600,15 @@ class DefaultLocalizer(HologramLocalizer):
                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
                 "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale}
 
-    def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray
-                 ) -> list[float] | None:
+    def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
+                 near_m: np.ndarray | None = None) -> list[float] | None:
         """x of the short and the long placement from each half of the tag's rows
         (:func:`~tagorder.localize.baseline.split_rows`), each half placed as the whole
         tag is (the short pairs' search over ``region``, the long pairs' about the half's
         short peak, so the halves' disagreement includes a wrong choice of peak):
         [S_A, S_B, L_A, L_B], metres; None where the rows cannot be split or a half has
-        no pairs of either set."""
+        no pairs of either set. ``near_m``: the whole tag's first placement, which the
+        halves' weights are tapered about as the whole tag's are."""
         halves = split_rows(va)
         if halves is None:
             return None
@@ -567,10 +616,10 @@ class DefaultLocalizer(HologramLocalizer):
         for rows in halves:
             half = sub_array(va, rows)
             try:
-                prob = self.problem(half, tag, ctx)
+                prob = self.problem(half, tag, ctx, near_m=near_m)
             except NotLocatable:
                 return None
-            long_prob = self._long_problem(half, prob)
+            long_prob = self._long_problem(half, prob, near_m)
             if long_prob is None:
                 return None
             peak = self._search(prob, region).xyz_m
@@ -581,14 +630,19 @@ class DefaultLocalizer(HologramLocalizer):
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
         place = self._placement(prob, va, region, self.gaps_m)
+        near = None
+        if self.angle_taper > 0:  # again with the weights tapered about the first peak
+            near = np.array([place["x_m"], place["y_m"], place["z_m"]])
+            prob = self.problem(va, tag, ctx, near_m=near)
+            place = self._placement(prob, va, _about(region, near), self.gaps_m)
         info: dict[str, Any] = {"virtual_antennas": len(va), "phase_mult": va.mult,
                                 "baseline": "short"}
-        long_prob = None if self.baseline == "short" else self._long_problem(va, prob)
+        long_prob = None if self.baseline == "short" else self._long_problem(va, prob, near)
         if long_prob is not None:
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
             if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags,
                                                          sample=self.sample_tags):
-                split = self._split_x(va, tag, ctx, region)
+                split = self._split_x(va, tag, ctx, region, near)
                 if split is not None:
                     info["split_x_m"] = split
             alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
@@ -606,10 +660,12 @@ class DefaultLocalizer(HologramLocalizer):
         return TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
                            order_key=place["x_m"], confidence=float(place["peak"]), info=info)
 
-    def _long_problem(self, va: VirtualArray, prob: Problem) -> Problem | None:
-        """``prob`` with the long pairs (None where there are none)."""
+    def _long_problem(self, va: VirtualArray, prob: Problem,
+                      near_m: np.ndarray | None = None) -> Problem | None:
+        """``prob`` with the long pairs (None where there are none; weights tapered about
+        ``near_m`` as :meth:`problem`'s)."""
         ps = make_pairs(prob.theta_rad, va.path_m, va.row_start, gap_m=self.long_gaps_m,
-                        weight=self.weights(va),
+                        weight=self.weights(va, near_m),
                         max_gap_m=max(self.max_gap_m, 2 * max(self.long_gaps_m)))
         if len(ps) == 0 or not ps.weight.sum() > 0:
             return None

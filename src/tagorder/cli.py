@@ -281,7 +281,9 @@ def demo(
 @bench_app.command("accuracy")
 def bench_accuracy(
     out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
-    seeds: Annotated[int, typer.Option(help="Seeded scenes per setting.")] = 20,
+    seeds: Annotated[int, typer.Option(
+        help="Seeded scenes per table setting (half as many per sweep point; the "
+             "targets group always runs 100).")] = 20,
     quick: Annotated[bool, typer.Option(help="A small run (few seeds and settings).")] = False,
     only: Annotated[list[str] | None, typer.Option(
         help="Rerun just this group (repeatable) and merge it into accuracy.json.")] = None,

@@ -1,7 +1,9 @@
 """``tagorder bench accuracy``: MobiTagbot's evaluation (§6, Tables 2–6, Figs. 12–22)
 reproduced on the simulator for every hologram method, with the paper's numbers beside.
 
-Each setting runs ``seeds`` seeded scenes; every method sees the same scenes. Metrics are
+Each table setting runs ``seeds`` seeded scenes, each sweep point half as many, each
+``targets`` setting its own number (:attr:`Setting.scenes`); every method sees the same
+scenes. Metrics are
 pooled over the scenes' tags: exact and ±1 ordering accuracy, along-shelf error median and
 90th percentile, misplaced-item precision and recall (pooled TP/FP/FN).
 """
@@ -313,7 +315,9 @@ def markdown(report: dict[str, Any]) -> str:
     by_group: dict[str, list] = {}
     for s in report["settings"]:
         for m, r in s["results"].items():
-            if s["group"] != "targets":  # scenes the tables' settings already have
+            # not the targets group: its first 20 seeds are the tables' scenes again, and
+            # its 100-shelf settings would outweigh the others
+            if s["group"] != "targets":
                 pooled.setdefault(m, []).append(r.get("reliability", []))
             if m == "default":
                 by_group.setdefault(s["group"], []).append(r.get("reliability", []))

@@ -69,8 +69,9 @@ order. So:
    :data:`LONG_WINDOW_M` of the first peak with every virtual antenna's weight divided by
    1 + g·u² (g = ``angle_taper``, :data:`ANGLE_TAPER`; u the sine of its angle from
    broadside seen from the first peak), and the long pairs and the halves are weighted
-   alike. Chosen on the development data (``bench/results/README.md``, "Session 13"): all
-   D3 train runs 70.8 → 73.0 % exact, D2 train 99.2 → 100 %, D2 test unchanged at
+   alike (tapered about the first peak, though the long search is centred on the second).
+   Chosen on the development data (``bench/results/README.md``, "Session 13"), all runs:
+   D3 train 70.8 → 73.0 % exact, D2 train 99.2 → 100 %, D2 test unchanged at
    95.3 % (it drops above g = 1); in the matched room at 3–6 cm the misplaced books found
    144 → 147 of 160 with 4 → 0 false alarms (seeds 140–219), at the price of more false
    alarms where the reader is close (0.4 m: 45 → 62 on 60 shelves) and of one more
@@ -516,7 +517,9 @@ class DefaultLocalizer(HologramLocalizer):
         self.baseline = baseline
         self.long_gaps_m = long_gaps
         self.sample_tags = int(sample_tags)
-        if isinstance(angle_taper, bool) or not (isinstance(angle_taper, int | float | np.number)
+        if isinstance(angle_taper, bool) or not (isinstance(angle_taper,
+                                                            int | float | np.integer
+                                                            | np.floating)
                                                  and math.isfinite(angle_taper)
                                                  and angle_taper >= 0):
             raise ValueError(f"angle_taper must be a finite number >= 0, got {angle_taper!r}")
@@ -604,11 +607,12 @@ class DefaultLocalizer(HologramLocalizer):
                  near_m: np.ndarray | None = None) -> list[float] | None:
         """x of the short and the long placement from each half of the tag's rows
         (:func:`~tagorder.localize.baseline.split_rows`), each half placed as the whole
-        tag is (the short pairs' search over ``region``, the long pairs' about the half's
-        short peak, so the halves' disagreement includes a wrong choice of peak):
+        tag is but for one search of the short pairs over all of ``region`` (the long
+        pairs' about the half's short peak), so the halves' disagreement includes a wrong
+        choice of peak:
         [S_A, S_B, L_A, L_B], metres; None where the rows cannot be split or a half has
         no pairs of either set. ``near_m``: the whole tag's first placement, which the
-        halves' weights are tapered about as the whole tag's are."""
+        halves' weights are tapered about, as the whole tag's short and long ones are."""
         halves = split_rows(va)
         if halves is None:
             return None

@@ -33,6 +33,10 @@ EXTRA = {"mobitagbot-weight": ("mobitagbot", {"suppression": "weight"}),
          "tagoram-dah-first": ("tagoram-dah", {"reference": "first"}),
          "default-short": ("default", {"baseline": "short"})}
 
+TARGETS = "targets"
+"""The group of settings that run a fixed number of scenes (:attr:`Setting.scenes`)."""
+
+
 PAPER = {
     "matched": "the room matched to the real recordings (bench/results/realism.md); paper "
                "rooms for comparison: MobiTagbot Table 2/3 exact 84–88 % (prevalent)",
@@ -47,7 +51,7 @@ PAPER = {
               "cm, Tagoram 3.8/4.2, STPP 7.4/8.8",
     "suppression": "Table 6 (±1, 3 cm spacing): without suppression 88–92 %, with 98–100 %; "
                    "Fig. 19 median/p90 4.3/6.4 cm without, 2.9/4.1 cm with",
-    "targets": "issue 9's misplaced targets, default on 100 shelves each (seeds 0-99): "
+    TARGETS: "issue 9's misplaced targets, default on 100 shelves each (seeds 0-99): "
                "clean 1-3 cm shelves, at most one false alarm per 20 (FA / 5); 1-3 "
                "misplaced books a shelf, 3-6 cm apart, precision >= 99 %, recall >= 90 %",
     "distance": "Figs. 13/16: error grows with distance for all; MobiTagbot flattest",
@@ -126,9 +130,9 @@ def settings(quick: bool = False, environment: str = DEFAULT_ENVIRONMENT) -> lis
     # issue 9's misplaced targets on 100 shelves each, default only (seeds 0-99; the
     # tables' 20 are the first of them)
     out += [
-        Setting(f"{environment} 1-3 cm, 100 shelves", "targets", prev,
+        Setting(f"{environment} 1-3 cm, 100 shelves", TARGETS, prev,
                 dict(env, spacing_min_m=0.01, spacing_max_m=0.03), ["default"], scenes=100),
-        Setting(f"{environment} misplaced 1-3, 3-6 cm, 100 shelves", "targets", prev,
+        Setting(f"{environment} misplaced 1-3, 3-6 cm, 100 shelves", TARGETS, prev,
                 dict(env, n_misplaced=-1, spacing_min_m=0.03, spacing_max_m=0.06),
                 ["default"], scenes=100),
     ]
@@ -277,7 +281,7 @@ def _cm(v: float | None) -> str:
 
 
 def markdown(report: dict[str, Any]) -> str:
-    fixed = sorted({r["scenes"] for st in report["settings"] if st["group"] == "targets"
+    fixed = sorted({r["scenes"] for st in report["settings"] if st["group"] == TARGETS
                     for r in st["results"].values()})
     lines = [f"# Accuracy benchmark\n\n`{report['command']}` — {report['seeds_per_setting']} "
              f"seeded scenes per table setting, {report['seeds_per_sweep_setting']} per sweep "
@@ -317,7 +321,7 @@ def markdown(report: dict[str, Any]) -> str:
         for m, r in s["results"].items():
             # not the targets group: its first 20 seeds are the tables' scenes again, and
             # its 100-shelf settings would outweigh the others
-            if s["group"] != "targets":
+            if s["group"] != TARGETS:
                 pooled.setdefault(m, []).append(r.get("reliability", []))
             if m == "default":
                 by_group.setdefault(s["group"], []).append(r.get("reliability", []))

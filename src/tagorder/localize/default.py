@@ -633,12 +633,13 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
-        place = self._placement(prob, va, region, self.gaps_m)
         near = None
-        if self.angle_taper > 0:  # again with the weights tapered about the first peak
-            near = np.array([place["x_m"], place["y_m"], place["z_m"]])
+        if self.angle_taper > 0:  # again with the weights tapered about the first peak,
+            near = self._search(prob, region).xyz_m  # whose σ is not needed
             prob = self.problem(va, tag, ctx, near_m=near)
             place = self._placement(prob, va, _about(region, near), self.gaps_m)
+        else:
+            place = self._placement(prob, va, region, self.gaps_m)
         info: dict[str, Any] = {"virtual_antennas": len(va), "phase_mult": va.mult,
                                 "baseline": "short"}
         long_prob = None if self.baseline == "short" else self._long_problem(va, prob, near)

@@ -363,3 +363,26 @@ def test_a_split_tag_is_never_surer_than_its_halves_agree():
         short = t.info.get("short", t.info)
         bound += short["sigma_x_m"] == abs(s_a - s_b) / 2
     assert bound >= 2
+
+
+def test_split_risk_takes_the_larger_of_the_halves_and_the_white_sigma():
+    """Halves that agree (n_S = 0: a wrong lobe both halves share) leave the short
+    placement's white σ to stand for its variance: the estimate is mean(d² − 2σ² + 2c);
+    a σ below the halves' spread changes nothing, and a non-finite σ leaves n_S alone."""
+    xs = np.array([0.10, 0.20, 0.30])
+    xl = xs + np.array([0.03, -0.02, 0.01])
+    agree = np.stack([xs, xs, xl, xl], axis=1)
+    d2 = float(np.mean((xl - xs) ** 2))
+    risk, n = split_risk(xs, xl, agree, shift_m=0.0)
+    assert n == 3 and risk == pytest.approx(d2)
+    sig = np.full(3, 0.05)
+    risk, _ = split_risk(xs, xl, agree, shift_m=0.0, sigma_short_m=sig)
+    assert risk == pytest.approx(d2 - 2 * 0.05 ** 2) and risk < 0
+    spread = np.stack([xs - 0.04, xs + 0.04, xl, xl], axis=1)  # n_S = 0.04²
+    base, _ = split_risk(xs, xl, spread, shift_m=0.0)
+    assert base == pytest.approx(d2 - 2 * 0.04 ** 2)
+    small, _ = split_risk(xs, xl, spread, shift_m=0.0, sigma_short_m=np.full(3, 0.01))
+    assert small == pytest.approx(base)
+    odd, _ = split_risk(xs, xl, agree, shift_m=0.0,
+                        sigma_short_m=np.array([np.inf, np.nan, 0.05]))
+    assert odd == pytest.approx(d2 - 2 * 0.05 ** 2 / 3)

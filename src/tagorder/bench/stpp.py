@@ -111,14 +111,14 @@ def _home_variants() -> dict[str, tuple[str, dict[str, Any]]]:
                                         "refine_below": 0.0, "scan": False, "verify": 0.0,
                                         "refine_channels": 0}),
     }
-    v.update({m: (m, {}) for m in HOLOGRAMS[:1]})
+    v.update({m: (m, {}) for m in HOLOGRAMS[:2]})
     return v
 
 
 def _pi_variants() -> dict[str, tuple[str, dict[str, Any]]]:
     v: dict[str, tuple[str, dict[str, Any]]] = {
         "stpp": ("stpp", {}), "stpp π off": ("stpp", {"half_wave": False})}
-    for m in HOLOGRAMS[:1]:
+    for m in HOLOGRAMS[:2]:
         v[m] = (m, {})
         v[f"{m} π off"] = (m, {"pi_ambiguity": False})
     return v

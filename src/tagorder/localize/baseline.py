@@ -44,6 +44,22 @@ development sets the rule keeps the short pairs in all 226 runs (dev script, ses
 An antenna with an odd number of channels gives halves of unequal size (2 : 1 with 3
 channels), which makes n_S slightly too large (by 1/8 at 2 : 1).
 
+n_S is one sample of var ε_S, and it misses the white error the halves share: with few
+short pairs (a cart at 1 m and a third of the read rate: ~10 a tag, all within one
+channel dwell) both halves' short peaks fall on the same wrong lobe 10-50 cm off, n_S is
+near 0 and the test kept short pairs whose tags were 10-30 cm out where the long ones were
+within 2 cm. So n_S is taken as max(n_S, σ_w²) (session 14), σ_w the short placement's
+white σ (its pairs' information with the residuals taken as white,
+``sigma_white_x_m``): a second estimate of the same variance, from the data's information
+rather than from two draws, which a smooth error does not inflate (it is the correlation
+factor that counts a smooth error). On STPP's home ground at a third of the read rate
+(20 dev scenes, the long window widened as
+:data:`~tagorder.localize.default.WINDOW_SIGMAS` says) the survey took the long pairs in 17
+of 20 (n_S alone: 14; neither change: 10) and ordered 74.5 % exactly (66.5 %; 52.5 %); on
+the real development sets the choice is unchanged in every D2 and D3 run and switches 18 of
+250 D1 training runs to the long pairs, all ordered exactly either way
+(``bench/results/README.md``, "Session 14").
+
 The estimate needs tens of tags, not thousands: on a survey of more than
 :data:`SAMPLE_TAGS` tags only a sample of about that many are split (:func:`in_sample`, by
 a hash of the EPC, so a streamed survey splits the same tags). A tag one of whose antennas
@@ -115,7 +131,7 @@ def sub_array(va: VirtualArray, rows: np.ndarray) -> VirtualArray:
 
 
 def split_risk(x_short_m: np.ndarray, x_long_m: np.ndarray, halves_m: np.ndarray, *,
-               shift_m: float) -> tuple[float, int]:
+               shift_m: float, sigma_short_m: np.ndarray | None = None) -> tuple[float, int]:
     """The long placement's estimated excess risk over the short one's (module docstring).
 
     Parameters
@@ -126,12 +142,16 @@ def split_risk(x_short_m: np.ndarray, x_long_m: np.ndarray, halves_m: np.ndarray
         Their placements from each half of their rows: S_A, S_B, L_A, L_B, metres.
     shift_m : float
         The survey's common shift of the long placements (δ), metres.
+    sigma_short_m : ndarray, shape (n,), optional
+        The short placements' white σ (their pairs' information alone), metres: n_S is
+        taken as max(n_S, σ²) (module docstring). None: n_S alone, as before session 14.
 
     Returns
     -------
     (risk_m2, n)
         mean(d² − 2 n_S + 2 c) over the n tags whose values are all finite, m² (NaN where
-        n = 0); the survey takes the long pairs where it is negative.
+        n = 0); the survey takes the long pairs where it is negative. A non-finite
+        ``sigma_short_m`` leaves that tag's n_S as it is.
     """
     xs = np.asarray(x_short_m, dtype=np.float64)
     xl = np.asarray(x_long_m, dtype=np.float64)
@@ -143,7 +163,11 @@ def split_risk(x_short_m: np.ndarray, x_long_m: np.ndarray, halves_m: np.ndarray
     d = xl[ok] - xs[ok] - shift_m
     ds = h[ok, 0] - h[ok, 1]
     dl = h[ok, 2] - h[ok, 3]
-    return float(np.mean(d * d - 0.5 * ds * ds + 0.5 * ds * dl)), n
+    n_s = 0.25 * ds * ds
+    if sigma_short_m is not None:
+        sig = np.asarray(sigma_short_m, dtype=np.float64).reshape(len(xs))[ok]
+        n_s = np.where(np.isfinite(sig), np.maximum(n_s, sig * sig), n_s)
+    return float(np.mean(d * d - 2.0 * n_s + 0.5 * ds * dl)), n
 
 
 def in_sample(epc: str, n_tags: int | None, *, sample: int = SAMPLE_TAGS) -> bool:

@@ -61,7 +61,9 @@ order. So:
    hash-chosen sample of about that many is split, has the floor only if it is in the
    sample (``sample_tags`` raises it). A long placement's σ is its own, never below the
    short one's, in quadrature with the two placements' disagreement less the survey's
-   common shift between them (:func:`long_sigma`).
+   common shift between them (:func:`long_sigma`). Where the short pairs are few, the
+   long searches' window about the short peak widens with its white σ
+   (:data:`WINDOW_SIGMAS`) and the test's n_S is never below that σ² (session 14).
 8. **Angle taper** (session 13): a tag's error grows with the viewing angle (the real
    recordings' residual at the true position: 0.34 rad at broadside, 1.07 rad at
    |u| 0.6–0.75, ``bench/results/realism.md``), and its part odd in u cannot be told from a
@@ -113,6 +115,22 @@ order on 10 scenes of each of six settings (two shelf rows in one). Narrower in 
 (6 × 12 cm) is faster again but lost 9 points of exact order at a tenth of the read rate
 (10 scenes: 0.33 → 0.24), where the short peak is often further off."""
 
+WINDOW_SIGMAS = 3.0
+"""The long pairs' window about the short placement (:data:`LONG_WINDOW_M`) widens in x and
+depth to this many of the short placement's white σ (``sigma_white_x_m``: its pairs'
+information alone, no correlation factor) where that is wider (session 14). With few pairs
+(a cart at 1 m and a third of the read rate: ~10 short pairs a tag, σ_white 5-35 cm) the
+short peak is often 10-50 cm off, and a fixed window kept the long search (and the halves'
+long searches, so the baseline test) about it: on STPP's home ground at that read rate
+``default`` ordered 52.5 % of the tags of 20 dev scenes exactly where ``mobitagbot-mf``
+orders 98 %; with this window and the baseline test's white-σ floor
+(:func:`~tagorder.localize.baseline.split_risk`) 74.5 % (``bench/results/README.md``,
+"Session 14"). Scaled by the white σ, not the full one: in the
+matched room the full σ is large where the smooth error correlates the residuals though the
+peak is well determined, and widening there let the long search reach other lobes (a
+quarter of the read rate: 59.3 -> 57.8 % exact with the full σ, unchanged with the white
+one)."""
+
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
 (with fewer the median would be largely the tag's own disagreement), and fewest split tags
@@ -124,13 +142,15 @@ antenna's weight divided by 1 + g·u² about the tag's first placement (module d
 item 8)."""
 
 
-def _about(region: np.ndarray, near_m: np.ndarray) -> np.ndarray:
+def _about(region: np.ndarray, near_m: np.ndarray, scale: float = 1.0) -> np.ndarray:
     """``region`` (shape (3, 2), m) narrowed to :data:`LONG_WINDOW_M` about ``near_m`` on
-    every axis where that leaves an interval."""
+    every axis where that leaves an interval, the x and depth half-widths times ``scale``
+    (:data:`WINDOW_SIGMAS`)."""
     reg = np.array(region, dtype=np.float64)
     for ax in range(len(LONG_WINDOW_M)):
-        lo = max(reg[ax, 0], near_m[ax] - LONG_WINDOW_M[ax])
-        hi = min(reg[ax, 1], near_m[ax] + LONG_WINDOW_M[ax])
+        half = LONG_WINDOW_M[ax] * (scale if ax < 2 else 1.0)
+        lo = max(reg[ax, 0], near_m[ax] - half)
+        hi = min(reg[ax, 1], near_m[ax] + half)
         if hi > lo:
             reg[ax] = (lo, hi)
     return reg
@@ -310,8 +330,10 @@ def grouped_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) 
     return float(np.sqrt(correlation_factor(residual_rad, rows) / info))
 
 
-def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> float:
-    """Standard deviation of x at the peak, metres (module docstring, item 4).
+def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray, *,
+                 max_lag: int = 60) -> float:
+    """Standard deviation of x at the peak, metres (module docstring, item 4); with
+    ``max_lag=0`` the residuals are taken as white (no correlation factor: τ = 1).
 
     Returns inf when the pairs carry no information on x.
     """
@@ -319,7 +341,8 @@ def pair_sigma_x(prob: Problem, xyz_m: np.ndarray, residual_rad: np.ndarray) -> 
     assert ps is not None
     return float(_pair_sigma(prob.ant_xyz_m, prob.k_rad_m, ps.a, ps.b, ps.weight,
                              np.ascontiguousarray(xyz_m, dtype=np.float64),
-                             np.ascontiguousarray(residual_rad, dtype=np.float64), 60))
+                             np.ascontiguousarray(residual_rad, dtype=np.float64),
+                             int(max_lag)))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -447,6 +470,10 @@ class DefaultLocalizer(HologramLocalizer):
     long_gaps_m : sequence of float
         The long pair set's gaps (its longest pair is twice the longest gap, or
         ``max_gap_m`` if that is longer).
+    window_sigmas : float
+        The long search's window about the short placement widens in x and depth to this
+        many of its white σ where that is wider than :data:`LONG_WINDOW_M`
+        (:data:`WINDOW_SIGMAS`); 0 keeps the fixed window, as before session 14.
     angle_taper : float
         g of the angle taper (module docstring, item 8): weights divided by 1 + g·u²
         about the first peak, and the short pairs searched again; 0 places each tag
@@ -480,7 +507,7 @@ class DefaultLocalizer(HologramLocalizer):
                  baseline: Literal["adaptive", "short", "long"] = "adaptive",
                  long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
                  sample_tags: int = SAMPLE_TAGS, angle_taper: float = ANGLE_TAPER,
-                 **options: Any) -> None:
+                 window_sigmas: float = WINDOW_SIGMAS, **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -524,6 +551,14 @@ class DefaultLocalizer(HologramLocalizer):
                                                  and angle_taper >= 0):
             raise ValueError(f"angle_taper must be a finite number >= 0, got {angle_taper!r}")
         self.angle_taper = float(angle_taper)
+        if isinstance(window_sigmas, bool) or not (isinstance(window_sigmas,
+                                                              int | float | np.integer
+                                                              | np.floating)
+                                                   and math.isfinite(window_sigmas)
+                                                   and window_sigmas >= 0):
+            raise ValueError(f"window_sigmas must be a finite number >= 0, "
+                             f"got {window_sigmas!r}")
+        self.window_sigmas = float(window_sigmas)
 
     def weights(self, va: VirtualArray, near_m: np.ndarray | None = None) -> np.ndarray:
         """Per virtual antenna weight, shape (K,); with ``near_m`` (a first placement, m)
@@ -570,11 +605,12 @@ class DefaultLocalizer(HologramLocalizer):
         order_confidence(ests)
         return ests, unplaced
 
-    def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray):
-        """The peak of a pair problem within :data:`LONG_WINDOW_M` of ``near_m``, on the
-        finer grid :data:`LONG_COARSE_STEP_M` (long pairs' images have fringes a coarse
-        grid steps over)."""
-        reg = _about(region, near_m)
+    def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray,
+                     scale: float = 1.0):
+        """The peak of a pair problem within :data:`LONG_WINDOW_M` (x and depth times
+        ``scale``) of ``near_m``, on the finer grid :data:`LONG_COARSE_STEP_M` (long pairs'
+        images have fringes a coarse grid steps over)."""
+        reg = _about(region, near_m, scale)
         assert prob.pairs is not None
         return pair_search(prob.ant_xyz_m, prob.k_rad_m, prob.pairs, reg,
                            coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m,
@@ -582,12 +618,15 @@ class DefaultLocalizer(HologramLocalizer):
                            **(self.lean_options if self.lean_search else {}))
 
     def _placement(self, prob: Problem, va: VirtualArray, region: np.ndarray,
-                   gaps_m: tuple[float, ...], *, near_m: np.ndarray | None = None
-                   ) -> dict[str, Any]:
+                   gaps_m: tuple[float, ...], *, near_m: np.ndarray | None = None,
+                   scale: float = 1.0) -> dict[str, Any]:
         """Peak, σ and diagnostics of one pair problem (its pairs' gaps ``gaps_m``);
-        ``near_m``: searched only about this point (:meth:`_search_near`)."""
+        ``near_m``: searched only about this point (:meth:`_search_near`, its window's x
+        and depth times ``scale``). ``sigma_white_x_m``: the σ of the pairs' information
+        alone (:func:`pair_sigma_x` without its correlation factor), for the long
+        window's width and the baseline test (:data:`WINDOW_SIGMAS`)."""
         pk = self._search(prob, region) if near_m is None else \
-            self._search_near(prob, region, near_m)
+            self._search_near(prob, region, near_m, scale)
         xyz = pk.xyz_m
         r = pair_residuals(prob, xyz)
         if self.sigma == "model":
@@ -601,10 +640,12 @@ class DefaultLocalizer(HologramLocalizer):
         x, y, z = (float(v) for v in xyz)
         return {"x_m": x, "y_m": y, "z_m": z, "peak": pk.value, "sharpness": pk.sharpness,
                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
-                "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale}
+                "pairs": len(prob.pairs), "sigma_x_m": sigma_x * self.sigma_scale,
+                "sigma_white_x_m": pair_sigma_x(prob, xyz, r, max_lag=0)}
 
     def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
-                 near_m: np.ndarray | None = None) -> list[float] | None:
+                 near_m: np.ndarray | None = None, scale: float = 1.0
+                 ) -> list[float] | None:
         """x of the short and the long placement from each half of the tag's rows
         (:func:`~tagorder.localize.baseline.split_rows`), each half placed as the whole
         tag is but for one search of the short pairs over all of ``region`` (the long
@@ -612,7 +653,9 @@ class DefaultLocalizer(HologramLocalizer):
         choice of peak:
         [S_A, S_B, L_A, L_B], metres; None where the rows cannot be split or a half has
         no pairs of either set. ``near_m``: the whole tag's first placement, which the
-        halves' weights are tapered about, as the whole tag's short and long ones are."""
+        halves' weights are tapered about, as the whole tag's short and long ones are;
+        ``scale``: the whole tag's long window's (:data:`WINDOW_SIGMAS`), so a half's long
+        search is not held about its own short peak where the whole tag's is not."""
         halves = split_rows(va)
         if halves is None:
             return None
@@ -628,7 +671,7 @@ class DefaultLocalizer(HologramLocalizer):
                 return None
             peak = self._search(prob, region).xyz_m
             short.append(float(peak[0]))
-            long.append(float(self._search_near(long_prob, region, peak).xyz_m[0]))
+            long.append(float(self._search_near(long_prob, region, peak, scale).xyz_m[0]))
         return short + long
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
@@ -645,12 +688,14 @@ class DefaultLocalizer(HologramLocalizer):
         long_prob = None if self.baseline == "short" else self._long_problem(va, prob, near)
         if long_prob is not None:
             xyz = np.array([place["x_m"], place["y_m"], place["z_m"]])
+            scale = self.window_scale(place["sigma_white_x_m"])
             if self.baseline == "adaptive" and in_sample(tag.epc, ctx.n_tags,
                                                          sample=self.sample_tags):
-                split = self._split_x(va, tag, ctx, region, near)
+                split = self._split_x(va, tag, ctx, region, near, scale)
                 if split is not None:
                     info["split_x_m"] = split
-            alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz)
+            alt = self._placement(long_prob, va, region, self.long_gaps_m, near_m=xyz,
+                                  scale=scale)
             if "split_x_m" in info:  # never surer than the tag's own halves agree
                 s_a, s_b, l_a, l_b = info["split_x_m"]
                 place["sigma_x_m"] = max(place["sigma_x_m"], abs(s_a - s_b) / 2)
@@ -664,6 +709,15 @@ class DefaultLocalizer(HologramLocalizer):
         info.update(place)
         return TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
                            order_key=place["x_m"], confidence=float(place["peak"]), info=info)
+
+    def window_scale(self, sigma_white_m: float) -> float:
+        """How much wider than :data:`LONG_WINDOW_M` (x and depth) the long search about a
+        short placement of white σ ``sigma_white_m`` is: ``window_sigmas`` of it, at least
+        1 (an infinite σ, no information on x, leaves the window at 1: the region's
+        bounds clip it anyway)."""
+        if not math.isfinite(sigma_white_m):
+            return 1.0
+        return max(1.0, self.window_sigmas * sigma_white_m / LONG_WINDOW_M[0])
 
     def _long_problem(self, va: VirtualArray, prob: Problem,
                       near_m: np.ndarray | None = None) -> Problem | None:
@@ -712,13 +766,16 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
     ``info``. Fewer than :data:`MIN_SHIFT_TAGS` split tags keep the short pairs (one tag's
     noisy estimate must not switch a survey). Run after :func:`long_sigma`, whose common
     shift it takes out."""
-    split = [(e.info.get("short", e.info)["x_m"], e.info["long"]["x_m"], e.info["split_x_m"])
-             for e in ests if e.info.get("long") is not None and "split_x_m" in e.info]
+    split = [(short["x_m"], e.info["long"]["x_m"], e.info["split_x_m"],
+              short.get("sigma_white_x_m", 0.0))
+             for e in ests if e.info.get("long") is not None and "split_x_m" in e.info
+             for short in (e.info.get("short", e.info),)]
     shift = next((float(e.info["long"]["shift_x_m"]) for e in ests
                   if "shift_x_m" in (e.info.get("long") or {})), 0.0)
     if split:
-        xs, xl, halves = zip(*split, strict=True)
-        risk, n = split_risk(np.array(xs), np.array(xl), np.array(halves), shift_m=shift)
+        xs, xl, halves, white = zip(*split, strict=True)
+        risk, n = split_risk(np.array(xs), np.array(xl), np.array(halves), shift_m=shift,
+                             sigma_short_m=np.array(white))
     else:
         risk, n = float("nan"), 0
     for e in ests:

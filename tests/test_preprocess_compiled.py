@@ -229,7 +229,12 @@ def test_antenna_positions_see_a_survey_changed_in_place():
 
 def _virtual_array_numpy(tag, bin_m=0.005, location_m=0.05, pi_ambiguity=None):
     """virtual_array's former body (numpy between the compiled steps; reference)."""
-    from tagorder.localize.preprocess import VirtualArray, detect_pi_ambiguity, path_coordinate
+    from tagorder.localize.preprocess import (
+        VirtualArray,
+        detect_pi_ambiguity,
+        path_coordinate,
+        pi_statistics,
+    )
 
     r = tag.reads
     xyz = r.antenna_xyz_m
@@ -243,8 +248,11 @@ def _virtual_array_numpy(tag, bin_m=0.005, location_m=0.05, pi_ambiguity=None):
     row = ant * n_ch + ch
     nb_bins = int(sbin.max()) + 1 if len(sbin) else 1
     key = row.astype(np.int64) * nb_bins + sbin
+    stats = None
     if pi_ambiguity is None:
         pi_ambiguity = detect_pi_ambiguity(r.phase_rad, row, s)
+        stats = pi_statistics(r.phase_rad, row, s)
+        stats = None if stats[0] < 0 else tuple(float(v) for v in stats)
     mult = 2 if pi_ambiguity else 1
     ph = mult * r.phase_rad
     uniq, cnt, sums = _bin_sums(key, np.argsort(key, kind="stable"), np.cos(ph), np.sin(ph),
@@ -264,7 +272,7 @@ def _virtual_array_numpy(tag, bin_m=0.005, location_m=0.05, pi_ambiguity=None):
     return VirtualArray(xyz_m=pos, freq_hz=freqs[vrow_full % n_ch], phasor=phasor, count=cnt,
                         row=vrow, row_start=row_start, row_antenna=ports[rows_used // n_ch],
                         row_freq_hz=freqs[rows_used % n_ch], location=location, path_m=path,
-                        mult=mult, rssi_dbm=rssi)
+                        mult=mult, rssi_dbm=rssi, pi_stats=stats)
 
 
 @pytest.mark.parametrize("preset", ["mobitagbot-prevalent", "stpp-home-pi", "tagoram-linear",

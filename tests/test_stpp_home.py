@@ -134,3 +134,70 @@ def test_pi_handling_never_worse_than_none_20_seeds(preset, overrides) -> None:
     acc = _exact(preset, range(20), variants, **overrides)
     for m in ("stpp", "mobitagbot-mf"):
         assert acc[m] >= acc[f"{m} off"], (m, acc)
+
+
+def test_sparse_tags_take_the_surveys_pi_verdict() -> None:
+    """At a third of the read rate some tags have too few close reads for their own π
+    test; they take the survey's verdict: doubled phases where the reader flips, single
+    ones where it does not (and every tag says which verdict it took)."""
+    from tagorder.pipeline import locate_bundle
+
+    for preset, mult in (("stpp-home-pi", 2), ("stpp-home", 1)):
+        took = []
+        for seed in range(3):
+            res = locate_bundle(sim.simulate(preset, seed=seed, **SPARSE_CART), "default")
+            assert all(e.info["pi_source"] in ("tag", "survey") for e in res.tags)
+            assert not any("pi_alt" in e.info for e in res.tags)
+            took += [e.info["phase_mult"] for e in res.tags if e.info["pi_source"] == "survey"]
+        assert took and set(took) == {mult}, (preset, took)
+
+
+def test_survey_pi_verdict_needs_enough_tags() -> None:
+    from tagorder.localize.default import survey_pi
+    from tagorder.localize.preprocess import PI_MIN_TAGS
+    from tagorder.model import TagEstimate
+
+    def survey(n_stats: int, stats: tuple[float, float, float]) -> list[TagEstimate]:
+        ests = [TagEstimate(f"T{i}", 0.1 * i, 1.0, 0.5, 0.1 * i,
+                            info={"pi_stats": stats, "phase_mult": 2})
+                for i in range(n_stats)]
+        alt = TagEstimate("S", 0.55, 1.0, 0.5, 0.55, info={"phase_mult": 2})
+        ests.append(TagEstimate("S", 0.5, 1.0, 0.5, 0.5,
+                                info={"phase_mult": 1, "pi_alt": alt}))
+        survey_pi(ests)
+        return ests
+
+    flipped = (0.3, 0.9, 0.4)  # R(e^{jΔ}) far below R(e^{j2Δ}): flips
+    got = survey(PI_MIN_TAGS, flipped)[-1]
+    assert (got.x_m, got.info["pi_source"], got.info["phase_mult"]) == (0.55, "survey", 2)
+    few = survey(PI_MIN_TAGS - 1, flipped)[-1]
+    assert (few.x_m, few.info["pi_source"], few.info["phase_mult"]) == (0.5, "survey", 1)
+    clean = survey(PI_MIN_TAGS, (0.95, 0.9, 0.02))[-1]
+    assert clean.x_m == 0.5 and "pi_alt" not in clean.info
+
+
+def test_survey_pi_orders_sparse_flipped_shelves_better() -> None:
+    """20 scenes of the sparse cart with 30 % of reads flipped (4 s): the survey's verdict
+    orders at least 0.35 of the tags exactly and 0.08 more than each tag's own verdict
+    alone (measured 0.450 / 0.285); flip-free, the same orders (0.795 both)."""
+    v = {"default": ("default", {}), "tag only": ("default", {"survey_pi": False})}
+    acc = _exact("stpp-home-pi", range(20), v, **SPARSE_CART)
+    assert acc["default"] >= 0.35 and acc["default"] - acc["tag only"] >= 0.08, acc
+    clean = _exact("stpp-home", range(10), v, **SPARSE_CART)
+    assert clean["default"] == clean["tag only"], clean
+
+
+def test_streamed_survey_takes_the_same_pi_verdict(tmp_path) -> None:
+    """The verdict is given in the whole-survey phase from the tags' own statistics, so
+    two stream workers give the in-memory result."""
+    from tagorder.io import load_bundle, write_bundle
+    from tagorder.pipeline import locate_bundle
+    from tagorder.stream import locate_stream
+
+    b = sim.simulate("stpp-home-pi", seed=0, **SPARSE_CART)
+    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
+    ref = locate_bundle(load_bundle(root), "default")
+    got = locate_stream(root, "default", workers=2, batch_tags=4)
+    assert got.to_json() == ref.to_json()
+    assert any(t.info["pi_source"] == "survey" for t in got.tags)
+    assert [t.info["phase_mult"] for t in got.tags] == [t.info["phase_mult"] for t in ref.tags]

@@ -18,7 +18,9 @@ order. So:
    mark a location where the phase wandered). ``weighting='rssi'`` also multiplies by the
    received amplitude 10^(RSSI/20); it was measured *worse* on the real recordings
    (D2 test 0.69 vs 0.93 exact on 12 runs), so it is an option, not the default.
-3. **π ambiguity** detected per tag and handled with doubled phases (shared preprocessing).
+3. **π ambiguity** detected per tag and handled with doubled phases (shared preprocessing);
+   a tag with too few close reads for its own test takes the survey's verdict
+   (:func:`survey_pi`, session 14).
 4. **Along-shelf σ from the data**, the larger of two estimates (``sigma='larger'``):
    (a) σ_x² = τ · σ_r² / Σ w g², σ_r² the weighted variance of the pair residuals,
    g = ∂(k·Δd)/∂x, τ = 1 + 2 Σ_ℓ ρ_ℓ the residuals' integrated autocorrelation along each
@@ -101,7 +103,7 @@ from tagorder.localize.hologram import Combine, Problem
 from tagorder.localize.hologram.pairs import TOLERANCE_M as PAIR_TOLERANCE_M
 from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.hologram.pairsearch import pair_search
-from tagorder.localize.preprocess import VirtualArray
+from tagorder.localize.preprocess import PI_MIN_TAGS, VirtualArray, pi_declared, virtual_array
 from tagorder.model import TagEstimate, TagReads
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
@@ -474,6 +476,10 @@ class DefaultLocalizer(HologramLocalizer):
         The long search's window about the short placement widens in x and depth to this
         many of its white σ where that is wider than :data:`LONG_WINDOW_M`
         (:data:`WINDOW_SIGMAS`); 0 keeps the fixed window, as before session 14.
+    survey_pi : bool
+        With π detection on (``pi_ambiguity`` None), a tag with too few close reads for
+        its own test is placed with single and with doubled phases and takes the survey's
+        verdict (:func:`survey_pi`); False keeps its single phases, as before session 14.
     angle_taper : float
         g of the angle taper (module docstring, item 8): weights divided by 1 + g·u²
         about the first peak, and the short pairs searched again; 0 places each tag
@@ -507,7 +513,8 @@ class DefaultLocalizer(HologramLocalizer):
                  baseline: Literal["adaptive", "short", "long"] = "adaptive",
                  long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
                  sample_tags: int = SAMPLE_TAGS, angle_taper: float = ANGLE_TAPER,
-                 window_sigmas: float = WINDOW_SIGMAS, **options: Any) -> None:
+                 window_sigmas: float = WINDOW_SIGMAS, survey_pi: bool = True,
+                 **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -559,6 +566,9 @@ class DefaultLocalizer(HologramLocalizer):
             raise ValueError(f"window_sigmas must be a finite number >= 0, "
                              f"got {window_sigmas!r}")
         self.window_sigmas = float(window_sigmas)
+        if not isinstance(survey_pi, bool | np.bool_):
+            raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
+        self.survey_pi = bool(survey_pi)
 
     def weights(self, va: VirtualArray, near_m: np.ndarray | None = None) -> np.ndarray:
         """Per virtual antenna weight, shape (K,); with ``near_m`` (a first placement, m)
@@ -596,6 +606,7 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
+        survey_pi(ests)
         long_sigma(ests)
         if self.baseline == "adaptive":
             choose_baseline(ests)
@@ -676,6 +687,25 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
+        est = self._locate_va(tag, ctx, va, prob, region)
+        if self.pi_ambiguity is None and self.survey_pi:
+            if va.pi_stats is not None:
+                est.info["pi_stats"] = va.pi_stats
+            else:  # too few close reads to tell: placed both ways (:func:`survey_pi`)
+                va2 = virtual_array(tag, bin_m=self.bin_m, location_m=self.location_m,
+                                    pi_ambiguity=True)
+                try:
+                    alt = self._locate_va(tag, ctx, va2, self.problem(va2, tag, ctx), region)
+                except NotLocatable:
+                    alt = None
+                if alt is not None:
+                    est.info["pi_alt"] = alt
+        return est
+
+    def _locate_va(self, tag: TagReads, ctx: Context, va: VirtualArray, prob: Problem,
+                   region: np.ndarray) -> TagEstimate:
+        """One tag placed from its virtual antennas ``va`` (short pairs' problem ``prob``,
+        search region ``region``): :meth:`_locate_tag` without the π fallback."""
         near = None
         if self.angle_taper > 0:  # again with the weights tapered about the first peak,
             near = self._search(prob, region).xyz_m  # whose σ is not needed
@@ -729,6 +759,31 @@ class DefaultLocalizer(HologramLocalizer):
         if len(ps) == 0 or not ps.weight.sum() > 0:
             return None
         return replace(prob, pairs=ps)
+
+
+def survey_pi(ests: list[TagEstimate]) -> None:
+    """The survey's verdict on π flips for the tags too sparsely read to have their own.
+
+    A tag's π detector needs close consecutive reads of one row (:func:`~.preprocess.
+    detect_pi_ambiguity`); a cart at 1 m with a third of the read rate leaves 15 % of
+    the tags without enough, and those were placed from single phases though the reader
+    flips 30 % of the reads. Whether a reader flips is the reader's (and the tag chip's)
+    property, so such a tag (placed both ways by :meth:`DefaultLocalizer._locate_tag`,
+    ``info["pi_alt"]``) takes the verdict of the survey's tags that have statistics:
+    their mean statistics through the same test
+    (:func:`~tagorder.localize.preprocess.pi_declared`), with at least
+    :data:`~tagorder.localize.preprocess.PI_MIN_TAGS` of them; with fewer it keeps single
+    phases, as before. Tags with statistics keep their own verdict. Replaces the
+    estimates in ``ests`` in place; ``info["pi_source"]`` says which verdict a tag took
+    (``'tag'`` or ``'survey'``)."""
+    stats = [e.info["pi_stats"] for e in ests if e.info.get("pi_stats") is not None]
+    flips = len(stats) >= PI_MIN_TAGS and pi_declared(tuple(np.mean(stats, axis=0)))
+    for i, e in enumerate(ests):
+        alt = e.info.pop("pi_alt", None)
+        e.info["pi_source"] = "tag" if alt is None else "survey"
+        if alt is not None and flips:
+            alt.info["pi_source"] = "survey"
+            ests[i] = alt
 
 
 def long_sigma(ests: list[TagEstimate]) -> None:

@@ -50,6 +50,10 @@ class VirtualArray:
         1, or 2 when the π ambiguity is handled by doubling phases.
     rssi_dbm : ndarray, shape (K,)
         Mean reported RSSI of the bin's reads, NaN where none was reported.
+    pi_stats : (float, float, float) or None
+        The π detector's statistics of the tag's reads (R(e^{jΔ}), R(e^{j2Δ}), share of
+        |Δ| > π/2 over close consecutive reads of a row: :func:`detect_pi_ambiguity`),
+        where it was asked to detect and had enough pairs; else None.
     """
 
     xyz_m: np.ndarray
@@ -64,6 +68,7 @@ class VirtualArray:
     path_m: np.ndarray
     mult: int
     rssi_dbm: np.ndarray | None = None
+    pi_stats: tuple[float, float, float] | None = None
 
     def __len__(self) -> int:
         return len(self.freq_hz)
@@ -191,12 +196,33 @@ def detect_pi_ambiguity(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarr
     lowers R(e^{j2Δ}) faster than R(e^{jΔ}), so the test stays on the safe side (a fast
     cart or a low read rate leaves few pairs under 1 cm, the threshold this used to have).
     """
-    order = np.lexsort((path_m, row))
-    got = _pi_pair_stats(np.ascontiguousarray(row[order], dtype=np.int64),
-                         np.ascontiguousarray(phase_rad[order], dtype=np.float64),
-                         np.ascontiguousarray(path_m[order], dtype=np.float64),
-                         float(max_step_m), float(reach_m), int(min_pairs))
+    got = pi_statistics(phase_rad, row, path_m, max_step_m=max_step_m, reach_m=reach_m,
+                        min_pairs=min_pairs)
     return _pi_declared(got, max_wide)
+
+
+def pi_statistics(phase_rad: np.ndarray, row: np.ndarray, path_m: np.ndarray, *,
+                  max_step_m: float = PI_MAX_STEP_M, reach_m: float = PI_REACH_M,
+                  min_pairs: int = PI_MIN_PAIRS) -> tuple[float, float, float]:
+    """:func:`detect_pi_ambiguity`'s statistics: R(e^{jΔ}), R(e^{j2Δ}) and the share of
+    |Δ| > π/2 over its pairs of reads, or (-1, -1, -1) where there are too few."""
+    order = np.lexsort((path_m, row))
+    return _pi_pair_stats(np.ascontiguousarray(row[order], dtype=np.int64),
+                          np.ascontiguousarray(phase_rad[order], dtype=np.float64),
+                          np.ascontiguousarray(path_m[order], dtype=np.float64),
+                          float(max_step_m), float(reach_m), int(min_pairs))
+
+
+PI_MIN_TAGS = 5
+"""Fewest tags with π statistics of their own for a survey's verdict on the others
+(:func:`tagorder.localize.default.survey_pi`)."""
+
+
+def pi_declared(stats: tuple[float, float, float], max_wide: float = 0.2) -> bool:
+    """:func:`detect_pi_ambiguity`'s decision from :func:`_pi_pair_stats`' statistics
+    (R(e^{jΔ}), R(e^{j2Δ}), share of |Δ| > π/2); False for the (-1, -1, -1) of too few
+    pairs."""
+    return _pi_declared(stats, max_wide)
 
 
 def _pi_declared(stats: tuple[float, float, float], max_wide: float = 0.2) -> bool:
@@ -426,4 +452,5 @@ def virtual_array(
         path_m=path,
         mult=mult,
         rssi_dbm=rssi,
+        pi_stats=None if stats[0] < 0 else tuple(float(v) for v in stats),
     )

@@ -79,3 +79,19 @@ def test_bench_speed_only_is_checked_before_anything_runs_and_its_help_is_true(t
     listed = re.search(r"\(([a-z_0-9, ]+)\), keeping", " ".join(
         help_text.replace("│", " ").split()))
     assert listed and listed.group(1).split(", ") == list(PARTS)
+
+
+def test_module_entries_never_take_an_option_for_the_results_folder(capsys):
+    """``python -m tagorder.bench.speed --help`` printed nothing and ran the whole bench
+    into a folder named ``--help``: an option is refused with a usage line."""
+    from pathlib import Path
+
+    from tagorder.bench._argv import out_dir_or_usage
+
+    assert out_dir_or_usage([], "speed") == Path("bench/results")
+    assert out_dir_or_usage(["out"], "speed") == Path("out")
+    assert out_dir_or_usage(["--help"], "speed") == 0
+    assert out_dir_or_usage(["-h"], "load") == 0
+    assert out_dir_or_usage(["--bogus"], "stpp") == 2
+    assert out_dir_or_usage(["a", "b"], "stpp") == 2
+    assert "usage: python -m tagorder.bench.stpp" in capsys.readouterr().err

@@ -146,5 +146,9 @@ def run(out_dir: Path, *, n_reads: int = 1_000_000, repeats: int = 5) -> dict[st
 
 
 if __name__ == "__main__":  # pragma: no cover
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("bench/results")
+    from tagorder.bench._argv import out_dir_or_usage
+
+    out = out_dir_or_usage(sys.argv[1:], "load")
+    if isinstance(out, int):
+        raise SystemExit(out)
     print(json.dumps(run(out), indent=2))

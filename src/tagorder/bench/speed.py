@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from tagorder import C_M_S
+from tagorder.bench._argv import out_dir_or_usage
 from tagorder.bench._groups import select_groups
 from tagorder.localize.hologram import Combine, Grid, Problem, fast, image, image_reference
 from tagorder.localize.hologram import kernels as legacy
@@ -725,7 +726,10 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover
         i = args.index("--only")
         only.append(args[i + 1])
         del args[i:i + 2]
-    out = Path(args[0]) if args else Path("bench/results")
+    out = out_dir_or_usage(args, "speed", f" [--quick] [--only PART ...]; parts: "
+                           f"{', '.join(PARTS)}")
+    if isinstance(out, int):
+        return out
     try:
         select_parts(only or None)
     except ValueError as exc:

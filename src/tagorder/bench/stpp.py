@@ -662,4 +662,9 @@ def _table2_and_latency(report: dict[str, Any], L: list[str]) -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    run(Path(sys.argv[1] if len(sys.argv) > 1 else "bench/results"))
+    from tagorder.bench._argv import out_dir_or_usage
+
+    out = out_dir_or_usage(sys.argv[1:], "stpp")
+    if isinstance(out, int):
+        raise SystemExit(out)
+    run(out)

@@ -5,7 +5,8 @@ Home ground: ``stpp-home`` (20 books 8-12 cm apart at 1 m, two antennas at 0.30 
 (0.3 m/s) with a third of the simulator's read rate, where STPP without its reference
 steps orders 0.55 of tags exactly (20 scenes) where ``mobitagbot-mf`` orders 0.96.
 Thresholds sit below what ``tagorder bench stpp --only home --only pi`` measures
-(bench/results/stpp.md), with margin. The 20-seed versions are marked slow.
+(bench/results/stpp.md), with margin. The 20-seed versions of the STPP checks are marked
+slow; the hologram checks take seconds (20 sparse scenes: about 4 s).
 """
 
 from __future__ import annotations
@@ -146,10 +147,20 @@ def test_sparse_tags_take_the_surveys_pi_verdict() -> None:
         took = []
         for seed in range(3):
             res = locate_bundle(sim.simulate(preset, seed=seed, **SPARSE_CART), "default")
-            assert all(e.info["pi_source"] in ("tag", "survey") for e in res.tags)
+            assert all(e.info["pi_source"] in ("tag", "survey", "none") for e in res.tags)
             assert not any("pi_alt" in e.info for e in res.tags)
             took += [e.info["phase_mult"] for e in res.tags if e.info["pi_source"] == "survey"]
         assert took and set(took) == {mult}, (preset, took)
+
+
+def test_pi_ambiguity_option_is_checked() -> None:
+    """``-o pi_ambiguity=none`` arrives as the string 'none', which is truthy: refused,
+    not taken for "always double the phases"."""
+    assert get_method("default", pi_ambiguity=None).pi_ambiguity is None
+    assert get_method("mobitagbot-mf", pi_ambiguity=np.bool_(True)).pi_ambiguity is True
+    for bad in ("none", 1, "true"):
+        with pytest.raises(ValueError, match="pi_ambiguity"):
+            get_method("default", pi_ambiguity=bad)
 
 
 def test_survey_pi_verdict_needs_enough_tags() -> None:
@@ -171,9 +182,12 @@ def test_survey_pi_verdict_needs_enough_tags() -> None:
     got = survey(PI_MIN_TAGS, flipped)[-1]
     assert (got.x_m, got.info["pi_source"], got.info["phase_mult"]) == (0.55, "survey", 2)
     few = survey(PI_MIN_TAGS - 1, flipped)[-1]
-    assert (few.x_m, few.info["pi_source"], few.info["phase_mult"]) == (0.5, "survey", 1)
-    clean = survey(PI_MIN_TAGS, (0.95, 0.9, 0.02))[-1]
-    assert clean.x_m == 0.5 and "pi_alt" not in clean.info
+    assert (few.x_m, few.info["pi_source"], few.info["phase_mult"]) == (0.5, "none", 1)
+    clean = survey(PI_MIN_TAGS, (0.95, 0.9, 0.02))
+    assert clean[-1].x_m == 0.5 and "pi_alt" not in clean[-1].info
+    assert clean[-1].info["pi_source"] == "survey"
+    survey_pi(clean)  # idempotent: the alternative is used up, the labels stay
+    assert clean[-1].x_m == 0.5 and clean[-1].info["pi_source"] == "survey"
 
 
 def test_survey_pi_orders_sparse_flipped_shelves_better() -> None:

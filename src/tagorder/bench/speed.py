@@ -724,6 +724,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover
     only: list[str] = []
     while "--only" in args:
         i = args.index("--only")
+        if i + 1 >= len(args) or args[i + 1].startswith("-"):
+            return int(out_dir_or_usage(["--only"], "speed", " [--quick] [--only PART ...]"))
         only.append(args[i + 1])
         del args[i:i + 2]
     out = out_dir_or_usage(args, "speed", f" [--quick] [--only PART ...]; parts: "

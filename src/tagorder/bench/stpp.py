@@ -20,12 +20,12 @@ Settings (each ``seeds`` seeded scenes; all methods of a setting see the same sc
 - **Home ground** (issue 9): ``stpp-home`` (20 books 8–12 cm apart at 1 m, two antennas at
   0.30 / 0.60 m, 16 channels, continuous motion, low multipath) at STPP's cart speed
   0.3 m/s, at the simulator's read rate and at 0.3 of it (``read_miss_prob`` 0.7); STPP
-  beside ``mobitagbot-mf``, and STPP without the reference-profile steps and
-  paper-literal (``default`` and ``tagoram-dah`` are left out to keep the run within
-  minutes on a shared 2-core machine). The robot's 5 cm/s is the slow test
+  beside ``mobitagbot-mf`` and ``default`` (since session 14), and STPP without the
+  reference-profile steps and paper-literal (``tagoram-dah`` is left out to keep the run
+  short). The robot's 5 cm/s is the slow test
   ``test_stpp_home_ground_20_seeds``.
 - **π flips** (issue 9): ``stpp-home-pi`` (30 % of reads flipped by π) at both read rates,
-  STPP and ``mobitagbot-mf`` with their π handling on (auto) and off, so that
+  STPP, ``mobitagbot-mf`` and ``default`` with their π handling on (auto) and off, so that
   "π handling never does worse than none" can be read off one table.
 
 Ordering accuracy is STPP's eq. 2: the fraction of tags whose rank is exactly right (±1

@@ -40,7 +40,8 @@ b_S ≠ 0 the estimate exceeds the true excess risk by 2 b_S (b_S − b_L): it l
 the long pairs where both biases share a sign and the long one is larger, towards the short
 pairs where the short one is larger or the signs differ (e.g. a tag whose short placement
 took a wrong peak in both halves: ``bench/results/README.md``, "Session 11"). On the real
-development sets the rule keeps the short pairs in all 226 runs (dev script, session 11).
+development sets the rule kept the short pairs in all 226 runs (dev script, session 11;
+since session 14's white-σ floor below, 18 of 250 D1 training runs take the long ones).
 An antenna with an odd number of channels gives halves of unequal size (2 : 1 with 3
 channels), which makes n_S slightly too large (by 1/8 at 2 : 1).
 

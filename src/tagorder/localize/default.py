@@ -51,8 +51,9 @@ order. So:
    takes the long pairs where their estimated excess risk, averaged over its tags, is
    negative (:func:`~tagorder.localize.baseline.split_risk`; nothing fitted). E.g. a
    white-noise-dominated survey (a fast reader's few reads per bin), where short
-   differences amplify the noise. The rule keeps the short pairs in every one of the 226
-   real development runs (session 11; the sign test over predicted variances of sessions
+   differences amplify the noise. The rule kept the short pairs in every one of the 226
+   real development runs (session 11; since session 14 18 of 250 D1 training runs take
+   the long ones, all still exact; the sign test over predicted variances of sessions
    9–10 switched one and missed most of the gain in MobiTagbot's rooms:
    ``bench/results/README.md``, "Session 11"). Tags without long pairs keep their short
    placement. A split tag's σ is never below half its halves' disagreement (|S_A − S_B|/2,
@@ -118,9 +119,10 @@ order on 10 scenes of each of six settings (two shelf rows in one). Narrower in 
 (10 scenes: 0.33 → 0.24), where the short peak is often further off."""
 
 WINDOW_SIGMAS = 3.0
-"""The long pairs' window about the short placement (:data:`LONG_WINDOW_M`) widens in x and
-depth to this many of the short placement's white σ (``sigma_white_x_m``: its pairs'
-information alone, no correlation factor) where that is wider (session 14). With few pairs
+"""The long pairs' window about the short placement (:data:`LONG_WINDOW_M`) widens where this
+many of the short placement's white σ (``sigma_white_x_m``: its pairs' information alone, no
+correlation factor) exceed its x half-width: x to that many σ, depth by the same factor
+(so twice as many σ; height unchanged) (session 14). With few pairs
 (a cart at 1 m and a third of the read rate: ~10 short pairs a tag, σ_white 5-35 cm) the
 short peak is often 10-50 cm off, and a fixed window kept the long search (and the halves'
 long searches, so the baseline test) about it: on STPP's home ground at that read rate
@@ -130,8 +132,8 @@ orders 98 %; with this window and the baseline test's white-σ floor
 "Session 14"). Scaled by the white σ, not the full one: in the
 matched room the full σ is large where the smooth error correlates the residuals though the
 peak is well determined, and widening there let the long search reach other lobes (a
-quarter of the read rate: 59.3 -> 57.8 % exact with the full σ, unchanged with the white
-one)."""
+quarter of the read rate, 20 dev scenes: 59.3 % exact before, 57.8 % with the full σ,
+59.8 % with the white one)."""
 
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
@@ -473,9 +475,10 @@ class DefaultLocalizer(HologramLocalizer):
         The long pair set's gaps (its longest pair is twice the longest gap, or
         ``max_gap_m`` if that is longer).
     window_sigmas : float
-        The long search's window about the short placement widens in x and depth to this
-        many of its white σ where that is wider than :data:`LONG_WINDOW_M`
-        (:data:`WINDOW_SIGMAS`); 0 keeps the fixed window, as before session 14.
+        The long search's window about the short placement widens where this many of its
+        white σ exceed :data:`LONG_WINDOW_M`'s x half-width: x to that many σ, depth by the
+        same factor (:data:`WINDOW_SIGMAS`); 0 keeps the fixed window, as before session
+        14 (the baseline test's white-σ floor stays).
     survey_pi : bool
         With π detection on (``pi_ambiguity`` None), a tag with too few close reads for
         its own test is placed with single and with doubled phases and takes the survey's
@@ -606,7 +609,8 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         ests, unplaced = super()._locate_all(tags, ctx, progress)
-        survey_pi(ests)
+        if self.pi_ambiguity is None and self.survey_pi:
+            survey_pi(ests)
         long_sigma(ests)
         if self.baseline == "adaptive":
             choose_baseline(ests)
@@ -689,9 +693,13 @@ class DefaultLocalizer(HologramLocalizer):
         va, prob, region = self._prepare(tag, ctx)
         est = self._locate_va(tag, ctx, va, prob, region)
         if self.pi_ambiguity is None and self.survey_pi:
+            est.info["pi_source"] = "tag"
             if va.pi_stats is not None:
                 est.info["pi_stats"] = va.pi_stats
+            elif ctx.n_tags is not None and ctx.n_tags - 1 < PI_MIN_TAGS:
+                est.info["pi_source"] = "none"  # no survey verdict possible (e.g. a track)
             else:  # too few close reads to tell: placed both ways (:func:`survey_pi`)
+                est.info["pi_source"] = "none"
                 va2 = virtual_array(tag, bin_m=self.bin_m, location_m=self.location_m,
                                     pi_ambiguity=True)
                 try:
@@ -742,9 +750,9 @@ class DefaultLocalizer(HologramLocalizer):
 
     def window_scale(self, sigma_white_m: float) -> float:
         """How much wider than :data:`LONG_WINDOW_M` (x and depth) the long search about a
-        short placement of white σ ``sigma_white_m`` is: ``window_sigmas`` of it, at least
-        1 (an infinite σ, no information on x, leaves the window at 1: the region's
-        bounds clip it anyway)."""
+        short placement of white σ ``sigma_white_m`` is: ``window_sigmas`` σ over the x
+        half-width, at least 1. A non-finite σ (pairs with no information on x) leaves
+        the window at 1: such a σ says nothing about how far off the peak is."""
         if not math.isfinite(sigma_white_m):
             return 1.0
         return max(1.0, self.window_sigmas * sigma_white_m / LONG_WINDOW_M[0])
@@ -764,8 +772,9 @@ class DefaultLocalizer(HologramLocalizer):
 def survey_pi(ests: list[TagEstimate]) -> None:
     """The survey's verdict on π flips for the tags too sparsely read to have their own.
 
-    A tag's π detector needs close consecutive reads of one row (:func:`~.preprocess.
-    detect_pi_ambiguity`); a cart at 1 m with a third of the read rate leaves 15 % of
+    A tag's π detector needs close consecutive reads of one row
+    (:func:`~tagorder.localize.preprocess.detect_pi_ambiguity`); a cart at 1 m with a
+    third of the read rate leaves 15 % of
     the tags without enough, and those were placed from single phases though the reader
     flips 30 % of the reads. Whether a reader flips is the reader's (and the tag chip's)
     property, so such a tag (placed both ways by :meth:`DefaultLocalizer._locate_tag`,
@@ -774,15 +783,19 @@ def survey_pi(ests: list[TagEstimate]) -> None:
     (:func:`~tagorder.localize.preprocess.pi_declared`), with at least
     :data:`~tagorder.localize.preprocess.PI_MIN_TAGS` of them; with fewer it keeps single
     phases, as before. Tags with statistics keep their own verdict. Replaces the
-    estimates in ``ests`` in place; ``info["pi_source"]`` says which verdict a tag took
-    (``'tag'`` or ``'survey'``)."""
+    estimates in ``ests`` in place; ``info["pi_source"]`` says which verdict a tag took:
+    ``'tag'`` its own, ``'survey'`` the survey's (flips or none), ``'none'`` neither
+    (single phases: too few tags with statistics, or no doubled-phase placement).
+    Idempotent (the alternatives are used up)."""
     stats = [e.info["pi_stats"] for e in ests if e.info.get("pi_stats") is not None]
-    flips = len(stats) >= PI_MIN_TAGS and pi_declared(tuple(np.mean(stats, axis=0)))
+    verdict = len(stats) >= PI_MIN_TAGS
+    flips = verdict and pi_declared(tuple(np.mean(stats, axis=0)))
     for i, e in enumerate(ests):
         alt = e.info.pop("pi_alt", None)
-        e.info["pi_source"] = "tag" if alt is None else "survey"
-        if alt is not None and flips:
-            alt.info["pi_source"] = "survey"
+        if alt is None:
+            continue
+        e.info["pi_source"] = alt.info["pi_source"] = "survey" if verdict else "none"
+        if flips:
             ests[i] = alt
 
 

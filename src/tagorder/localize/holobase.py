@@ -64,7 +64,10 @@ class HologramLocalizer(Localizer):
         self.bin_m = bin_m
         self.coarse_step_m = coarse_step_m
         self.fine_step_m = fine_step_m
-        self.pi_ambiguity = pi_ambiguity
+        if pi_ambiguity is not None and not isinstance(pi_ambiguity, bool | np.bool_):
+            raise ValueError(f"pi_ambiguity must be true, false or null (detect), "
+                             f"got {pi_ambiguity!r}")
+        self.pi_ambiguity = None if pi_ambiguity is None else bool(pi_ambiguity)
         self.location_m = location_m
 
     def virtual_antennas(self, tag: TagReads) -> VirtualArray:

@@ -252,3 +252,28 @@ def test_accuracy_sets_pool_each_seed_over_its_distances(tmp_path, monkeypatch, 
     assert r["sim_set_exact"] == [(2 * s + 2) / 20 for s in range(3)]
     assert r["sim_exact"] == pytest.approx(sum(2 * s + 2 for s in range(3)) / 60)
     assert r["sim_sets_at_or_below_real"] == pytest.approx(2 / 3)
+
+
+def test_a_rerun_keeps_the_rooms_fits_and_notes(tmp_path):
+    """A rerun without ``--fit`` keeps an earlier realism.json's fits and notes (named
+    with the run they came from) instead of dropping them; a fitting run, or no earlier
+    file, carries nothing."""
+    import json
+
+    from tagorder.bench.realism import keep_history, markdown
+
+    prev = tmp_path / "realism.json"
+    rep = {"command": "new", "stats": {}}
+    keep_history(rep, prev)
+    assert "history_from" not in rep
+    prev.write_text(json.dumps({"command": "old --fit", "fits": [{"set": "D2-train"}],
+                                "notes": ["how the room was fitted"]}))
+    keep_history(rep, prev)
+    assert rep["fits"] == [{"set": "D2-train"}] and rep["notes"] == ["how the room was fitted"]
+    assert rep["history_from"] == "old --fit"
+    fitted = {"command": "new --fit", "fits": [{"set": "x"}]}
+    keep_history(fitted, prev)
+    assert fitted["fits"] == [{"set": "x"}] and "history_from" not in fitted
+    md = markdown({"command": "new", "stats": {}, "seconds": 1.0, "sim_seeds": 1,
+                   "notes": ["n"], "history_from": "old"})
+    assert "kept from an earlier run: `old`" in md

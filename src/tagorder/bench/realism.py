@@ -426,7 +426,26 @@ def markdown(rep: dict[str, Any]) -> str:
                 _f(r[k]) for k in fit["targets"]) + " |")
     if rep.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in rep["notes"]]
+    if rep.get("history_from"):
+        lines += ["", f"The fits and notes above are kept from an earlier run: "
+                      f"`{rep['history_from']}`."]
     return "\n".join(lines) + "\n"
+
+
+def keep_history(rep: dict[str, Any], previous: Path) -> None:
+    """Carry the room's fits and the notes of an earlier ``realism.json`` into ``rep``
+    where this run made none (a rerun of the statistics and accuracies must not drop the
+    record of how the room was fitted); ``history_from`` names the run they came from.
+    Nothing is carried where ``previous`` does not exist or this run fitted."""
+    if "fits" in rep or not previous.exists():
+        return
+    old = json.loads(previous.read_text(encoding="utf-8"))
+    if not (old.get("fits") or old.get("notes")):
+        return
+    for key in ("fits", "notes"):
+        if old.get(key):
+            rep[key] = old[key]
+    rep["history_from"] = old.get("history_from") or old.get("command", "")
 
 
 def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> dict:
@@ -564,6 +583,7 @@ def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
     if write:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        keep_history(rep, out / "realism.json")
         (out / "realism.json").write_text(json.dumps(rep, indent=1) + "\n", encoding="utf-8")
         (out / "realism.md").write_text(markdown(rep), encoding="utf-8")
     return rep

@@ -146,6 +146,16 @@ antenna's weight divided by 1 + g·u² about the tag's first placement (module d
 item 8)."""
 
 
+def _finite_at_least_0(name: str, value: Any) -> float:
+    """``value`` as a float, or ValueError naming option ``name`` unless it is a finite real
+    number >= 0 (not a bool, a string or a complex number)."""
+    if isinstance(value, bool) or not (isinstance(value, int | float | np.integer
+                                                  | np.floating)
+                                       and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def _about(region: np.ndarray, near_m: np.ndarray, scale: float = 1.0) -> np.ndarray:
     """``region`` (shape (3, 2), m) narrowed to :data:`LONG_WINDOW_M` about ``near_m`` on
     every axis where that leaves an interval, the x and depth half-widths times ``scale``
@@ -554,21 +564,8 @@ class DefaultLocalizer(HologramLocalizer):
         self.baseline = baseline
         self.long_gaps_m = long_gaps
         self.sample_tags = int(sample_tags)
-        if isinstance(angle_taper, bool) or not (isinstance(angle_taper,
-                                                            int | float | np.integer
-                                                            | np.floating)
-                                                 and math.isfinite(angle_taper)
-                                                 and angle_taper >= 0):
-            raise ValueError(f"angle_taper must be a finite number >= 0, got {angle_taper!r}")
-        self.angle_taper = float(angle_taper)
-        if isinstance(window_sigmas, bool) or not (isinstance(window_sigmas,
-                                                              int | float | np.integer
-                                                              | np.floating)
-                                                   and math.isfinite(window_sigmas)
-                                                   and window_sigmas >= 0):
-            raise ValueError(f"window_sigmas must be a finite number >= 0, "
-                             f"got {window_sigmas!r}")
-        self.window_sigmas = float(window_sigmas)
+        self.angle_taper = _finite_at_least_0("angle_taper", angle_taper)
+        self.window_sigmas = _finite_at_least_0("window_sigmas", window_sigmas)
         if not isinstance(survey_pi, bool | np.bool_):
             raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
         self.survey_pi = bool(survey_pi)

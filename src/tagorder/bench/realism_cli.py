@@ -1,4 +1,5 @@
-"""The ``tagorder bench realism`` command (registered on the bench app by ``cli.py``)."""
+"""The ``tagorder bench realism``, ``transplant`` and ``shifts`` commands (registered on the
+bench app by ``cli.py``)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from rich.console import Console
 
 def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception], None]
              ) -> None:
-    """Add ``realism`` and ``transplant`` to ``bench_app``."""
+    """Add ``realism``, ``transplant`` and ``shifts`` to ``bench_app``."""
 
     @bench_app.command("realism")
     def bench_realism(
@@ -98,3 +99,39 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
                 console.print(f"  {md:10s} " + "  ".join(
                     f"{m} {v:.3f}" for m, v in row.items() if v is not None))
         console.print(f"written: {out / 'transplant.md'}, {out / 'transplant.json'}")
+
+    @bench_app.command("shifts")
+    def bench_shifts(
+        data: Annotated[Path | None, typer.Option(
+            help="Folder of converted real sets (tagorder import --format adarf ... --out "
+                 "DATA); without it, the simulated rooms only.")] = None,
+        set_: Annotated[list[str] | None, typer.Option(
+            "--set", help="Real set(s) (repeatable); default every set with truth.")] = None,
+        max_runs: Annotated[int | None, typer.Option(help="At most this many runs per "
+                                                     "set.")] = None,
+        sim_seeds: Annotated[int, typer.Option(help="Scenes per simulated room at the D2 "
+                                                    "geometry.")] = 12,
+        robot_seeds: Annotated[int, typer.Option(help="Scenes per simulated robot "
+                                                      "setting.")] = 20,
+        out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
+        workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    ) -> None:
+        """Each tag's apparent shift (the part of its phase error at the true position that
+        looks like a shift of the tag), how much of default's error it explains and the
+        order it leaves, on real and simulated tags; writes shifts.md and shifts.json."""
+        from tagorder.bench.shifts import run
+
+        try:
+            rep = run(out, data, sets=set_, max_runs=max_runs, sim_seeds=sim_seeds,
+                      robot_seeds=robot_seeds, workers=workers)
+        except (ValueError, OSError) as exc:
+            fail(exc)
+            return
+        for group in ("real", "rooms", "robot"):
+            for name, r in rep[group].items():
+                q = r["free"]
+                console.print(f"{name:18s} shift rms {q['rms_cm']:5.2f} cm (depth known "
+                              f"{r['known']['rms_cm']:5.2f})  independent shifts: "
+                              + "  ".join(f"{k} {v:.3f}" for k, v in q["independent"].items())
+                              + f"  default {r['exact_method']:.3f}")
+        console.print(f"written: {out / 'shifts.md'}, {out / 'shifts.json'}")

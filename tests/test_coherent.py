@@ -23,18 +23,18 @@ from tagorder.score import score_result
 SPARSE_CART = {"speed_m_s": 0.3, "read_miss_prob": 0.7}
 
 
-def _survey(peaks: list[float], *, searched: bool = True) -> list[TagEstimate]:
+def _survey(fits: list[float], *, searched: bool = True) -> list[TagEstimate]:
     """Tags 10 cm apart on their pairs' placement (σ 1 cm), each with a coherent
-    placement 2 cm further on (σ 0.5 cm) whose peak is ``peaks[i]``; the last tag 1 cm
+    placement 2 cm further on (σ 0.5 cm) whose fit is ``fits[i]``; the last tag 1 cm
     further still."""
     out = []
-    for i, pk in enumerate(peaks):
+    for i, fit in enumerate(fits):
         x = 0.1 * i
-        dx = 0.02 + (0.01 if i == len(peaks) - 1 else 0.0)
+        dx = 0.02 + (0.01 if i == len(fits) - 1 else 0.0)
         info = {"x_m": x, "y_m": 1.0, "z_m": 0.5, "sigma_x_m": 0.01, "peak": 0.9,
-                "baseline": "short", "rows_gate": min(pk, 0.79)}
+                "baseline": "short", "pairs": 100, "sigma_white_x_m": 0.002}
         if searched:
-            info["rows"] = {"x_m": x + dx, "y_m": 1.0, "z_m": 0.5, "peak": pk,
+            info["rows"] = {"x_m": x + dx, "y_m": 1.0, "z_m": 0.5, "peak": fit, "fit": fit,
                             "sharpness": 0.5, "residual_rad": 0.1, "sigma_x_m": 0.005,
                             "sigma_own_x_m": 0.01}
         out.append(TagEstimate(f"T{i}", x, 1.0, 0.5, x, confidence=0.9, info=info))
@@ -50,6 +50,8 @@ def test_a_white_survey_takes_the_coherent_placements() -> None:
     assert ests[0].info["sigma_x_m"] == pytest.approx(0.01)
     assert ests[-1].info["sigma_x_m"] == pytest.approx(math.hypot(0.01, 0.01))
     assert ests[-1].info["pairs_placement"]["x_m"] == pytest.approx(0.5)
+    assert ests[-1].info["pairs_placement"]["pairs"] == 100
+    assert "pairs" not in ests[-1].info and "sigma_white_x_m" not in ests[-1].info
     assert ests[0].info["coherent_test"] == (pytest.approx(0.99), 6)
     before = [(e.x_m, e.info["sigma_x_m"]) for e in ests]
     choose_coherent(ests)  # idempotent
@@ -65,17 +67,31 @@ def test_a_survey_below_the_line_or_too_small_keeps_its_pairs() -> None:
     few = _survey([0.99] * (MIN_SHIFT_TAGS - 1))
     choose_coherent(few)
     assert all(e.info["baseline"] == "short" and "coherent_test" not in e.info for e in few)
-    # tags not searched count with their image at the pairs' placement (here 0.79)
-    gated = _survey([0.99] * 3, searched=True) + _survey([0.99] * 3, searched=False)
-    choose_coherent(gated)
-    assert gated[0].info["coherent_test"][0] == pytest.approx(0.89)
-    assert all(e.info["baseline"] == "short" for e in gated)
+    # only tags with a coherent placement count
+    part = _survey([0.99] * 4, searched=True) + _survey([0.5] * 3, searched=False)
+    choose_coherent(part)
+    assert all("coherent_test" not in e.info for e in part)
+
+
+def test_take_long_leaves_a_coherent_placement_alone() -> None:
+    from tagorder.localize.default import take_long
+
+    ests = _survey([0.99] * 5)
+    for e in ests:
+        e.info["long"] = {"x_m": e.x_m + 0.05, "y_m": 1.0, "z_m": 0.5, "peak": 0.9}
+    choose_coherent(ests)
+    x = [e.x_m for e in ests]
+    for e in ests:
+        take_long(e)
+    assert [e.x_m for e in ests] == x and all(e.info["baseline"] == "rows" for e in ests)
 
 
 def test_coherent_peak_option_is_checked() -> None:
     assert get_method("default").coherent_peak == COHERENT_PEAK
     assert get_method("default", coherent_peak=1).coherent_peak == 1.0
-    for bad in ("0.9", True, 1.5, -0.1, float("nan")):
+    assert get_method("default", coherent_peak=np.float32(0.9)).coherent_peak == \
+        pytest.approx(0.9)
+    for bad in ("0.9", True, np.bool_(True), 1.5, -0.1, float("nan")):
         with pytest.raises(ValueError, match="coherent_peak"):
             get_method("default", coherent_peak=bad)
 
@@ -101,6 +117,9 @@ def test_sparse_cart_orders_better_coherently() -> None:
     res = locate_bundle(sim.simulate("stpp-home", seed=300, **SPARSE_CART), "default")
     assert all(t.info["baseline"] == "rows" for t in res.tags)
     assert res.tags[0].info["coherent_test"][0] >= COHERENT_PEAK
+    forced = locate_bundle(sim.simulate("stpp-home", seed=300, **SPARSE_CART), "default",
+                           options={"baseline": "short"})
+    assert all(t.info["baseline"] == "short" and "rows" not in t.info for t in forced.tags)
 
 
 def test_the_matched_room_keeps_its_pairs_and_its_placements() -> None:
@@ -117,7 +136,8 @@ def test_the_matched_room_keeps_its_pairs_and_its_placements() -> None:
 
 
 def test_a_large_survey_is_not_searched_coherently() -> None:
-    """Beyond COHERENT_MAX_TAGS tags no tag gets a coherent candidate (the aisle's speed)."""
+    """Beyond COHERENT_MAX_TAGS tags (the aisle's speed), or where the survey's size is
+    unknown (one tag at a time: a tracker), no tag gets a coherent candidate."""
     from tagorder.localize import Context
     from tagorder.pipeline import prepare, search_region
 
@@ -129,7 +149,9 @@ def test_a_large_survey_is_not_searched_coherently() -> None:
     m = get_method("default")
     big = Context(work.survey, work.poses, region, n_tags=COHERENT_MAX_TAGS + 1)
     est, _ = m.locate(tags, big)
-    assert not any("rows_gate" in e.info or e.info["baseline"] == "rows" for e in est)
+    assert not any("rows" in e.info or e.info["baseline"] == "rows" for e in est)
+    est, _ = m.locate(tags, Context(work.survey, work.poses, region))
+    assert not any("rows" in e.info for e in est)
     small = Context(work.survey, work.poses, region, n_tags=len(tags))
     est, _ = m.locate(tags, small)
     assert all(e.info["baseline"] == "rows" for e in est)

@@ -23,7 +23,9 @@ Apparent shift (:func:`apparent_shifts`)
     (on real D2 test ``default`` orders 0.953 exactly where the tags at truth + shift order
     0.859), and a method can also do worse (wrong peaks, noise).
 Relative shift
-    Each run's shifts less their median: an order sees only differences between tags.
+    Each run's shifts less their median: an order sees only differences between tags. A
+    run of few tags loses to that median more than its share (D1 test's runs have 3 tags,
+    so a third of its relative shifts are 0 and its rms reads low by about a tenth).
 Order at truth + shift (``shifted``)
     The exact order of each run's own tags placed at truth + apparent shift.
 Independent-shift order at a spacing (:func:`independent_shift_exact`)
@@ -40,6 +42,7 @@ Nothing of a recording is written: the report holds aggregates only.
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -58,7 +61,8 @@ SPACINGS_M = ((0.01, 0.03), (0.03, 0.06), (0.08, 0.08))
 recordings' 8 cm."""
 
 MIN_POINTS = 10
-"""Fewest (row, location) residuals for a tag's shift; fewer gives NaN."""
+"""Fewest (row, location) residuals beyond the fit's unknowns (one offset per row, the
+shift, the depth) for a tag's shift; fewer gives NaN."""
 
 ROBOT_SETTINGS = ("matched 1-3 cm", "matched 3-6 cm", "prevalent 1-3 cm", "cluttered 1-3 cm")
 """``bench accuracy`` settings measured beside the real sets."""
@@ -93,8 +97,9 @@ def apparent_shifts(bundle: Bundle, *, depth: str = "free") -> np.ndarray:
     for t in range(len(c.x_m)):
         res = c.residual_rad[t]
         rr, ll = np.nonzero(np.isfinite(res))
-        if len(rr) < MIN_POINTS:
-            continue
+        n_rows = len(np.unique(rr))
+        if len(rr) < MIN_POINTS + n_rows + (2 if depth == "free" else 1):
+            continue  # not MIN_POINTS more residuals than unknowns
         dx = c.loc_x_m[ll] - c.x_m[t]
         dist = np.hypot(dx, c.range_m[t])
         rows, ri = np.unique(rr, return_inverse=True)
@@ -296,9 +301,20 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
     rep["wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "shifts.json").write_text(json.dumps(rep, indent=1, ensure_ascii=False))
+    (out / "shifts.json").write_text(json.dumps(_finite(rep), indent=1, ensure_ascii=False))
     (out / "shifts.md").write_text(markdown(rep))
     return rep
+
+
+def _finite(v: Any) -> Any:
+    """``v`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def _f(v: Any, nd: int = 3) -> str:

@@ -281,8 +281,9 @@ def run_scene(setting: Setting, seed: int) -> dict[str, Any]:
     bundle = sim.simulate(setting.preset, seed=seed, **setting.overrides)
     work, _ = prepare(bundle)
     xyz = work.reads.antenna_xyz_m
-    ctx = Context(work.survey, work.poses, search_region(work.survey, work.poses, xyz))
     tags = list(work.reads.by_tag())
+    ctx = Context(work.survey, work.poses, search_region(work.survey, work.poses, xyz),
+                  n_tags=len(tags))
     antenna_yz = np.median(xyz[:, 1:3], axis=0)
     out: dict[str, Any] = {}
     for vname, (method, opts) in setting.variants.items():
@@ -356,8 +357,9 @@ def latency(n_tags: int = 100, seeds: int = 5, repeats: int = 5) -> dict[str, An
             b = sim.simulate(CONV, seed=1000 + seed, n_tags=n_tags, **_spacing(0.10, 0.30))
             work, _ = prepare(b)
             xyz = work.reads.antenna_xyz_m
-            ctx = Context(work.survey, work.poses, search_region(work.survey, work.poses, xyz))
             tags = list(work.reads.by_tag())
+            ctx = Context(work.survey, work.poses,
+                          search_region(work.survey, work.poses, xyz), n_tags=len(tags))
             loc = get_method(method)
             loc.locate(tags, ctx)  # warm-up (compilation is cached on disk)
             for _ in range(repeats):

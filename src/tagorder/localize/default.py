@@ -82,24 +82,26 @@ order. So:
    alarms where the reader is close (0.4 m: 45 → 62 on 60 shelves) and of one more
    search per tag.
 
-9. **The coherent regime** (session 15): where the survey's per-row coherent image (one
-   offset per (antenna, channel) row, ``mobitagbot-mf``'s) fits to near-white residuals,
-   the median over its tags of its normalised peak at least :data:`COHERENT_PEAK` (0.975),
-   every tag takes its coherent placement (:func:`choose_coherent`; ``baseline``
-   ``'rows'``), with a σ as the long placement's (its own, never below the pairs', in
-   quadrature with the two placements' disagreement less the survey's common shift).
-   Where the phase error is white the coherent model compares every read of a row with
-   every other, the pairs only reads a few cm apart: with few reads a row (a cart at
-   0.3 m/s and a third of the read rate, FCC's 50 channels, 0.5 m/s) the pairs' peak is
-   often on the wrong lobe. 20 dev scenes, exact: the sparse cart 0.745 → 0.988 (where
-   ``mobitagbot-mf`` orders 0.98), FCC 0.975 → 1.000, 0.5 m/s 0.515 → 0.578, the low room
-   at a tenth of the read rate 0.970 → 0.982; no other of 21 settings changed by more than
-   0.002 (the matched room's peaks 0.78–0.94). A tag is searched coherently only where
-   that image reaches :data:`COHERENT_GATE` at its pairs' placement or the pairs'
-   placement is uncertain, and never in a survey of more than :data:`COHERENT_MAX_TAGS`
-   tags (the search costs about as much as the rest of the method). On the real
-   development sets no order changed (37 of 250 D1 training runs take it, still exact;
-   D2 and D3 never).
+9. **The coherent regime** (session 15): every tag of a survey of 5 to
+   :data:`COHERENT_MAX_TAGS` tags is also placed by the per-row coherent image (one offset
+   per (antenna, channel) row, ``mobitagbot-mf``'s) over its whole region, and where the
+   median over the tags of that image's normalised peak (in single phases' terms) is at
+   least :data:`COHERENT_PEAK` (0.975: the residual about one offset per row near white)
+   every tag takes it (:func:`choose_coherent`; ``baseline`` ``'rows'``), with a σ as the
+   long placement's (its own, never below the pairs', in quadrature with the two
+   placements' disagreement less the survey's common shift). Only with
+   ``baseline='adaptive'``. Where the phase error is white the coherent model compares
+   every read of a row with every other, the pairs only reads a few cm apart: with few
+   reads a row (a cart at 0.3 m/s and a third of the read rate, FCC's 50 channels,
+   0.5 m/s) the pairs' peak is often on the wrong lobe. 20 dev scenes, exact: the sparse
+   cart 0.745 → 0.993 (with 30 % of reads flipped 0.365 → 0.495), FCC 0.975 → 1.000,
+   0.5 m/s 0.515 → 0.578, the low room at a tenth of the read rate 0.970 → 0.997; the
+   matched room at 2 % of its read rate 0.105 → 0.098 (its rows of two reads fit one
+   offset each whatever the error); 18 other settings unchanged (the matched room's
+   peaks 0.78–0.94). The search costs about as much as the rest of the method (a 120-tag
+   matched shelf 0.30 → 0.81 s), hence the survey size limit. On the real development
+   sets no order changed (37 of 250 D1 training runs take it, still exact; D2 and D3
+   never).
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS and
 the joint refinement of neighbours (their residual curves correlate only 0.15–0.4); its
@@ -109,6 +111,7 @@ per-row coherent model is kept only for the surveys of item 9.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import replace
 from typing import Any, ClassVar, Literal
 
@@ -119,7 +122,7 @@ from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.baseline import SAMPLE_TAGS, in_sample, split_risk, split_rows, sub_array
 from tagorder.localize.grouped import order_confidence, row_residuals
 from tagorder.localize.holobase import HologramLocalizer
-from tagorder.localize.hologram import Combine, Problem, image, search
+from tagorder.localize.hologram import Combine, Problem, search
 from tagorder.localize.hologram.pairs import TOLERANCE_M as PAIR_TOLERANCE_M
 from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.hologram.pairsearch import pair_search
@@ -155,32 +158,27 @@ quarter of the read rate, 20 dev scenes: 59.3 % exact before, 57.8 % with the fu
 59.8 % with the white one)."""
 
 COHERENT_PEAK = 0.975
-"""The survey takes every tag's per-row coherent placement (one offset per (antenna,
-channel) row, MobiTagbot's multi-frequency image: item 9 of the module docstring) where the
-median over its tags of that image's normalised peak reaches this: the residual about one
-offset per row is then near white (0.975 is ~0.22 rad rms), and the coherent model
-compares every read of a row with every other where the pairs compare reads a few cm apart.
-A smooth error that the coherent fit absorbs as a shift of the tag also fits well, so the
-line sits above every survey seen with one: the matched room at the real recordings'
-geometry (20 dev scenes: peaks 0.69-0.965; at 0.95 some of its surveys switched), a
-synthetic 0.8 rad smooth error on the AdaRF layout (0.951-0.961, ``tests/test_adarf.py``),
-the real D2 and D3 runs (0.78-0.96, where the coherent placement ordered worse below
-0.93); the surveys that gain are at 0.977-0.997 (the sparse cart, FCC's 50 channels,
-0.5 m/s, the low room at a tenth of the read rate). Chosen on development data (session
-15, ``bench/results/README.md``). 1 turns it off."""
-
-COHERENT_GATE = 0.8
-"""A tag is placed by the coherent model (a search of its whole region) only where that
-model's image at its short or long placement reaches this, or its short placement is
-uncertain (its long window widened, :data:`WINDOW_SIGMAS`); otherwise the image there stands
-in for its peak in the survey's median. It saves the search where the model cannot win (the
-matched room: +0.06-0.09 s on a 120-tag shelf instead of +0.47 s); 0.9 lost most of the
-sparse cart's gain (20 dev scenes: 0.81 against 0.95 exact)."""
+"""The survey takes every tag's per-row coherent placement (module docstring, item 9)
+where the median over its tags of that image's normalised peak reaches this (for doubled
+phases its 1/4th power: white noise of σ rad gives about exp(−m²σ²/2) at phase multiple
+m): the residual about one offset per row is then near white (~0.22 rad rms), and the
+coherent model compares every read of a row with every other where the pairs compare
+reads a few cm apart. A smooth error that the coherent fit absorbs as a shift of the tag
+also fits well, so the line sits above every survey seen with one: the matched room at
+the real recordings' geometry (20 dev scenes: peaks 0.72-0.965; at 0.95 some of its
+surveys switched), a synthetic 0.8 rad smooth error on the AdaRF layout (0.951-0.961,
+``tests/test_adarf.py``), the real D2 and D3 runs (0.78-0.96, where the coherent
+placement ordered worse below 0.93); the surveys that gain are at 0.977-0.997 (the sparse
+cart, FCC's 50 channels, 0.5 m/s, the low room at a tenth of the read rate). Rows of very
+few reads fit one offset each whatever the error (the matched room at 2 % of its read rate
+reaches 0.99 and loses 0.7 points). Chosen on development data (session 15,
+``bench/results/README.md``). 1 turns it off."""
 
 COHERENT_MAX_TAGS = 256
-"""Surveys of more tags (or a streamed aisle) are never placed coherently: its search costs
-about as much as the rest of ``default`` together (a 2 000-tag white-noise aisle, where
-every tag would take it, 518 -> 270 tags/s), and the aisle's speed target is 500."""
+"""Surveys of more tags, or of an unknown number (a tracker's one tag at a time), are
+never placed coherently: the search costs about as much as the rest of ``default``
+together (a 2 000-tag white-noise aisle, where every tag would take it, 518 -> ~270
+tags/s, against the aisle's target of 500)."""
 
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
@@ -620,8 +618,8 @@ class DefaultLocalizer(HologramLocalizer):
         if not isinstance(survey_pi, bool | np.bool_):
             raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
         self.survey_pi = bool(survey_pi)
-        if isinstance(coherent_peak, bool) or not isinstance(coherent_peak, int | float) \
-                or not 0 <= coherent_peak <= 1:
+        if isinstance(coherent_peak, bool | np.bool_) \
+                or not isinstance(coherent_peak, numbers.Real) or not 0 <= coherent_peak <= 1:
             raise ValueError(f"coherent_peak must be a number in [0, 1], got {coherent_peak!r}")
         self.coherent_peak = float(coherent_peak)
 
@@ -669,7 +667,7 @@ class DefaultLocalizer(HologramLocalizer):
         elif self.baseline == "long":
             for e in ests:
                 take_long(e)
-        if self.coherent_peak < 1:
+        if self.coherent_peak < 1 and self.baseline == "adaptive":
             choose_coherent(ests, self.coherent_peak)
         order_confidence(ests)
         return ests, unplaced
@@ -694,8 +692,6 @@ class DefaultLocalizer(HologramLocalizer):
         and depth times ``scale``). ``sigma_white_x_m``: the σ of the pairs' information
         alone (:func:`pair_sigma_x` without its correlation factor), for the long
         window's width and the baseline test (:data:`WINDOW_SIGMAS`)."""
-        if prob.combine is Combine.GROUPED:  # the coherent model, its whole region
-            return self._coherent_placement(prob, va, region)
         pk = self._search(prob, region) if near_m is None else \
             self._search_near(prob, region, near_m, scale)
         xyz = pk.xyz_m
@@ -720,29 +716,26 @@ class DefaultLocalizer(HologramLocalizer):
         shared search on :data:`LONG_COARSE_STEP_M`: its image has fringes), σ of x from
         its residuals about one offset per row (:func:`grouped_sigma_x`)."""
         pk = search(prob, region, coarse_step_m=LONG_COARSE_STEP_M, fine_step_m=self.fine_step_m)
+        pk = replace(pk, value=float(np.clip(pk.value, 0.0, 1.0)))
         r = row_residuals(prob, pk.xyz_m)
         sigma_x = grouped_sigma_x(prob, pk.xyz_m, r)
         x, y, z = (float(v) for v in pk.xyz_m)
         return {"x_m": x, "y_m": y, "z_m": z, "peak": pk.value, "sharpness": pk.sharpness,
                 "residual_rad": float(np.sqrt(np.mean(r ** 2))) / va.mult,
-                "sigma_x_m": sigma_x * self.sigma_scale}
+                "sigma_x_m": sigma_x * self.sigma_scale,
+                "fit": float(pk.value) ** (1.0 / va.mult ** 2)}
 
     def _coherent(self, va: VirtualArray, info: dict[str, Any], place: dict[str, Any],
                   near_m: np.ndarray | None, region: np.ndarray) -> None:
-        """The coherent candidate (:data:`COHERENT_PEAK`): ``info["rows_gate"]``, the
-        coherent image at the short (and long) placement, and, where that reaches
-        :data:`COHERENT_GATE` or the short placement is uncertain, ``info["rows"]``, the
-        coherent placement, its σ never below the short one's (``sigma_own_x_m``)."""
+        """The coherent candidate (:data:`COHERENT_PEAK`): ``info["rows"]``, the per-row
+        coherent placement over all of ``region`` (weights as the short pairs'), its σ
+        never below the short one's (``sigma_own_x_m``) and its fit: the normalised peak,
+        for doubled phases (π ambiguity) its 1/4th power, the single phases' equivalent
+        (white noise of σ rad gives a peak of about exp(−m²σ²/2) at phase multiple m)."""
         prob = va.problem(Combine.GROUPED, weight=self.weights(va, near_m))
-        pts = [[place["x_m"], place["y_m"], place["z_m"]]]
-        if "long" in info:
-            pts.append([info["long"]["x_m"], info["long"]["y_m"], info["long"]["z_m"]])
-        gate = float(np.max(image(prob, np.array(pts, dtype=np.float64))))
-        info["rows_gate"] = gate
-        if gate >= COHERENT_GATE or self.window_scale(place["sigma_white_x_m"]) > 1:
-            rc = self._coherent_placement(prob, va, region)
-            rc["sigma_own_x_m"] = max(rc["sigma_x_m"], place["sigma_x_m"])
-            info["rows"] = rc
+        rc = self._coherent_placement(prob, va, region)
+        rc["sigma_own_x_m"] = max(rc["sigma_x_m"], place["sigma_x_m"])
+        info["rows"] = rc
 
     def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
                  near_m: np.ndarray | None = None, scale: float = 1.0
@@ -830,7 +823,8 @@ class DefaultLocalizer(HologramLocalizer):
             alt["sigma_x_m"] = alt["sigma_own_x_m"] = max(alt["sigma_x_m"],
                                                           place["sigma_x_m"])
             info["long"] = alt
-        if self.coherent_peak < 1 and (ctx.n_tags is None or ctx.n_tags <= COHERENT_MAX_TAGS):
+        if self.coherent_peak < 1 and self.baseline == "adaptive" and ctx.n_tags is not None \
+                and MIN_SHIFT_TAGS <= ctx.n_tags <= COHERENT_MAX_TAGS:
             self._coherent(va, info, place, near, region)
         info.update(place)
         return TagEstimate(tag.epc, place["x_m"], place["y_m"], place["z_m"],
@@ -940,34 +934,36 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
             take_long(e)
 
 
-def choose_coherent(ests: list[TagEstimate], min_peak: float = COHERENT_PEAK) -> None:
+def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK) -> None:
     """The survey's model (:data:`COHERENT_PEAK`): where the median over its tags of the
-    coherent peak (a tag's ``info["rows"]["peak"]``, or its ``rows_gate`` where it was not
-    searched) reaches ``min_peak``, with at least :data:`MIN_SHIFT_TAGS` tags, every tag
-    with a coherent placement takes it (``baseline`` ``'rows'``; its previous placement kept
-    as ``info["pairs_placement"]``), its σ its own (never below the previous one's) in
+    coherent placement's fit (``info["rows"]["fit"]``: its normalised peak in single
+    phases' terms, :meth:`DefaultLocalizer._coherent`) reaches
+    ``min_fit``, with at least :data:`MIN_SHIFT_TAGS` such tags, every tag takes its
+    coherent placement (``baseline`` ``'rows'``; its pairs' placement kept as
+    ``info["pairs_placement"]``), its σ its own (never below the pairs' one) in
     quadrature with the two placements' disagreement less the survey's common shift
-    between them, as :func:`long_sigma`'s. Records ``coherent_test`` (median, tags) in every
-    tag's ``info``. Run after :func:`choose_baseline`. Idempotent."""
-    gated = [e for e in ests if "rows_gate" in e.info]
-    if len(gated) < MIN_SHIFT_TAGS:
+    between them, as :func:`long_sigma`'s. Records ``coherent_test`` (median fit, tags)
+    in the ``info`` of every tag when there are enough. Run after
+    :func:`choose_baseline`. Idempotent."""
+    rows = [e for e in ests if e.info.get("rows") is not None]
+    if len(rows) < MIN_SHIFT_TAGS:
         return
-    med = float(np.median([e.info["rows"]["peak"] if e.info.get("rows") is not None
-                           else e.info["rows_gate"] for e in gated]))
+    med = float(np.median([e.info["rows"]["fit"] for e in rows]))
     for e in ests:
-        e.info["coherent_test"] = (med, len(gated))
-    rows = [e for e in ests if e.info.get("rows") is not None
-            and e.info.get("baseline") != "rows"]
-    if not med >= min_peak or not rows:
+        e.info["coherent_test"] = (med, len(rows))
+    todo = [e for e in rows if e.info.get("baseline") != "rows"]
+    if not med >= min_fit or not todo:
         return
-    shift = float(np.median([e.info["rows"]["x_m"] - e.x_m for e in rows])) \
-        if len(rows) >= MIN_SHIFT_TAGS else 0.0
-    for e in rows:
+    shift = float(np.median([e.info["rows"]["x_m"] - e.x_m for e in todo]))
+    keep = ("x_m", "y_m", "z_m", "peak", "sharpness", "residual_rad", "pairs", "sigma_x_m",
+            "sigma_white_x_m", "sigma_own_x_m", "shift_x_m", "baseline")
+    for e in todo:
         alt = e.info["rows"]
         sigma = math.hypot(max(alt["sigma_own_x_m"], e.info["sigma_x_m"]),
                            alt["x_m"] - e.x_m - shift)
-        e.info["pairs_placement"] = {k: e.info[k] for k in
-                                     ("x_m", "y_m", "z_m", "sigma_x_m", "peak", "baseline")}
+        e.info["pairs_placement"] = {k: e.info[k] for k in keep if k in e.info}
+        for k in ("pairs", "sigma_white_x_m", "sigma_own_x_m", "shift_x_m"):
+            e.info.pop(k, None)
         e.info.update({k: alt[k] for k in ("x_m", "y_m", "z_m", "peak", "sharpness",
                                              "residual_rad")})
         e.info["sigma_x_m"] = alt["sigma_x_m"] = sigma
@@ -981,7 +977,7 @@ def take_long(e: TagEstimate) -> None:
     """Give ``e`` its long pairs' placement, if it has one (the short one kept as
     ``info["short"]``)."""
     alt = e.info.get("long")
-    if alt is None or e.info.get("baseline") == "long":
+    if alt is None or e.info.get("baseline") in ("long", "rows"):
         return
     e.info["short"] = {key: e.info[key] for key in alt if key in e.info}
     e.info.update(alt)

@@ -36,7 +36,7 @@ def _survey(fits: list[float], *, searched: bool = True) -> list[TagEstimate]:
         if searched:
             info["rows"] = {"x_m": x + dx, "y_m": 1.0, "z_m": 0.5, "peak": fit, "fit": fit,
                             "sharpness": 0.5, "residual_rad": 0.1, "sigma_x_m": 0.005,
-                            "sigma_own_x_m": 0.01}
+                            "sigma_own_x_m": 0.02 if i == 0 else 0.01}
         out.append(TagEstimate(f"T{i}", x, 1.0, 0.5, x, confidence=0.9, info=info))
     return out
 
@@ -47,7 +47,8 @@ def test_a_white_survey_takes_the_coherent_placements() -> None:
     assert all(e.info["baseline"] == "rows" for e in ests)
     assert [e.x_m for e in ests] == pytest.approx([0.1 * i + 0.02 for i in range(5)] + [0.53])
     # σ: the larger own σ in quadrature with the disagreement less the common 2 cm shift
-    assert ests[0].info["sigma_x_m"] == pytest.approx(0.01)
+    assert ests[0].info["sigma_x_m"] == pytest.approx(0.02)  # its own, the larger
+    assert ests[1].info["sigma_x_m"] == pytest.approx(0.01)  # the pairs', the larger
     assert ests[-1].info["sigma_x_m"] == pytest.approx(math.hypot(0.01, 0.01))
     assert ests[-1].info["pairs_placement"]["x_m"] == pytest.approx(0.5)
     assert ests[-1].info["pairs_placement"]["pairs"] == 100
@@ -109,7 +110,7 @@ def _exact(preset: str, seeds: range, opts: dict, **overrides) -> float:
 def test_sparse_cart_orders_better_coherently() -> None:
     """STPP's home ground at a third of the read rate, 6 scenes (seeds 300-305, neither
     the bench's nor the dev sweep's): the coherent regime orders at least 0.15 more of the
-    tags exactly than the pairs alone (dev seeds 100-119: 0.745 -> 0.988), and every
+    tags exactly than the pairs alone (dev seeds 100-119: 0.745 -> 0.993), and every
     survey takes it."""
     on = _exact("stpp-home", range(300, 306), {}, **SPARSE_CART)
     off = _exact("stpp-home", range(300, 306), {"coherent_peak": 1.0}, **SPARSE_CART)
@@ -137,7 +138,7 @@ def test_the_matched_room_keeps_its_pairs_and_its_placements() -> None:
 
 def test_a_large_survey_is_not_searched_coherently() -> None:
     """Beyond COHERENT_MAX_TAGS tags (the aisle's speed), or where the survey's size is
-    unknown (one tag at a time: a tracker), no tag gets a coherent candidate."""
+    unknown, no tag gets a coherent candidate."""
     from tagorder.localize import Context
     from tagorder.pipeline import prepare, search_region
 
@@ -167,3 +168,17 @@ def test_streamed_survey_takes_the_same_coherent_verdict(tmp_path) -> None:
     got = locate_stream(root, "default", workers=2, batch_tags=4)
     assert got.to_json() == ref.to_json()
     assert np.all([t.info["baseline"] == "rows" for t in got.tags])
+
+
+def test_a_tracker_locates_each_tag_as_a_survey_of_one() -> None:
+    """The known-track tracker places tag by tag: its context says one tag, so no tag pays
+    for a coherent search the survey phase could never take (it needs 5 tags)."""
+    from tagorder.pipeline.sources import MemorySource
+    from tagorder.track import make_track
+    from tagorder.track.known import TrackJob
+
+    b = sim.simulate("tagoram-linear", seed=0)
+    src = MemorySource(b)
+    assert src.context().n_tags >= MIN_SHIFT_TAGS
+    job = TrackJob("default", {}, src.context(), make_track("linear", speed_m_s=0.3), 0.1)
+    assert job.ctx.n_tags == 1

@@ -175,10 +175,10 @@ reaches 0.99 and loses 0.7 points). Chosen on development data (session 15,
 ``bench/results/README.md``). 1 turns it off."""
 
 COHERENT_MAX_TAGS = 256
-"""Surveys of more tags, or of an unknown number (a tracker's one tag at a time), are
-never placed coherently: the search costs about as much as the rest of ``default``
-together (a 2 000-tag white-noise aisle, where every tag would take it, 518 -> ~270
-tags/s, against the aisle's target of 500)."""
+"""Surveys of more tags, of fewer than :data:`MIN_SHIFT_TAGS` (a tracker locates each tag
+as a survey of one) or of an unknown number are never placed coherently: the search costs
+about as much as the rest of ``default`` together (a 2 000-tag white-noise aisle, where
+every tag would take it, 518 -> ~270 tags/s, against the aisle's target of 500)."""
 
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift

@@ -48,7 +48,9 @@ def warm_up() -> bool:
                       antenna=ant, frequency_hz=f_hz, phase_rad=phase,
                       rssi_dbm=np.full(n, -55.0)).with_positions(xyz)
         region = np.array([[-0.6, 1.2], [0.6, 1.2], [0.1, 1.1]])
-        get_method("default")._locate_tag(TagReads("A", reads), Context(survey, poses, region))
+        # a survey size the coherent regime runs at, so its search's kernels load too
+        get_method("default")._locate_tag(TagReads("A", reads),
+                                          Context(survey, poses, region, n_tags=20))
         return True
     except Exception:  # noqa: BLE001 - an optimisation only (module docstring)
         return False

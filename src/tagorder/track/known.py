@@ -18,7 +18,7 @@ lies within 2σ).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -229,7 +229,9 @@ class TrackJob:
 
     def __init__(self, method: str, options: dict[str, Any], ctx: Context, track: Track,
                  step_s: float) -> None:
-        self.method, self.options, self.ctx = method, options, ctx
+        # each tag is located as a survey of its own (:func:`_track_one`): the survey-wide
+        # choices (the coherent regime, the π verdict) see one tag, so say so
+        self.method, self.options, self.ctx = method, options, replace(ctx, n_tags=1)
         self.track, self.step_s = track, step_s
         self.free = (ctx.region_m[:, 1] - ctx.region_m[:, 0]) > 1e-9
         self.loc = get_method(method, **options)

@@ -90,17 +90,12 @@ def test_baseline_options_are_checked():
 def test_streamed_survey_takes_the_same_baseline(tmp_path):
     """The choice is made in the whole-survey phase from each tag's diagnostics, so two
     stream workers give the in-memory result, long pairs and all."""
-    from tagorder.io import load_bundle, write_bundle
-    from tagorder.pipeline import locate_bundle
+    from streamcheck import streamed_and_in_memory
     from tagorder.sim import simulate
-    from tagorder.stream import locate_stream
 
     b = simulate("mobitagbot-prevalent", seed=1, n_tags=10, phase_noise_rad=0.5,
                  phase_noise_max_rad=1.5, spacing_min_m=0.01, spacing_max_m=0.03)
-    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
-    ref = locate_bundle(load_bundle(root), "default")
-    got = locate_stream(root, "default", workers=2, batch_tags=3)
-    assert got.to_json() == ref.to_json()
+    got, ref = streamed_and_in_memory(b, tmp_path, batch_tags=3)
     assert all(t.info["baseline"] == "long" for t in got.tags)
     assert [t.info["sigma_x_m"] for t in got.tags] == [t.info["sigma_x_m"] for t in ref.tags]
 

@@ -159,14 +159,10 @@ def test_a_large_survey_is_not_searched_coherently() -> None:
 
 
 def test_streamed_survey_takes_the_same_coherent_verdict(tmp_path) -> None:
-    from tagorder.io import load_bundle, write_bundle
-    from tagorder.stream import locate_stream
+    from streamcheck import streamed_and_in_memory
 
     b = sim.simulate("stpp-home", seed=301, **SPARSE_CART)
-    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
-    ref = locate_bundle(load_bundle(root), "default")
-    got = locate_stream(root, "default", workers=2, batch_tags=4)
-    assert got.to_json() == ref.to_json()
+    got, _ = streamed_and_in_memory(b, tmp_path, batch_tags=4)
     assert np.all([t.info["baseline"] == "rows" for t in got.tags])
 
 

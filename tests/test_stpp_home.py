@@ -204,14 +204,9 @@ def test_survey_pi_orders_sparse_flipped_shelves_better() -> None:
 def test_streamed_survey_takes_the_same_pi_verdict(tmp_path) -> None:
     """The verdict is given in the whole-survey phase from the tags' own statistics, so
     two stream workers give the in-memory result."""
-    from tagorder.io import load_bundle, write_bundle
-    from tagorder.pipeline import locate_bundle
-    from tagorder.stream import locate_stream
+    from streamcheck import streamed_and_in_memory
 
     b = sim.simulate("stpp-home-pi", seed=0, **SPARSE_CART)
-    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
-    ref = locate_bundle(load_bundle(root), "default")
-    got = locate_stream(root, "default", workers=2, batch_tags=4)
-    assert got.to_json() == ref.to_json()
+    got, ref = streamed_and_in_memory(b, tmp_path, batch_tags=4)
     assert any(t.info["pi_source"] == "survey" for t in got.tags)
     assert [t.info["phase_mult"] for t in got.tags] == [t.info["phase_mult"] for t in ref.tags]

@@ -40,6 +40,14 @@ def experiments(data: Path) -> dict[str, list[Path]]:
     return out
 
 
+def evenly_spaced(runs: list[Path], max_runs: int | None) -> list[Path]:
+    """At most ``max_runs`` of ``runs``, evenly spaced through them (all where None)."""
+    if not max_runs or len(runs) <= max_runs:
+        return runs
+    idx = np.unique(np.linspace(0, len(runs) - 1, max_runs).round().astype(int))
+    return [runs[i] for i in idx]
+
+
 def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, Any]:
     """Every method on one bundle (a module-level function: it runs in pool workers)."""
     from tagorder.io import load_bundle
@@ -223,10 +231,7 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
                          "(run tagorder import --format adarf first)")
     jobs = []
     for name, runs in found.items():
-        if max_runs and len(runs) > max_runs:
-            idx = np.unique(np.linspace(0, len(runs) - 1, max_runs).round().astype(int))
-            runs = [runs[i] for i in idx]
-            found[name] = runs
+        runs = found[name] = evenly_spaced(runs, max_runs)
         jobs += [((str(p), methods, options or {}), 0) for p in runs]
     if merge:
         if sets:

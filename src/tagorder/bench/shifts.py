@@ -235,15 +235,6 @@ def _sim_job(job: tuple[str, str, dict[str, Any]], seed: int) -> dict[str, Any]:
     return bundle_stats(sim.simulate(preset, seed=seed, **ov))
 
 
-def real_sets(data: Path) -> list[str]:
-    """Folders of ``data`` holding at least one bundle with truth, sorted."""
-    data = Path(data)
-    if not data.is_dir():
-        raise ValueError(f"{data}: not a folder")
-    return sorted(p.name for p in data.iterdir() if p.is_dir() and any(
-        (r / "truth.json").is_file() for r in p.iterdir() if r.is_dir()))
-
-
 def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
         max_runs: int | None = None, sim_seeds: int = 12, robot_seeds: int = 20,
         seed0: int = 1000, workers: int = 2) -> dict[str, Any]:
@@ -267,20 +258,18 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
     """
     from tagorder.bench._pool import run_scenes
     from tagorder.bench.accuracy import settings
+    from tagorder.bench.real import evenly_spaced, experiments
 
     t0 = time.perf_counter()
     rep: dict[str, Any] = {"real": {}, "rooms": {}, "robot": {}}
     if data is not None:
-        for s in sets or real_sets(data):
-            folder = Path(data) / s
-            if not folder.is_dir():
-                raise ValueError(f"{folder}: no such set")
-            runs = sorted(p for p in folder.iterdir() if (p / "truth.json").is_file())
-            if not runs:
-                raise ValueError(f"{folder}: no bundles with truth.json")
-            if max_runs and len(runs) > max_runs:
-                idx = np.unique(np.linspace(0, len(runs) - 1, max_runs).round().astype(int))
-                runs = [runs[i] for i in idx]
+        found = experiments(Path(data))
+        unknown = sorted(set(sets or []) - set(found))
+        if unknown:
+            raise ValueError(f"no converted set(s) {unknown} with truth.json under {data}; "
+                             f"have {sorted(found)}")
+        for s in sets or sorted(found):
+            runs = evenly_spaced(found[s], max_runs)
             rep["real"][s] = summarise(run_scenes(_real_job, [(str(p), 0) for p in runs],
                                                   workers=workers))
     seeds = range(seed0, seed0 + sim_seeds)

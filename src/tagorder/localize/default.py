@@ -103,9 +103,28 @@ order. So:
    sets no order changed (37 of 250 D1 training runs take it, still exact; D2 and D3
    never).
 
-Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS and
-the joint refinement of neighbours (their residual curves correlate only 0.15–0.4); its
-per-row coherent model is kept only for the surveys of item 9.
+10. **Neighbour-correlated surveys** (session 16): where adjacent tags' residuals about
+    their coherent placements correlate (the median over the survey's adjacent pairs of
+    :func:`~tagorder.localize.neighbours.residual_correlation` at least
+    :data:`COHERENT_RHO`, 0.75), the error of the per-row model is mostly common to
+    neighbours (a reflector that tags a few cm apart see alike): it moves them together,
+    not past each other, and what the pairs gain by cancelling it buys no order. So the
+    survey takes the coherent placements, refines them jointly with their neighbours
+    (``tagorder-grouped``'s common-mode cancellation: each tag located again with its
+    phases corrected by each neighbour's residuals, the relative positions combined by
+    least squares; :func:`~tagorder.localize.grouped.joint_refine`), and keeps their own
+    σ (:func:`choose_coherent`; ``coherent_by`` ``'neighbours'``). 20 dev scenes (seeds
+    100-119), exact: the cluttered room at 0.5-1.5 cm 0.835 -> 0.898 (``tagorder-grouped``
+    0.905), at 1-3 cm 0.963 -> 1.000; its misplaced books found 31 -> 41 of 41, no false
+    alarm; every other setting of the dev sweep unchanged. The real recordings' adjacent
+    tags correlate at most 0.66 (the issue's 0.15-0.4 at the true positions), the matched
+    room's at most 0.64, so neither switches. The residual tables cost ~0.8 ms a tag
+    whether the survey switches or not (a 120-tag matched shelf 0.84 -> 0.93 s).
+
+Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
+the joint refinement of neighbours everywhere (the real tags' residual curves correlate
+only 0.15–0.4; it is kept for the surveys of item 10); its per-row coherent model is kept
+only for the surveys of items 9 and 10.
 """
 
 from __future__ import annotations
@@ -120,12 +139,20 @@ import numpy as np
 
 from tagorder.localize.base import Context, NotLocatable
 from tagorder.localize.baseline import SAMPLE_TAGS, in_sample, split_risk, split_rows, sub_array
-from tagorder.localize.grouped import order_confidence, row_residuals
+from tagorder.localize.grouped import joint_refine, order_confidence, row_residuals
 from tagorder.localize.holobase import HologramLocalizer
 from tagorder.localize.hologram import Combine, Problem, search
 from tagorder.localize.hologram.pairs import TOLERANCE_M as PAIR_TOLERANCE_M
 from tagorder.localize.hologram.pairs import make_pairs
 from tagorder.localize.hologram.pairsearch import pair_search
+from tagorder.localize.neighbours import (
+    JointTag,
+    ResidualTable,
+    cell_keys,
+    joint_tag,
+    residual_correlation,
+    residual_table,
+)
 from tagorder.localize.preprocess import PI_MIN_TAGS, VirtualArray, pi_declared, virtual_array
 from tagorder.model import TagEstimate, TagReads
 
@@ -174,6 +201,35 @@ few reads fit one offset each whatever the error (the matched room at 2 % of its
 reaches 0.99 and loses 0.7 points). Chosen on development data (session 15,
 ``bench/results/README.md``). 1 turns it off."""
 
+COHERENT_RHO = 0.75
+"""The survey also takes its coherent placements, refined jointly with their neighbours
+(module docstring, item 10), where the median over its adjacent tags of their residuals'
+correlation (:func:`~tagorder.localize.neighbours.residual_correlation` on
+:data:`RHO_CELL_M` cells, at the coherent placements) reaches this: the per-row model's
+error is then mostly common to neighbours, so it moves them together and not past each
+other. Measured on development data (session 16, ``bench/results/README.md``; 20 dev
+scenes a setting): the cluttered room's surveys 0.79-0.98 at 0.5-1.5 cm and 0.83-0.96 at
+1-3 cm, the prevalent room's 0.71-0.93 (most of them take the coherent placements by
+their fit, item 9, first); the matched room's at most 0.38 at 1-3 cm and 0.64 with books
+0.5 cm apart (its near-field coupling); every other setting's at most 0.42; the real
+recordings' at most 0.66 (all 426 runs of D1-D3 with truth; with 1 cm cells and a line of
+0.6, 4 D3 training runs switched, lost 0.5 points of exact order and added 2 false alarms).
+A survey whose adjacent tags share too few well-read cells to tell (fewer than 5 a row:
+the matched room at a quarter of its read rate, a 120-tag shelf whose tags are read 85
+times each, D1 test) keeps its pairs. 1 turns it off."""
+
+JOINT_RADIUS_M = 0.08
+"""Neighbours within this along x relocate each other in the joint refinement of item 10
+(``tagorder-grouped``'s ``joint_radius_m``)."""
+
+CELL_M = 0.01
+"""Position cell in which two tags' reads match in item 10's joint refinement
+(``tagorder-grouped``'s ``cell_m``)."""
+
+RHO_CELL_M = 0.05
+"""Position cell in which two tags' residuals are compared for :data:`COHERENT_RHO`
+(the residual is smooth over a few cm: 0.13 rad per 2 cm on the real recordings)."""
+
 COHERENT_MAX_TAGS = 256
 """Surveys of more tags, of fewer than :data:`MIN_SHIFT_TAGS` (a tracker locates each tag
 as a survey of one) or of an unknown number are never placed coherently: the search costs
@@ -189,6 +245,14 @@ ANGLE_TAPER = 0.5
 """g of the default's angle taper (:meth:`DefaultLocalizer.weights`): each virtual
 antenna's weight divided by 1 + g·u² about the tag's first placement (module docstring,
 item 8)."""
+
+
+def _unit_number(name: str, value: Any) -> float:
+    """``value`` as a float in [0, 1] (a real number, not a bool), else ValueError."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real) \
+            or not 0 <= value <= 1:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return float(value)
 
 
 def _finite_at_least_0(name: str, value: Any) -> float:
@@ -542,6 +606,10 @@ class DefaultLocalizer(HologramLocalizer):
         The survey's median coherent peak from which its tags take their per-row coherent
         placements (module docstring, item 9; :data:`COHERENT_PEAK`); 1 never, as before
         session 15.
+    coherent_rho : float
+        The survey's median correlation of adjacent tags' coherent residuals from which
+        its tags take their coherent placements, refined jointly (module docstring, item
+        10; :data:`COHERENT_RHO`); 1 never, as before session 16.
     angle_taper : float
         g of the angle taper (module docstring, item 8): weights divided by 1 + g·u²
         about the first peak, and the short pairs searched again; 0 places each tag
@@ -576,7 +644,8 @@ class DefaultLocalizer(HologramLocalizer):
                  long_gaps_m: tuple[float, ...] | list[float] = LONG_GAPS_M,
                  sample_tags: int = SAMPLE_TAGS, angle_taper: float = ANGLE_TAPER,
                  window_sigmas: float = WINDOW_SIGMAS, survey_pi: bool = True,
-                 coherent_peak: float = COHERENT_PEAK, **options: Any) -> None:
+                 coherent_peak: float = COHERENT_PEAK, coherent_rho: float = COHERENT_RHO,
+                 **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
         if search not in ("lean", "grid"):
@@ -618,10 +687,13 @@ class DefaultLocalizer(HologramLocalizer):
         if not isinstance(survey_pi, bool | np.bool_):
             raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
         self.survey_pi = bool(survey_pi)
-        if isinstance(coherent_peak, bool | np.bool_) \
-                or not isinstance(coherent_peak, numbers.Real) or not 0 <= coherent_peak <= 1:
-            raise ValueError(f"coherent_peak must be a number in [0, 1], got {coherent_peak!r}")
-        self.coherent_peak = float(coherent_peak)
+        self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
+        self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
+
+    @property
+    def coherent(self) -> bool:
+        """Whether a survey may take its coherent placements (items 9 and 10)."""
+        return self.baseline == "adaptive" and (self.coherent_peak < 1 or self.coherent_rho < 1)
 
     def weights(self, va: VirtualArray, near_m: np.ndarray | None = None) -> np.ndarray:
         """Per virtual antenna weight, shape (K,); with ``near_m`` (a first placement, m)
@@ -667,8 +739,8 @@ class DefaultLocalizer(HologramLocalizer):
         elif self.baseline == "long":
             for e in ests:
                 take_long(e)
-        if self.coherent_peak < 1 and self.baseline == "adaptive":
-            choose_coherent(ests, self.coherent_peak)
+        if self.coherent:
+            choose_coherent(ests, self.coherent_peak, self.coherent_rho)
         order_confidence(ests)
         return ests, unplaced
 
@@ -731,10 +803,16 @@ class DefaultLocalizer(HologramLocalizer):
         coherent placement over all of ``region`` (weights as the short pairs'), its σ
         never below the short one's (``sigma_own_x_m``) and its fit: the normalised peak,
         for doubled phases (π ambiguity) its 1/4th power, the single phases' equivalent
-        (white noise of σ rad gives a peak of about exp(−m²σ²/2) at phase multiple m)."""
+        (white noise of σ rad gives a peak of about exp(−m²σ²/2) at phase multiple m),
+        and (``"_joint"``, taken out by :func:`choose_coherent`) what item 10's
+        correlation and joint refinement need of the tag."""
         prob = va.problem(Combine.GROUPED, weight=self.weights(va, near_m))
         rc = self._coherent_placement(prob, va, region)
         rc["sigma_own_x_m"] = max(rc["sigma_x_m"], place["sigma_x_m"])
+        if self.coherent_rho < 1:
+            xyz = np.array([rc["x_m"], rc["y_m"], rc["z_m"]])
+            rc["_joint"] = (joint_tag(va, prob, region, xyz, CELL_M),
+                            residual_table(va, xyz, cell_keys(va, RHO_CELL_M)))
         info["rows"] = rc
 
     def _split_x(self, va: VirtualArray, tag: TagReads, ctx: Context, region: np.ndarray,
@@ -823,7 +901,7 @@ class DefaultLocalizer(HologramLocalizer):
             alt["sigma_x_m"] = alt["sigma_own_x_m"] = max(alt["sigma_x_m"],
                                                           place["sigma_x_m"])
             info["long"] = alt
-        if self.coherent_peak < 1 and self.baseline == "adaptive" and ctx.n_tags is not None \
+        if self.coherent and ctx.n_tags is not None \
                 and MIN_SHIFT_TAGS <= ctx.n_tags <= COHERENT_MAX_TAGS:
             self._coherent(va, info, place, near, region)
         info.update(place)
@@ -934,43 +1012,93 @@ def choose_baseline(ests: list[TagEstimate]) -> None:
             take_long(e)
 
 
-def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK) -> None:
-    """The survey's model (:data:`COHERENT_PEAK`): where the median over its tags of the
-    coherent placement's fit (``info["rows"]["fit"]``: its normalised peak in single
-    phases' terms, :meth:`DefaultLocalizer._coherent`) reaches
-    ``min_fit``, with at least :data:`MIN_SHIFT_TAGS` such tags, every tag takes its
-    coherent placement (``baseline`` ``'rows'``; its pairs' placement kept as
-    ``info["pairs_placement"]``), its σ its own (never below the pairs' one) in
-    quadrature with the two placements' disagreement less the survey's common shift
-    between them, as :func:`long_sigma`'s. Records ``coherent_test`` (median fit, tags)
-    in the ``info`` of every tag when there are enough. Run after
-    :func:`choose_baseline`. Idempotent."""
+Work = tuple[JointTag, ResidualTable]
+"""What item 10 needs of a tag (``info["rows"]["_joint"]``): its joint-refinement work and
+its residual table on :data:`RHO_CELL_M` cells."""
+
+
+def neighbour_rho(ests: list[TagEstimate], work: dict[str, Work | None]
+                  ) -> tuple[float, int]:
+    """The median over adjacent tags (in the order of their coherent placements,
+    ``info["rows"]``) of their residuals' correlation
+    (:func:`~tagorder.localize.neighbours.residual_correlation`) and how many adjacent
+    pairs had one; (nan, 0) where none had (``work``: each tag's :data:`Work` by EPC,
+    None where it has none)."""
+    ranked = sorted(ests, key=lambda e: e.info["rows"]["x_m"])
+    rho = []
+    for a, b in zip(ranked[:-1], ranked[1:], strict=True):
+        wa, wb = work.get(a.epc), work.get(b.epc)
+        if wa is not None and wb is not None:
+            r = residual_correlation(wa[1], wb[1])
+            if r is not None:
+                rho.append(r)
+    return (float(np.median(rho)), len(rho)) if rho else (float("nan"), 0)
+
+
+def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
+                    min_rho: float = COHERENT_RHO) -> None:
+    """The survey's model (:data:`COHERENT_PEAK`, :data:`COHERENT_RHO`): every tag takes
+    its coherent placement (``baseline`` ``'rows'``; its pairs' placement kept as
+    ``info["pairs_placement"]``) where, with at least :data:`MIN_SHIFT_TAGS` such tags,
+
+    - the median over its tags of the coherent placement's fit (``info["rows"]["fit"]``:
+      its normalised peak in single phases' terms, :meth:`DefaultLocalizer._coherent`)
+      reaches ``min_fit`` (item 9; ``coherent_by`` ``'fit'``): its σ is its own (never
+      below the pairs' one) in quadrature with the two placements' disagreement less the
+      survey's common shift between them, as :func:`long_sigma`'s;
+    - or else the median correlation of adjacent tags' coherent residuals
+      (:func:`neighbour_rho`, from at least ``MIN_SHIFT_TAGS - 1`` adjacent pairs)
+      reaches ``min_rho`` (< 1; item 10; ``coherent_by`` ``'neighbours'``): the
+      placements are refined jointly with their neighbours' within
+      :data:`JOINT_RADIUS_M` (:func:`~tagorder.localize.grouped.joint_refine`; the
+      coherent x kept as ``info["x_independent_m"]``) and each σ is the coherent
+      placement's own (``info["rows"]["sigma_x_m"]``): the pairs' disagreement with it is
+      there mostly the pairs' own error (the cluttered room's pairs order 0.835 of the
+      tags at 0.5-1.5 cm where the coherent placements order 0.86), and counted it left
+      10 of 41 misplaced books unfound on 20 cluttered dev shelves that the own σ finds,
+      without a false alarm.
+
+    Records ``coherent_test`` (median fit, tags) and, where any adjacent pair had a
+    correlation, ``neighbour_test`` (median correlation, pairs) in every tag's ``info``.
+    Takes every tag's ``info["rows"]["_joint"]`` out. Run after :func:`choose_baseline`.
+    Idempotent."""
     rows = [e for e in ests if e.info.get("rows") is not None]
+    work = {e.epc: e.info["rows"].pop("_joint", None) for e in rows}
     if len(rows) < MIN_SHIFT_TAGS:
         return
     med = float(np.median([e.info["rows"]["fit"] for e in rows]))
+    rho, n_rho = neighbour_rho(rows, work)
     for e in ests:
         e.info["coherent_test"] = (med, len(rows))
+        if n_rho:
+            e.info["neighbour_test"] = (rho, n_rho)
     todo = [e for e in rows if e.info.get("baseline") != "rows"]
-    if not med >= min_fit or not todo:
+    by_fit = med >= min_fit
+    by_rho = min_rho < 1 and n_rho >= MIN_SHIFT_TAGS - 1 and rho >= min_rho
+    if not todo or not (by_fit or by_rho):
         return
     shift = float(np.median([e.info["rows"]["x_m"] - e.x_m for e in todo]))
     keep = ("x_m", "y_m", "z_m", "peak", "sharpness", "residual_rad", "pairs", "sigma_x_m",
             "sigma_white_x_m", "sigma_own_x_m", "shift_x_m", "baseline")
     for e in todo:
         alt = e.info["rows"]
-        sigma = math.hypot(max(alt["sigma_own_x_m"], e.info["sigma_x_m"]),
-                           alt["x_m"] - e.x_m - shift)
+        if by_fit:
+            alt["sigma_x_m"] = math.hypot(max(alt["sigma_own_x_m"], e.info["sigma_x_m"]),
+                                          alt["x_m"] - e.x_m - shift)
         e.info["pairs_placement"] = {k: e.info[k] for k in keep if k in e.info}
         for k in ("pairs", "sigma_white_x_m", "sigma_own_x_m", "shift_x_m"):
             e.info.pop(k, None)
         e.info.update({k: alt[k] for k in ("x_m", "y_m", "z_m", "peak", "sharpness",
-                                             "residual_rad")})
-        e.info["sigma_x_m"] = alt["sigma_x_m"] = sigma
+                                             "residual_rad", "sigma_x_m")})
         e.info["baseline"] = "rows"
+        e.info["coherent_by"] = "fit" if by_fit else "neighbours"
         e.x_m, e.y_m, e.z_m = alt["x_m"], alt["y_m"], alt["z_m"]
         e.order_key = alt["x_m"]
         e.confidence = float(alt["peak"])
+    if not by_fit and all(work.get(e.epc) is not None for e in rows):
+        joint_refine(rows, {e.epc: work[e.epc][0] for e in rows}, JOINT_RADIUS_M)
+        for e in rows:
+            e.info["x_m"] = e.x_m
 
 
 def take_long(e: TagEstimate) -> None:

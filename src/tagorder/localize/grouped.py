@@ -105,6 +105,39 @@ def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
     return 1.0 / (1.0 + (r / scale) ** 2)
 
 
+def joint_refine(ests: list[TagEstimate], work: dict[str, JointTag], radius_m: float,
+                 mapper: Callable[[Callable, list], Iterable] | None = None) -> None:
+    """Neighbours (within ``radius_m`` along x, 0.1 m across) relocate each other
+    (:func:`~tagorder.localize.neighbours.relocate`, one task per tag, mapped by
+    ``mapper``, the builtin ``map`` where None), and the relative positions are combined
+    by least squares: each estimate's x (and order key) becomes the joint one, its own
+    kept as ``info["x_independent_m"]``. ``work``: each tag's
+    :class:`~tagorder.localize.neighbours.JointTag` by EPC."""
+    xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
+    order = np.argsort(xyz[:, 0], kind="stable")
+    xs = xyz[order, 0]
+    tasks: list[RelocateTask] = []
+    r = radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
+    for j, b in enumerate(ests):
+        lo, hi = np.searchsorted(xs, [xyz[j, 0] - r, xyz[j, 0] + r])
+        near = np.sort(order[lo:hi])
+        near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < radius_m)
+                    & (np.abs(xyz[near, 1] - xyz[j, 1]) < 0.1)
+                    & (np.abs(xyz[near, 2] - xyz[j, 2]) < 0.1) & (near != j)]
+        if len(near):
+            tasks.append((j, work[b.epc], xyz[j],
+                          [(int(i), work[ests[i].epc].table, float(xyz[i, 0]))
+                           for i in near]))
+    pairs = [p for out in (mapper or map)(relocate, tasks) for p in out]
+    if not pairs:
+        return
+    x = joint_positions(xyz[:, 0], pairs)
+    for e, xi in zip(ests, x, strict=True):
+        e.info["x_independent_m"] = e.x_m
+        e.x_m = float(xi)
+        e.order_key = float(xi)
+
+
 class GroupedLocalizer(HologramLocalizer):
     """``tagorder-grouped``: tagorder's first method (grouped multi-frequency hologram with a
     noise model, π handling, robust reweighting of bins and locations, and continuous refinement).
@@ -153,33 +186,8 @@ class GroupedLocalizer(HologramLocalizer):
         return ests, unplaced
 
     def _joint(self, ests: list[TagEstimate], work: dict[str, JointTag]) -> None:
-        """Neighbours (within ``joint_radius_m`` along x, 0.1 m across) relocate each
-        other (:func:`~tagorder.localize.neighbours.relocate`, one task per tag), and the
-        relative positions are combined by least squares."""
-        xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
-        order = np.argsort(xyz[:, 0], kind="stable")
-        xs = xyz[order, 0]
-        tasks: list[RelocateTask] = []
-        r = self.joint_radius_m * (1 + 1e-9) + 1e-12  # a window, filtered exactly below
-        for j, b in enumerate(ests):
-            lo, hi = np.searchsorted(xs, [xyz[j, 0] - r, xyz[j, 0] + r])
-            near = np.sort(order[lo:hi])
-            near = near[(np.abs(xyz[near, 0] - xyz[j, 0]) < self.joint_radius_m)
-                        & (np.abs(xyz[near, 1] - xyz[j, 1]) < 0.1)
-                        & (np.abs(xyz[near, 2] - xyz[j, 2]) < 0.1) & (near != j)]
-            if len(near):
-                tasks.append((j, work[b.epc], xyz[j],
-                              [(int(i), work[ests[i].epc].table, float(xyz[i, 0]))
-                               for i in near]))
-        mapper = self.joint_map or map
-        pairs = [p for out in mapper(relocate, tasks) for p in out]
-        if not pairs:
-            return
-        x = joint_positions(xyz[:, 0], pairs)
-        for e, xi in zip(ests, x, strict=True):
-            e.info["x_independent_m"] = e.x_m
-            e.x_m = float(xi)
-            e.order_key = float(xi)
+        """:func:`joint_refine` within ``joint_radius_m``, mapped by ``joint_map``."""
+        joint_refine(ests, work, self.joint_radius_m, self.joint_map)
 
     def base_weights(self, va: VirtualArray) -> np.ndarray:
         return np.abs(va.phasor) * np.sqrt(va.count)

@@ -31,6 +31,13 @@ def cell_keys(va: VirtualArray, cell_m: float) -> np.ndarray:
             + q[:, 2])
 
 
+def row_keys(va: VirtualArray) -> np.ndarray:
+    """An integer key per virtual antenna naming its row across tags: its antenna port and
+    channel (10 kHz), shape (K,), int64."""
+    ant = np.repeat(va.row_antenna, np.diff(va.row_start)).astype(np.int64)
+    return ant * 1_000_003 + np.round(va.freq_hz / 1e4).astype(np.int64)
+
+
 def residual_phasor(va: VirtualArray, xyz_m: np.ndarray) -> np.ndarray:
     """Each virtual antenna's phasor de-rotated by the model at ``xyz_m`` (unit modulus)."""
     d = np.linalg.norm(va.xyz_m - xyz_m[None, :], axis=1)
@@ -51,11 +58,14 @@ class ResidualTable:
         Sum of the residual phasors in each cell.
     mult : int
         The tag's phase multiplier (1, or 2 with the π ambiguity).
+    row : ndarray, shape (C,), int64
+        The row of each cell (:func:`row_keys`: antenna port and channel).
     """
 
     key: np.ndarray
     total: np.ndarray
     mult: int
+    row: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,11 +103,51 @@ def joint_tag(va: VirtualArray, problem: Problem, region_m: np.ndarray,
     if problem.combine is not Combine.GROUPED or problem.n_virtual != len(va):
         raise ValueError("joint_tag needs the tag's grouped problem of these virtual antennas")
     key = cell_keys(va, cell_m)
-    r = residual_phasor(va, xyz_m)
-    uk, inv = np.unique(key, return_inverse=True)
-    total = np.bincount(inv, r.real, len(uk)) + 1j * np.bincount(inv, r.imag, len(uk))
     return JointTag(problem, va.phasor, va.mult, region_m, key,
-                    ResidualTable(uk, total, va.mult))
+                    residual_table(va, xyz_m, key))
+
+
+def residual_table(va: VirtualArray, xyz_m: np.ndarray, key: np.ndarray) -> ResidualTable:
+    """The tag's residual phasors at ``xyz_m`` summed per cell (``key``: its virtual
+    antennas' :func:`cell_keys`)."""
+    r = residual_phasor(va, xyz_m)
+    uk, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    total = np.bincount(inv, r.real, len(uk)) + 1j * np.bincount(inv, r.imag, len(uk))
+    return ResidualTable(uk, total, va.mult, row_keys(va)[first])
+
+
+def residual_correlation(a: ResidualTable, b: ResidualTable, *, min_row_cells: int = 5,
+                         min_cells: int = 12) -> float | None:
+    """Correlation of two placed tags' residual phases over the cells both were read in.
+
+    Each tag's residual (its phasors de-rotated at its own estimate, per cell) is taken
+    about its own offset per row over those shared cells (the per-row model's residual),
+    and the correlation is Σ r_a r_b / √(Σ r_a² Σ r_b²) over all of them. Near 1: the
+    two tags see the same error (a reflector both see alike), which moves them together
+    and not against each other; near 0: each tag's error is its own (the real
+    recordings: 0.15-0.4 at the true positions, issue 9). Rows with fewer than
+    ``min_row_cells`` shared cells are left out (the residuals about one offset of a
+    row of two cells are equal and opposite in both tags, whatever their errors); None
+    where fewer than ``min_cells`` remain, the two tags' phase multipliers differ, or
+    either residual is zero."""
+    if a.mult != b.mult or len(a.key) == 0 or len(b.key) == 0:
+        return None
+    pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)
+    hit = np.flatnonzero(a.key[pos] == b.key)
+    rows, inv, cnt = np.unique(b.row[hit], return_inverse=True, return_counts=True)
+    hit = hit[cnt[inv] >= min_row_cells]
+    if len(hit) < min_cells:
+        return None
+    rows, inv = np.unique(b.row[hit], return_inverse=True)
+
+    def about_rows(z: np.ndarray) -> np.ndarray:
+        z = z / np.maximum(np.abs(z), 1e-300)
+        s = np.bincount(inv, z.real, len(rows)) + 1j * np.bincount(inv, z.imag, len(rows))
+        return np.angle(z * np.conj(s[inv]))
+
+    ra, rb = about_rows(a.total[pos[hit]]), about_rows(b.total[hit])
+    den = float(np.sqrt((ra ** 2).sum() * (rb ** 2).sum()))
+    return float((ra * rb).sum()) / den if den > 0 else None
 
 
 def relocation_grid(b: JointTag, xyz_b: np.ndarray, *, half_width_m: float = 0.02,

@@ -38,11 +38,16 @@ def test_residual_correlation_is_that_of_the_residuals_about_each_row() -> None:
     assert other is not None and abs(other) < 0.35
     half = residual_correlation(a, _table(r + 0.3 * rng.standard_normal(60), rows))
     assert half is not None and 0.5 < half < 0.9
-    # only the cells both tags were read in count, matched by key whatever their order
-    keys = np.arange(60, dtype=np.int64)
-    b = _table(r[::-1] + offsets[::-1], rows[::-1], keys=keys[::-1].copy())
-    b = ResidualTable(b.key[::-1].copy(), b.total[::-1].copy(), 1, b.row[::-1].copy())
+    # only the cells both tags were read in count, matched by key: b's cells in another
+    # order, a third of a's missing from b and cells of b's own that a lacks
+    perm = rng.permutation(60)[:40]
+    own = np.arange(1000, 1015)
+    b = ResidualTable(np.concatenate([perm, own]).astype(np.int64),
+                      np.concatenate([3.0 * np.exp(1j * (r + offsets))[perm],
+                                      np.exp(1j * rng.standard_normal(15))]),
+                      1, np.concatenate([rows[perm], np.full(15, 7)]).astype(np.int64))
     assert residual_correlation(a, b) == pytest.approx(1.0)
+    assert residual_correlation(a, b, min_cells=41) is None  # 40 cells in common
     extra = ResidualTable(np.arange(100, 160, dtype=np.int64), a.total, 1, a.row)
     assert residual_correlation(a, extra) is None  # no cell in common
 
@@ -50,8 +55,7 @@ def test_residual_correlation_is_that_of_the_residuals_about_each_row() -> None:
 def test_residual_correlation_leaves_out_thin_rows_and_says_when_it_cannot_tell() -> None:
     rng = np.random.default_rng(1)
     r = 0.3 * rng.standard_normal(40)
-    # 20 rows of two cells: about each row's offset both tags' residuals are ±d, so they
-    # would correlate fully whatever the errors; such rows are left out
+    # 20 rows of two cells: one degree of freedom each, left out (noise, not information)
     thin = np.repeat(np.arange(20), 2)
     assert residual_correlation(_table(r, thin), _table(rng.standard_normal(40), thin)) is None
     assert residual_correlation(_table(r, thin), _table(r, thin), min_row_cells=2) \
@@ -62,25 +66,29 @@ def test_residual_correlation_leaves_out_thin_rows_and_says_when_it_cannot_tell(
     assert residual_correlation(_table(np.zeros(40), rows), _table(r, rows)) is None
 
 
-def _survey(rho_same: bool, fit: float = 0.9) -> tuple[list[TagEstimate], list]:
-    """Six tags 5 cm apart on their pairs' placements (σ 1 cm), each with a coherent
+def _survey(rho_same: bool, fit: float = 0.9, n: int = 6, levels: bool = False,
+            tables: int | None = None) -> tuple[list[TagEstimate], list]:
+    """``n`` tags 5 cm apart on their pairs' placements (σ 1 cm), each with a coherent
     placement 1 cm further on (σ 0.3 cm, fit ``fit``) and residual tables that are
-    the same for every tag (``rho_same``) or independent."""
+    the same for every tag (``rho_same``) or independent; with ``levels`` the tags
+    alternate between two shelf levels 0.4 m apart, each level's tables its own (the
+    same on a level where ``rho_same``); only the first ``tables`` tags have work."""
     rng = np.random.default_rng(2)
     rows = np.repeat([1, 2], 30)
-    common = 0.3 * rng.standard_normal(60)
+    common = [0.3 * rng.standard_normal(60) for _ in range(2)]
     out = []
-    for i in range(6):
+    for i in range(n):
         x = 0.05 * i
-        r = common if rho_same else 0.3 * rng.standard_normal(60)
+        z = 0.5 + 0.4 * (i % 2) if levels else 0.5
+        r = common[i % 2 if levels else 0] if rho_same else 0.3 * rng.standard_normal(60)
         joint = D.JointTag(None, None, 1, None, None, None)  # type: ignore[arg-type]
-        work = (joint, _table(r, rows))
-        info = {"x_m": x, "y_m": 1.0, "z_m": 0.5, "sigma_x_m": 0.01, "peak": 0.9,
+        work = (joint, _table(r, rows)) if tables is None or i < tables else None
+        info = {"x_m": x, "y_m": 1.0, "z_m": z, "sigma_x_m": 0.01, "peak": 0.9,
                 "baseline": "short", "pairs": 100, "sigma_white_x_m": 0.002,
-                "rows": {"x_m": x + 0.01, "y_m": 1.0, "z_m": 0.5, "peak": fit, "fit": fit,
+                "rows": {"x_m": x + 0.01, "y_m": 1.0, "z_m": z, "peak": fit, "fit": fit,
                          "sharpness": 0.5, "residual_rad": 0.3, "sigma_x_m": 0.003,
                          "sigma_own_x_m": 0.01, "_joint": work}}
-        out.append(TagEstimate(f"T{i}", x, 1.0, 0.5, x, confidence=0.9, info=info))
+        out.append(TagEstimate(f"T{i}", x, 1.0, z, x, confidence=0.9, info=info))
     return out, []
 
 
@@ -142,6 +150,53 @@ def test_a_white_fit_takes_precedence_over_the_neighbours(monkeypatch) -> None:
     assert all(e.info["sigma_x_m"] == pytest.approx(0.01) for e in ests)
 
 
+def test_a_tag_far_from_its_pairs_placement_is_not_sure(monkeypatch) -> None:
+    """More than GROSS_SIGMAS of the pairs' σ apart (the common shift taken out): the
+    disagreement enters the σ in quadrature; within it, the own σ."""
+    monkeypatch.setattr(D, "joint_refine", lambda *a, **k: None)
+    ests, _ = _survey(rho_same=True)
+    ests[2].info["rows"]["x_m"] += 0.05  # 5 cm on, where its neighbours are 1 cm on
+    ests[3].info["rows"]["x_m"] += 0.015  # within 2 σ of the pairs (1 cm)
+    choose_coherent(ests)
+    assert D.GROSS_SIGMAS == 2.0
+    assert ests[2].info["sigma_x_m"] == pytest.approx(np.hypot(0.003, 0.05))
+    assert ests[3].info["sigma_x_m"] == pytest.approx(0.003)
+    assert ests[0].info["sigma_x_m"] == pytest.approx(0.003)
+
+
+def test_the_fit_line_at_1_never_switches(monkeypatch) -> None:
+    """``coherent_peak=1`` turns item 9 off even where the fits reach 1 (clipped peaks of
+    clean phases); item 10 still decides on its own line."""
+    monkeypatch.setattr(D, "joint_refine", lambda *a, **k: None)
+    ests, _ = _survey(rho_same=False, fit=1.0)
+    choose_coherent(ests, min_fit=1.0)
+    assert all(e.info["baseline"] == "short" for e in ests)
+    ests, _ = _survey(rho_same=True, fit=1.0)
+    choose_coherent(ests, min_fit=1.0)
+    assert all(e.info["coherent_by"] == "neighbours" for e in ests)
+    ests, _ = _survey(rho_same=True, fit=1.0)
+    choose_coherent(ests, min_fit=1.0, min_rho=1.0)
+    assert all(e.info["baseline"] == "short" for e in ests)
+
+
+def test_neighbours_are_on_one_level_and_enough_of_them_must_tell(monkeypatch) -> None:
+    monkeypatch.setattr(D, "joint_refine", lambda *a, **k: None)
+    # two levels alternating along x, each level's tags alike: the correlation is taken
+    # between tags of one level (1), not between the next along x (independent)
+    ests, _ = _survey(rho_same=True, n=12, levels=True)
+    choose_coherent(ests)
+    assert ests[0].info["neighbour_test"] == (pytest.approx(1.0), 10)
+    assert all(e.info["coherent_by"] == "neighbours" for e in ests)
+    # 4 adjacent pairs with a correlation among 11: too few to speak for the survey
+    ests, _ = _survey(rho_same=True, n=12, tables=5)
+    choose_coherent(ests)
+    assert ests[0].info["neighbour_test"] == (pytest.approx(1.0), 4)
+    assert all(e.info["baseline"] == "short" for e in ests)
+    ests, _ = _survey(rho_same=True, n=12, tables=7)  # 6 of 11: enough
+    choose_coherent(ests)
+    assert all(e.info["coherent_by"] == "neighbours" for e in ests)
+
+
 def test_coherent_rho_option_is_checked() -> None:
     assert get_method("default").coherent_rho == COHERENT_RHO
     assert get_method("default", coherent_rho=1).coherent_rho == 1.0
@@ -175,6 +230,9 @@ def test_the_cluttered_room_orders_better_jointly() -> None:
     res = locate_bundle(sim.simulate("mobitagbot-prevalent", seed=300, **CLUTTERED), "default")
     assert all(t.info["coherent_by"] == "neighbours" for t in res.tags)
     assert res.tags[0].info["neighbour_test"][0] >= COHERENT_RHO
+    # the joint refinement moved the tags from their own coherent placements
+    moved = [abs(t.x_m - t.info["x_independent_m"]) for t in res.tags]
+    assert max(moved) > 1e-4 and all(m < 0.02 for m in moved), moved
 
 
 def test_the_cluttered_room_finds_its_misplaced_books_without_false_alarms() -> None:

@@ -222,6 +222,14 @@ JOINT_RADIUS_M = 0.08
 """Neighbours within this along x relocate each other in the joint refinement of item 10
 (``tagorder-grouped``'s ``joint_radius_m``)."""
 
+GROSS_SIGMAS = 2.0
+"""In item 10, a tag whose coherent placement lies further than this many of its pairs'
+σ from its pairs' placement (the survey's common shift between them taken out) is not sure
+of either: its σ takes that disagreement in quadrature (:func:`choose_coherent`). In the
+cluttered room (2 320 tags of 120 dev shelves) 20 tags are that far apart (the pairs' σ
+there about 2 cm, the median disagreement 0.17 cm), and of those the coherent placement
+is more than 5 cm off in 5, the pairs' in 8."""
+
 CELL_M = 0.01
 """Position cell in which two tags' reads match in item 10's joint refinement
 (``tagorder-grouped``'s ``cell_m``)."""
@@ -1019,14 +1027,21 @@ its residual table on :data:`RHO_CELL_M` cells."""
 
 def neighbour_rho(ests: list[TagEstimate], work: dict[str, Work | None]
                   ) -> tuple[float, int]:
-    """The median over adjacent tags (in the order of their coherent placements,
-    ``info["rows"]``) of their residuals' correlation
+    """The median over adjacent tags of their residuals' correlation
     (:func:`~tagorder.localize.neighbours.residual_correlation`) and how many adjacent
-    pairs had one; (nan, 0) where none had (``work``: each tag's :data:`Work` by EPC,
-    None where it has none)."""
+    pairs had one; (nan, 0) where none had. A tag's adjacent one is the next along x, in
+    the order of their coherent placements (``info["rows"]``), within 0.1 m across and in
+    height (the joint refinement's window: on a shelf of several levels the next tag
+    along x may sit on another). ``work``: each tag's :data:`Work` by EPC, None where it
+    has none."""
     ranked = sorted(ests, key=lambda e: e.info["rows"]["x_m"])
+    yz = np.array([[e.info["rows"]["y_m"], e.info["rows"]["z_m"]] for e in ranked])
     rho = []
-    for a, b in zip(ranked[:-1], ranked[1:], strict=True):
+    for i, a in enumerate(ranked):
+        near = np.flatnonzero(np.all(np.abs(yz[i + 1:] - yz[i]) < 0.1, axis=1))
+        if len(near) == 0:
+            continue
+        b = ranked[i + 1 + int(near[0])]
         wa, wb = work.get(a.epc), work.get(b.epc)
         if wa is not None and wb is not None:
             r = residual_correlation(wa[1], wb[1])
@@ -1043,20 +1058,24 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
 
     - the median over its tags of the coherent placement's fit (``info["rows"]["fit"]``:
       its normalised peak in single phases' terms, :meth:`DefaultLocalizer._coherent`)
-      reaches ``min_fit`` (item 9; ``coherent_by`` ``'fit'``): its σ is its own (never
-      below the pairs' one) in quadrature with the two placements' disagreement less the
-      survey's common shift between them, as :func:`long_sigma`'s;
+      reaches ``min_fit`` (< 1; item 9; ``coherent_by`` ``'fit'``): its σ is its own
+      (never below the pairs' one) in quadrature with the two placements' disagreement
+      less the survey's common shift between them, as :func:`long_sigma`'s;
     - or else the median correlation of adjacent tags' coherent residuals
-      (:func:`neighbour_rho`, from at least ``MIN_SHIFT_TAGS - 1`` adjacent pairs)
-      reaches ``min_rho`` (< 1; item 10; ``coherent_by`` ``'neighbours'``): the
-      placements are refined jointly with their neighbours' within
-      :data:`JOINT_RADIUS_M` (:func:`~tagorder.localize.grouped.joint_refine`; the
-      coherent x kept as ``info["x_independent_m"]``) and each σ is the coherent
-      placement's own (``info["rows"]["sigma_x_m"]``): the pairs' disagreement with it is
-      there mostly the pairs' own error (the cluttered room's pairs order 0.835 of the
-      tags at 0.5-1.5 cm where the coherent placements order 0.86), and counted it left
-      10 of 41 misplaced books unfound on 20 cluttered dev shelves that the own σ finds,
-      without a false alarm.
+      (:func:`neighbour_rho`, from at least half the adjacent pairs and at least
+      ``MIN_SHIFT_TAGS - 1``) reaches ``min_rho`` (< 1; item 10; ``coherent_by``
+      ``'neighbours'``): the placements are refined jointly with their neighbours'
+      within :data:`JOINT_RADIUS_M` (:func:`~tagorder.localize.grouped.joint_refine`;
+      the coherent x kept as ``info["x_independent_m"]``) and each σ is the coherent
+      placement's own (``info["rows"]["sigma_x_m"]``), but where its disagreement with
+      the pairs' placement, less the survey's common shift, exceeds
+      :data:`GROSS_SIGMAS` of the pairs' σ: then one of the two is on a wrong lobe
+      and the σ is the own one in quadrature with that disagreement. The pairs'
+      disagreement is otherwise mostly their own error (the cluttered room's pairs order
+      0.835 of the tags at 0.5-1.5 cm where the coherent placements order 0.86), and
+      counted everywhere it left 10 of 41 misplaced books unfound on 20 cluttered dev
+      shelves; not counted at all, three tags of one such shelf 20 cm off on a wrong lobe
+      were flagged misplaced with near certainty.
 
     Records ``coherent_test`` (median fit, tags) and, where any adjacent pair had a
     correlation, ``neighbour_test`` (median correlation, pairs) in every tag's ``info``.
@@ -1073,8 +1092,9 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
         if n_rho:
             e.info["neighbour_test"] = (rho, n_rho)
     todo = [e for e in rows if e.info.get("baseline") != "rows"]
-    by_fit = med >= min_fit
-    by_rho = min_rho < 1 and n_rho >= MIN_SHIFT_TAGS - 1 and rho >= min_rho
+    by_fit = min_fit < 1 and med >= min_fit
+    by_rho = min_rho < 1 and n_rho >= max(MIN_SHIFT_TAGS - 1, (len(rows) - 1) / 2) \
+        and rho >= min_rho
     if not todo or not (by_fit or by_rho):
         return
     shift = float(np.median([e.info["rows"]["x_m"] - e.x_m for e in todo]))
@@ -1082,9 +1102,12 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
             "sigma_white_x_m", "sigma_own_x_m", "shift_x_m", "baseline")
     for e in todo:
         alt = e.info["rows"]
+        apart = alt["x_m"] - e.x_m - shift
         if by_fit:
             alt["sigma_x_m"] = math.hypot(max(alt["sigma_own_x_m"], e.info["sigma_x_m"]),
-                                          alt["x_m"] - e.x_m - shift)
+                                          apart)
+        elif abs(apart) > GROSS_SIGMAS * e.info["sigma_x_m"]:
+            alt["sigma_x_m"] = math.hypot(alt["sigma_x_m"], apart)
         e.info["pairs_placement"] = {k: e.info[k] for k in keep if k in e.info}
         for k in ("pairs", "sigma_white_x_m", "sigma_own_x_m", "shift_x_m"):
             e.info.pop(k, None)
@@ -1095,9 +1118,10 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
         e.x_m, e.y_m, e.z_m = alt["x_m"], alt["y_m"], alt["z_m"]
         e.order_key = alt["x_m"]
         e.confidence = float(alt["peak"])
-    if not by_fit and all(work.get(e.epc) is not None for e in rows):
-        joint_refine(rows, {e.epc: work[e.epc][0] for e in rows}, JOINT_RADIUS_M)
-        for e in rows:
+    if not by_fit:
+        joined = [e for e in rows if work.get(e.epc) is not None]
+        joint_refine(joined, {e.epc: work[e.epc][0] for e in joined}, JOINT_RADIUS_M)
+        for e in joined:
             e.info["x_m"] = e.x_m
 
 

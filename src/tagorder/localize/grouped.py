@@ -112,7 +112,10 @@ def joint_refine(ests: list[TagEstimate], work: dict[str, JointTag], radius_m: f
     ``mapper``, the builtin ``map`` where None), and the relative positions are combined
     by least squares: each estimate's x (and order key) becomes the joint one, its own
     kept as ``info["x_independent_m"]``. ``work``: each tag's
-    :class:`~tagorder.localize.neighbours.JointTag` by EPC."""
+    :class:`~tagorder.localize.neighbours.JointTag` by EPC. Fewer than two tags: nothing
+    to do."""
+    if len(ests) < 2:
+        return
     xyz = np.array([[e.x_m, e.y_m, e.z_m] for e in ests])
     order = np.argsort(xyz[:, 0], kind="stable")
     xs = xyz[order, 0]

@@ -126,10 +126,14 @@ def residual_correlation(a: ResidualTable, b: ResidualTable, *, min_row_cells: i
     two tags see the same error (a reflector both see alike), which moves them together
     and not against each other; near 0: each tag's error is its own (the real
     recordings: 0.15-0.4 at the true positions, issue 9). Rows with fewer than
-    ``min_row_cells`` shared cells are left out (the residuals about one offset of a
-    row of two cells are equal and opposite in both tags, whatever their errors); None
-    where fewer than ``min_cells`` remain, the two tags' phase multipliers differ, or
-    either residual is zero."""
+    ``min_row_cells`` shared cells are left out: about its own offset a row of n cells
+    keeps n − 1 degrees of freedom, so thin rows add noise (independent errors, rows of
+    two cells: sd 0.22 of the correlation; of five: 0.14) and little else; without the
+    filter a tenth of the matched room's read rate switched some surveys of
+    ``default``'s item 10 (8 -> 13 false alarms on 20 dev shelves). None where fewer
+    than ``min_cells`` remain, the two tags' phase multipliers differ, or either
+    residual is zero. ``a``'s keys must be sorted (as :func:`residual_table` makes
+    them); ``b``'s may come in any order."""
     if a.mult != b.mult or len(a.key) == 0 or len(b.key) == 0:
         return None
     pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)

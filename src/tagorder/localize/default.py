@@ -210,8 +210,9 @@ error is then mostly common to neighbours, so it moves them together and not pas
 other. Measured on development data (session 16, ``bench/results/README.md``; 20 dev
 scenes a setting): the cluttered room's surveys 0.79-0.98 at 0.5-1.5 cm and 0.83-0.96 at
 1-3 cm, the prevalent room's 0.71-0.93 (most of them take the coherent placements by
-their fit, item 9, first); the matched room's at most 0.38 at 1-3 cm and 0.64 with books
-0.5 cm apart (its near-field coupling); every other setting's at most 0.42; the real
+their fit, item 9, first); the matched room's at most 0.40 at 1-3 cm and 0.64 with books
+0.5 cm apart (its near-field coupling); every other setting's at most 0.41 but the
+prevalent room's (FCC's 50 channels up to 0.88, where the fit decides first); the real
 recordings' at most 0.66 (all 426 runs of D1-D3 with truth; with 1 cm cells and a line of
 0.6, 4 D3 training runs switched, lost 0.5 points of exact order and added 2 false alarms).
 A survey whose adjacent tags share too few well-read cells to tell (fewer than 5 a row:
@@ -221,6 +222,10 @@ times each, D1 test) keeps its pairs. 1 turns it off."""
 JOINT_RADIUS_M = 0.08
 """Neighbours within this along x relocate each other in the joint refinement of item 10
 (``tagorder-grouped``'s ``joint_radius_m``)."""
+
+LEVEL_M = 0.15
+"""Tags further apart in height than this are on different shelf levels for
+:func:`neighbour_rho`, metres."""
 
 GROSS_SIGMAS = 2.0
 """In item 10, a tag whose coherent placement lies further than this many of its pairs'
@@ -1030,15 +1035,17 @@ def neighbour_rho(ests: list[TagEstimate], work: dict[str, Work | None]
     """The median over adjacent tags of their residuals' correlation
     (:func:`~tagorder.localize.neighbours.residual_correlation`) and how many adjacent
     pairs had one; (nan, 0) where none had. A tag's adjacent one is the next along x, in
-    the order of their coherent placements (``info["rows"]``), within 0.1 m across and in
-    height (the joint refinement's window: on a shelf of several levels the next tag
-    along x may sit on another). ``work``: each tag's :data:`Work` by EPC, None where it
-    has none."""
+    the order of their coherent placements (``info["rows"]``), within
+    :data:`LEVEL_M` in height (on a shelf of several levels the next tag along x may
+    sit on another). Not within a depth window: the estimated depths scatter by more
+    than 0.1 m in the matched room, and such a window paired tags further apart (books
+    0.5 cm apart: medians up to 0.80, one survey switched and lost; 0.64 without).
+    ``work``: each tag's :data:`Work` by EPC, None where it has none."""
     ranked = sorted(ests, key=lambda e: e.info["rows"]["x_m"])
-    yz = np.array([[e.info["rows"]["y_m"], e.info["rows"]["z_m"]] for e in ranked])
+    z = np.array([e.info["rows"]["z_m"] for e in ranked])
     rho = []
     for i, a in enumerate(ranked):
-        near = np.flatnonzero(np.all(np.abs(yz[i + 1:] - yz[i]) < 0.1, axis=1))
+        near = np.flatnonzero(np.abs(z[i + 1:] - z[i]) < LEVEL_M)
         if len(near) == 0:
             continue
         b = ranked[i + 1 + int(near[0])]

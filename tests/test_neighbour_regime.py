@@ -67,25 +67,28 @@ def test_residual_correlation_leaves_out_thin_rows_and_says_when_it_cannot_tell(
 
 
 def _survey(rho_same: bool, fit: float = 0.9, n: int = 6, levels: bool = False,
-            tables: int | None = None) -> tuple[list[TagEstimate], list]:
-    """``n`` tags 5 cm apart on their pairs' placements (σ 1 cm), each with a coherent
-    placement 1 cm further on (σ 0.3 cm, fit ``fit``) and residual tables that are
-    the same for every tag (``rho_same``) or independent; with ``levels`` the tags
-    alternate between two shelf levels 0.4 m apart, each level's tables its own (the
-    same on a level where ``rho_same``); only the first ``tables`` tags have work."""
+            tables: int | None = None, level_m: float = 0.4, spacing_m: float = 0.05,
+            depth_scatter_m: float = 0.0) -> tuple[list[TagEstimate], list]:
+    """``n`` tags ``spacing_m`` apart on their pairs' placements (σ 1 cm), each with a
+    coherent placement 1 cm further on (σ 0.3 cm, fit ``fit``; depths alternating by
+    ± ``depth_scatter_m``) and residual tables that are the same for every tag
+    (``rho_same``) or independent; with ``levels`` the tags alternate between two
+    heights ``level_m`` apart, each height's tables its own (the same at one height
+    where ``rho_same``); only the first ``tables`` tags have work."""
     rng = np.random.default_rng(2)
     rows = np.repeat([1, 2], 30)
     common = [0.3 * rng.standard_normal(60) for _ in range(2)]
     out = []
     for i in range(n):
-        x = 0.05 * i
-        z = 0.5 + 0.4 * (i % 2) if levels else 0.5
+        x = spacing_m * i
+        z = 0.5 + level_m * (i % 2) if levels else 0.5
+        y = 1.0 + depth_scatter_m * (-1) ** i
         r = common[i % 2 if levels else 0] if rho_same else 0.3 * rng.standard_normal(60)
         joint = D.JointTag(None, None, 1, None, None, None)  # type: ignore[arg-type]
         work = (joint, _table(r, rows)) if tables is None or i < tables else None
         info = {"x_m": x, "y_m": 1.0, "z_m": z, "sigma_x_m": 0.01, "peak": 0.9,
                 "baseline": "short", "pairs": 100, "sigma_white_x_m": 0.002,
-                "rows": {"x_m": x + 0.01, "y_m": 1.0, "z_m": z, "peak": fit, "fit": fit,
+                "rows": {"x_m": x + 0.01, "y_m": y, "z_m": z, "peak": fit, "fit": fit,
                          "sharpness": 0.5, "residual_rad": 0.3, "sigma_x_m": 0.003,
                          "sigma_own_x_m": 0.01, "_joint": work}}
         out.append(TagEstimate(f"T{i}", x, 1.0, z, x, confidence=0.9, info=info))
@@ -179,22 +182,46 @@ def test_the_fit_line_at_1_never_switches(monkeypatch) -> None:
     assert all(e.info["baseline"] == "short" for e in ests)
 
 
-def test_neighbours_are_on_one_level_and_enough_of_them_must_tell(monkeypatch) -> None:
+def test_enough_adjacent_pairs_must_tell(monkeypatch) -> None:
     monkeypatch.setattr(D, "joint_refine", lambda *a, **k: None)
-    # two levels alternating along x, each level's tags alike: the correlation is taken
-    # between tags of one level (1), not between the next along x (independent)
-    ests, _ = _survey(rho_same=True, n=12, levels=True)
-    choose_coherent(ests)
-    assert ests[0].info["neighbour_test"] == (pytest.approx(1.0), 10)
-    assert all(e.info["coherent_by"] == "neighbours" for e in ests)
     # 4 adjacent pairs with a correlation among 11: too few to speak for the survey
     ests, _ = _survey(rho_same=True, n=12, tables=5)
     choose_coherent(ests)
     assert ests[0].info["neighbour_test"] == (pytest.approx(1.0), 4)
     assert all(e.info["baseline"] == "short" for e in ests)
+    joined = []
+    monkeypatch.setattr(D, "joint_refine",
+                        lambda ests, work, *a, **k: joined.append(sorted(work)))
     ests, _ = _survey(rho_same=True, n=12, tables=7)  # 6 of 11: enough
     choose_coherent(ests)
     assert all(e.info["coherent_by"] == "neighbours" for e in ests)
+    assert joined == [[f"T{i}" for i in range(7)]]  # only the tags with work
+
+
+def test_adjacent_means_consecutive_along_x(monkeypatch) -> None:
+    """Consecutive in the coherent placements' x, whatever their depths, heights and
+    gap; two shelf levels alternating along x, each level's tags alike, therefore pair
+    tags of different levels (independent): the survey keeps its pairs, the safe side."""
+    monkeypatch.setattr(D, "joint_refine", lambda *a, **k: None)
+    ests, _ = _survey(rho_same=True, n=12, levels=True, spacing_m=0.03)
+    choose_coherent(ests)
+    assert ests[0].info["neighbour_test"][1] == 11
+    assert ests[0].info["neighbour_test"][0] < 0.5
+    assert all(e.info["baseline"] == "short" for e in ests)
+    for kw in ({"depth_scatter_m": 0.15}, {"spacing_m": 0.1}):
+        ests, _ = _survey(rho_same=True, **kw)
+        choose_coherent(ests)
+        assert ests[0].info["neighbour_test"] == (pytest.approx(1.0), 5), kw
+        assert all(e.info["coherent_by"] == "neighbours" for e in ests), kw
+
+
+def test_joint_refine_of_fewer_than_two_tags_does_nothing() -> None:
+    from tagorder.localize.grouped import joint_refine
+
+    ests, _ = _survey(rho_same=True, n=1)
+    joint_refine(ests, {}, 0.08)  # no work is looked up
+    joint_refine([], {}, 0.08)
+    assert ests[0].x_m == 0.0 and "x_independent_m" not in ests[0].info
 
 
 def test_coherent_rho_option_is_checked() -> None:
@@ -236,7 +263,7 @@ def test_the_cluttered_room_orders_better_jointly() -> None:
 
 
 def test_the_cluttered_room_finds_its_misplaced_books_without_false_alarms() -> None:
-    """1-3 misplaced books a shelf, 1-3 cm, 6 scenes: the regime finds at least as many
+    """Two misplaced books a shelf, 1-3 cm, 6 scenes: the regime finds at least as many
     as the pairs, misses at most one, and flags nothing that is in place."""
     ov = dict(CLUTTERED_13, n_misplaced=2)
     _, found, false, missed = _exact_and_found(range(300, 306), {}, **ov)

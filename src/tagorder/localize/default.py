@@ -113,7 +113,9 @@ order. So:
     (``tagorder-grouped``'s common-mode cancellation: each tag located again with its
     phases corrected by each neighbour's residuals, the relative positions combined by
     least squares; :func:`~tagorder.localize.grouped.joint_refine`), and keeps their own
-    σ (:func:`choose_coherent`; ``coherent_by`` ``'neighbours'``). 20 dev scenes (seeds
+    σ but where a tag's coherent and pairs' placements lie more than
+    :data:`GROSS_SIGMAS` of the pairs' σ apart (then that disagreement in quadrature)
+    (:func:`choose_coherent`; ``coherent_by`` ``'neighbours'``). 20 dev scenes (seeds
     100-119), exact: the cluttered room at 0.5-1.5 cm 0.835 -> 0.898 (``tagorder-grouped``
     0.905), at 1-3 cm 0.963 -> 1.000; its misplaced books found 31 -> 41 of 41, no false
     alarm; every other setting of the dev sweep unchanged. The real recordings' adjacent
@@ -210,11 +212,15 @@ error is then mostly common to neighbours, so it moves them together and not pas
 other. Measured on development data (session 16, ``bench/results/README.md``; 20 dev
 scenes a setting): the cluttered room's surveys 0.79-0.98 at 0.5-1.5 cm and 0.83-0.96 at
 1-3 cm, the prevalent room's 0.71-0.93 (most of them take the coherent placements by
-their fit, item 9, first); the matched room's at most 0.40 at 1-3 cm and 0.64 with books
-0.5 cm apart (its near-field coupling); every other setting's at most 0.41 but the
-prevalent room's (FCC's 50 channels up to 0.88, where the fit decides first); the real
+their fit, item 9, first); the matched room's at most 0.38 at 1-3 cm and 0.64 with books
+0.5 cm apart (its near-field coupling); every other setting's at most 0.46 (1.2 m from the
+reader) but the prevalent room's (FCC's 50 channels up to 0.88, where the fit decides
+first); the real
 recordings' at most 0.66 (all 426 runs of D1-D3 with truth; with 1 cm cells and a line of
 0.6, 4 D3 training runs switched, lost 0.5 points of exact order and added 2 false alarms).
+Outside the dev sweep, STPP's library cart (one antenna, one channel) and the demo's shelf
+reach medians of 0.69-0.75 (at most 0.84) and 1 to 4 of 20 surveys switch, with the same
+orders and no false alarm (40 of 40 misplaced books found either way).
 A survey whose adjacent tags share too few well-read cells to tell (fewer than 5 a row:
 the matched room at a quarter of its read rate, a 120-tag shelf whose tags are read 85
 times each, D1 test) keeps its pairs. 1 turns it off."""
@@ -222,10 +228,6 @@ times each, D1 test) keeps its pairs. 1 turns it off."""
 JOINT_RADIUS_M = 0.08
 """Neighbours within this along x relocate each other in the joint refinement of item 10
 (``tagorder-grouped``'s ``joint_radius_m``)."""
-
-LEVEL_M = 0.15
-"""Tags further apart in height than this are on different shelf levels for
-:func:`neighbour_rho`, metres."""
 
 GROSS_SIGMAS = 2.0
 """In item 10, a tag whose coherent placement lies further than this many of its pairs'
@@ -813,8 +815,9 @@ class DefaultLocalizer(HologramLocalizer):
     def _coherent(self, va: VirtualArray, info: dict[str, Any], place: dict[str, Any],
                   near_m: np.ndarray | None, region: np.ndarray) -> None:
         """The coherent candidate (:data:`COHERENT_PEAK`): ``info["rows"]``, the per-row
-        coherent placement over all of ``region`` (weights as the short pairs'), its σ
-        never below the short one's (``sigma_own_x_m``) and its fit: the normalised peak,
+        coherent placement over all of ``region`` (weights as the short pairs'), its own
+        σ (``sigma_x_m``: from its residuals about one offset per row), that σ never
+        below the short one's (``sigma_own_x_m``, item 9's) and its fit: the normalised peak,
         for doubled phases (π ambiguity) its 1/4th power, the single phases' equivalent
         (white noise of σ rad gives a peak of about exp(−m²σ²/2) at phase multiple m),
         and (``"_joint"``, taken out by :func:`choose_coherent`) what item 10's
@@ -1034,21 +1037,19 @@ def neighbour_rho(ests: list[TagEstimate], work: dict[str, Work | None]
                   ) -> tuple[float, int]:
     """The median over adjacent tags of their residuals' correlation
     (:func:`~tagorder.localize.neighbours.residual_correlation`) and how many adjacent
-    pairs had one; (nan, 0) where none had. A tag's adjacent one is the next along x, in
-    the order of their coherent placements (``info["rows"]``), within
-    :data:`LEVEL_M` in height (on a shelf of several levels the next tag along x may
-    sit on another). Not within a depth window: the estimated depths scatter by more
-    than 0.1 m in the matched room, and such a window paired tags further apart (books
-    0.5 cm apart: medians up to 0.80, one survey switched and lost; 0.64 without).
-    ``work``: each tag's :data:`Work` by EPC, None where it has none."""
+    pairs had one; (nan, 0) where none had. Adjacent: consecutive in the order of the
+    coherent placements' x (``info["rows"]``). On a shelf of several levels consecutive
+    tags may sit on different levels; their correlation is then lower, so such a survey
+    switches less readily, the safe side. Windows in height (0.15 m) and along x
+    (:data:`JOINT_RADIUS_M`) were tried and dropped: where one antenna height leaves
+    the height unresolved they paired tags further apart, and the real recordings' tags,
+    8 cm apart, kept so few pairs that one D3 training run's median reached 0.80 (0.66
+    at most, all runs, without); a depth window likewise (books 0.5 cm apart in the
+    matched room: 0.80, one dev survey switched and lost). ``work``: each tag's
+    :data:`Work` by EPC, None where it has none."""
     ranked = sorted(ests, key=lambda e: e.info["rows"]["x_m"])
-    z = np.array([e.info["rows"]["z_m"] for e in ranked])
     rho = []
-    for i, a in enumerate(ranked):
-        near = np.flatnonzero(np.abs(z[i + 1:] - z[i]) < LEVEL_M)
-        if len(near) == 0:
-            continue
-        b = ranked[i + 1 + int(near[0])]
+    for a, b in zip(ranked[:-1], ranked[1:], strict=True):
         wa, wb = work.get(a.epc), work.get(b.epc)
         if wa is not None and wb is not None:
             r = residual_correlation(wa[1], wb[1])
@@ -1069,8 +1070,10 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
       (never below the pairs' one) in quadrature with the two placements' disagreement
       less the survey's common shift between them, as :func:`long_sigma`'s;
     - or else the median correlation of adjacent tags' coherent residuals
-      (:func:`neighbour_rho`, from at least half the adjacent pairs and at least
-      ``MIN_SHIFT_TAGS - 1``) reaches ``min_rho`` (< 1; item 10; ``coherent_by``
+      (:func:`neighbour_rho`, from at least ``MIN_SHIFT_TAGS - 1`` adjacent pairs and
+      at least half as many as the survey has gaps between its tags with a coherent
+      placement, whether or not a gap's two tags had a correlation or sit on one level)
+      reaches ``min_rho`` (< 1; item 10; ``coherent_by``
       ``'neighbours'``): the placements are refined jointly with their neighbours'
       within :data:`JOINT_RADIUS_M` (:func:`~tagorder.localize.grouped.joint_refine`;
       the coherent x kept as ``info["x_independent_m"]``) and each σ is the coherent
@@ -1084,8 +1087,14 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
       shelves; not counted at all, three tags of one such shelf 20 cm off on a wrong lobe
       were flagged misplaced with near certainty.
 
-    Records ``coherent_test`` (median fit, tags) and, where any adjacent pair had a
-    correlation, ``neighbour_test`` (median correlation, pairs) in every tag's ``info``.
+    The σ of the pairs' placement a tag leaves (for a tag on its long pairs,
+    :func:`long_sigma`'s, which already holds the long and short placements'
+    disagreement) is the scale of :data:`GROSS_SIGMAS`; ``info["rows"]["sigma_x_m"]``
+    keeps the coherent placement's own σ in item 10 (item 9 writes the widened one
+    there too, as before). Records ``coherent_test`` (median fit, tags) and, where any
+    adjacent pair had a correlation, ``neighbour_test`` (median correlation, pairs) in
+    every tag's ``info``. The joint refinement's relocations run in this process (no
+    ``joint_map``: a 256-tag survey's take about 0.4 s).
     Takes every tag's ``info["rows"]["_joint"]`` out. Run after :func:`choose_baseline`.
     Idempotent."""
     rows = [e for e in ests if e.info.get("rows") is not None]
@@ -1111,15 +1120,18 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
         alt = e.info["rows"]
         apart = alt["x_m"] - e.x_m - shift
         if by_fit:
-            alt["sigma_x_m"] = math.hypot(max(alt["sigma_own_x_m"], e.info["sigma_x_m"]),
-                                          apart)
+            sigma = alt["sigma_x_m"] = math.hypot(
+                max(alt["sigma_own_x_m"], e.info["sigma_x_m"]), apart)
         elif abs(apart) > GROSS_SIGMAS * e.info["sigma_x_m"]:
-            alt["sigma_x_m"] = math.hypot(alt["sigma_x_m"], apart)
+            sigma = math.hypot(alt["sigma_x_m"], apart)
+        else:
+            sigma = alt["sigma_x_m"]
         e.info["pairs_placement"] = {k: e.info[k] for k in keep if k in e.info}
         for k in ("pairs", "sigma_white_x_m", "sigma_own_x_m", "shift_x_m"):
             e.info.pop(k, None)
         e.info.update({k: alt[k] for k in ("x_m", "y_m", "z_m", "peak", "sharpness",
-                                             "residual_rad", "sigma_x_m")})
+                                             "residual_rad")})
+        e.info["sigma_x_m"] = sigma
         e.info["baseline"] = "rows"
         e.info["coherent_by"] = "fit" if by_fit else "neighbours"
         e.x_m, e.y_m, e.z_m = alt["x_m"], alt["y_m"], alt["z_m"]

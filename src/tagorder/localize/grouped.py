@@ -107,7 +107,7 @@ def cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 def joint_refine(ests: list[TagEstimate], work: dict[str, JointTag], radius_m: float,
                  mapper: Callable[[Callable, list], Iterable] | None = None) -> None:
-    """Neighbours (within ``radius_m`` along x, 0.1 m across) relocate each other
+    """Neighbours (within ``radius_m`` along x, 0.1 m in depth and in height) relocate each other
     (:func:`~tagorder.localize.neighbours.relocate`, one task per tag, mapped by
     ``mapper``, the builtin ``map`` where None), and the relative positions are combined
     by least squares: each estimate's x (and order key) becomes the joint one, its own

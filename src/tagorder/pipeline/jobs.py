@@ -97,8 +97,9 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context, *,
     Nothing for per-tag methods. Otherwise the method's own ``_locate_all`` runs on
     stand-ins of the placed tags (in EPC order, as ``Reads.by_tag`` yields them) whose
     per-tag hook returns the estimates already made, so whatever the method does after
-    its per-tag loop (``default``: the long placements' σ, the baseline choice and the
-    order confidence; ``tagorder-grouped``: the joint
+    its per-tag loop (``default``: the long placements' σ, the baseline choice, the
+    coherent choice with its joint refinement and the order confidence;
+    ``tagorder-grouped``: the joint
     refinement of neighbours) runs unchanged. A method whose ``_locate_all`` reads the
     tags' reads raises ``ValueError``.
 

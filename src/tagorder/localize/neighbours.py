@@ -116,6 +116,13 @@ def residual_table(va: VirtualArray, xyz_m: np.ndarray, key: np.ndarray) -> Resi
     return ResidualTable(uk, total, va.mult, row_keys(va)[first])
 
 
+def shared_cells(a: ResidualTable, key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each of the cell keys ``key`` sits in ``a`` (a non-empty table, keys sorted)
+    and whether ``a`` has that cell: (index into ``a``, hit), shapes (len(key),)."""
+    pos = np.clip(np.searchsorted(a.key, key), 0, len(a.key) - 1)
+    return pos, a.key[pos] == key
+
+
 def residual_correlation(a: ResidualTable, b: ResidualTable, *, min_row_cells: int = 5,
                          min_cells: int = 12) -> float | None:
     """Correlation of two placed tags' residual phases over the cells both were read in.
@@ -136,8 +143,8 @@ def residual_correlation(a: ResidualTable, b: ResidualTable, *, min_row_cells: i
     them); ``b``'s may come in any order."""
     if a.mult != b.mult or len(a.key) == 0 or len(b.key) == 0:
         return None
-    pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)
-    hit = np.flatnonzero(a.key[pos] == b.key)
+    pos, hit = shared_cells(a, b.key)
+    hit = np.flatnonzero(hit)
     rows, inv, cnt = np.unique(b.row[hit], return_inverse=True, return_counts=True)
     hit = hit[cnt[inv] >= min_row_cells]
     if len(hit) < min_cells:
@@ -171,8 +178,7 @@ def corrected_estimate(a: ResidualTable, b: JointTag, xyz_b: np.ndarray, *,
     cells."""
     if a.mult != b.mult or len(a.key) == 0:
         return None
-    pos = np.clip(np.searchsorted(a.key, b.key), 0, len(a.key) - 1)
-    hit = a.key[pos] == b.key
+    pos, hit = shared_cells(a, b.key)
     if hit.sum() < min_cells:
         return None
     corr = np.where(hit, a.total[pos], 0)

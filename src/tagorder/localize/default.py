@@ -123,6 +123,20 @@ order. So:
     room's at most 0.64, so neither switches. The residual tables cost ~0.8 ms a tag
     whether the survey switches or not (a 120-tag matched shelf 0.84 -> 0.93 s).
 
+11. **Confidence from the survey** (session 17): two changes to what the σ's say, none to
+    any placement. (a) A tag's σ below the survey's median is pulled half-way (in log)
+    towards it (:func:`pool_sigma`): its residuals cannot show all of its error, and
+    within a survey the error grows far more slowly than σ (log-log slope 0.13-0.8 on the
+    real sets, 0.19-0.30 in the matched room). (b) The confidence's prior on the true gap
+    between two neighbours is the survey's own spacing, a gamma law with the mean and
+    variance of its gaps (:mod:`tagorder.order.confidence`), not flat: items stand about
+    a spacing apart, rarely at zero. Development data, session 17: 100 clean matched
+    1-3 cm dev shelves 14 -> 8 false alarms with the misplaced books found at 3-6 cm
+    unchanged (186 of 200, no false alarm); the real sets' reliability, pooled, in
+    [0.5, 0.8) 0.666 stated / 0.886 observed -> 0.651 / 0.858 and in [0.8, 0.95)
+    0.880 / 0.975 -> 0.887 / 0.980 (more tags above 0.99, all right); the simulated
+    settings' pooled reliability within 0.06 in every bin.
+
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
 only 0.15–0.4; it is kept for the surveys of item 10); its per-row coherent model is kept
@@ -255,6 +269,10 @@ MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
 (with fewer the median would be largely the tag's own disagreement), and fewest split tags
 for :func:`choose_baseline` to take the long pairs."""
+
+POOL_MIN_TAGS = 5
+"""Fewest tags with a finite σ for :func:`pool_sigma` to take the survey's median (with
+fewer it would be largely the tag's own)."""
 
 ANGLE_TAPER = 0.5
 """g of the default's angle taper (:meth:`DefaultLocalizer.weights`): each virtual
@@ -629,6 +647,14 @@ class DefaultLocalizer(HologramLocalizer):
         g of the angle taper (module docstring, item 8): weights divided by 1 + g·u²
         about the first peak, and the short pairs searched again; 0 places each tag
         with one search and untapered weights, as before session 13.
+    sigma_pool : bool
+        A σ below the survey's median becomes its geometric mean with the median
+        (:func:`pool_sigma`; module docstring, item 11); False keeps every tag's own, as
+        before session 17.
+    spacing_prior : bool
+        The confidence's prior on the true gap between neighbours is the survey's own
+        spacing (:mod:`tagorder.order.confidence`; item 11); False the flat prior,
+        Φ(gap/σ), as before session 17.
     sample_tags : int
         With ``baseline='adaptive'``, about how many tags of a larger survey are split
         for the risk estimate (:func:`~tagorder.localize.baseline.in_sample`; default
@@ -660,6 +686,7 @@ class DefaultLocalizer(HologramLocalizer):
                  sample_tags: int = SAMPLE_TAGS, angle_taper: float = ANGLE_TAPER,
                  window_sigmas: float = WINDOW_SIGMAS, survey_pi: bool = True,
                  coherent_peak: float = COHERENT_PEAK, coherent_rho: float = COHERENT_RHO,
+                 sigma_pool: bool = True, spacing_prior: bool = True,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -702,6 +729,11 @@ class DefaultLocalizer(HologramLocalizer):
         if not isinstance(survey_pi, bool | np.bool_):
             raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
         self.survey_pi = bool(survey_pi)
+        for flag, value in (("sigma_pool", sigma_pool), ("spacing_prior", spacing_prior)):
+            if not isinstance(value, bool | np.bool_):
+                raise ValueError(f"{flag} must be true or false, got {value!r}")
+        self.sigma_pool = bool(sigma_pool)
+        self.spacing_prior = bool(spacing_prior)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 
@@ -756,7 +788,9 @@ class DefaultLocalizer(HologramLocalizer):
                 take_long(e)
         if self.coherent:
             choose_coherent(ests, self.coherent_peak, self.coherent_rho)
-        order_confidence(ests)
+        if self.sigma_pool:
+            pool_sigma(ests)
+        order_confidence(ests, spacing_prior=self.spacing_prior)
         return ests, unplaced
 
     def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray,
@@ -1056,6 +1090,36 @@ def neighbour_rho(ests: list[TagEstimate], work: dict[str, Work | None]
             if r is not None:
                 rho.append(r)
     return (float(np.median(rho)), len(rho)) if rho else (float("nan"), 0)
+
+
+def pool_sigma(ests: list[TagEstimate]) -> None:
+    """No tag claims to be placed much better than its survey's typical tag (module
+    docstring, item 11): a σ below the survey's median σ̃ becomes the geometric mean
+    √(σ·σ̃); σ's at or above it are kept. Its own is kept as ``info["sigma_tag_x_m"]``.
+
+    A tag's σ is computed from its own residuals, and the part of its error that they
+    cannot show (a smooth, tag-specific phase error odd about broadside moves the peak
+    without leaving a residual) does not shrink with them. Measured: within a survey, the
+    log of the along-shelf error grows with the log of σ with slope 0.13-0.8 on the real
+    development sets (D2 0.13-0.27, D1 0.57-0.63, D3 0.80) and 0.19-0.30 in the matched
+    room, not 1; the matched room's sixth of tags with the smallest σ (1-3 cm apart, 100
+    dev shelves) were off by more than 3 σ 22 % of the time, and gave most false alarms.
+    Half-way in log (slope ½) sits in the middle of those; only the low side is pulled in,
+    since on the large side the extra width is what keeps a tag read far off or through
+    multipath from a false alarm (the full shrinkage, both sides, took the 0.4-1.2 m sweep
+    from 15 to 24 false alarms on 50 shelves). Surveys of fewer than
+    :data:`POOL_MIN_TAGS` tags with a finite σ are left as they are. Idempotent."""
+    sig = np.array([e.info.get("sigma_x_m", np.nan) for e in ests], dtype=np.float64)
+    own = np.array([e.info.get("sigma_tag_x_m", v) for e, v in zip(ests, sig, strict=True)],
+                   dtype=np.float64)
+    ok = np.isfinite(own) & (own > 0)
+    if ok.sum() < POOL_MIN_TAGS:
+        return
+    typical = float(np.median(own[ok]))
+    for e, v, fine in zip(ests, own, ok, strict=True):
+        if fine:
+            e.info["sigma_tag_x_m"] = float(v)
+            e.info["sigma_x_m"] = float(max(v, math.sqrt(v * typical)))
 
 
 def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,

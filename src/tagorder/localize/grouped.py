@@ -52,6 +52,7 @@ from tagorder.localize.neighbours import (
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 from tagorder.normal import normal_cdf
+from tagorder.order import confidence
 
 
 def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -81,9 +82,12 @@ def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
     return float(1.0 / np.sqrt(info)) if info > 0 else float("inf")
 
 
-def order_confidence(ests: list[TagEstimate]) -> None:
+def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
-    both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``)."""
+    both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``).
+
+    ``spacing_prior``: the true gaps' prior is the survey's own spacing
+    (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ)."""
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
         return
@@ -93,7 +97,13 @@ def order_confidence(ests: list[TagEstimate]) -> None:
     sd = np.hypot(s[:-1], s[1:])
     ok = np.isfinite(sd) & (sd > 0)
     gap = np.abs(np.diff(x))
-    p_gap = np.where(ok, normal_cdf(gap / np.where(ok, sd, 1.0)), 0.5)
+    if spacing_prior:
+        prior = confidence.spacing_prior(x)
+        p_gap = np.full(len(gap), 0.5)
+        if ok.any():
+            p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)
+    else:
+        p_gap = np.where(ok, normal_cdf(gap / np.where(ok, sd, 1.0)), 0.5)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap

@@ -403,7 +403,7 @@ def test_default_sigma_is_the_larger_of_the_two():
 
     b = simulate("mobitagbot-prevalent", seed=3, environment="matched", n_tags=8)
     res = {k: {e.epc: e for e in locate_bundle(
-        b, "default", options={"sigma": k, "baseline": "short"}).tags}
+        b, "default", options={"sigma": k, "baseline": "short", "sigma_pool": False}).tags}
         for k in ("model", "sandwich", "larger")}
     assert res["larger"]
     for epc, e in res["larger"].items():

@@ -56,21 +56,48 @@ def test_spacing_prior_estimates():
     assert spacing_prior(np.arange(MIN_TAGS - 1) * 0.05) is None
     assert spacing_prior(np.array([0.0, 0.1, np.nan, 0.3, 0.4, 0.5])) is None
     assert spacing_prior(np.zeros(8)) is None
-    # evenly spaced, small white errors: the mean, and a variance far below the spacing's
-    mus, vs = [], []
-    for _ in range(200):
-        x = np.sort(np.arange(20) * 0.04 + rng.normal(0, 0.003, 20))
-        mu, v = spacing_prior(x)
-        mus.append(mu)
-        vs.append(v)
-    assert np.median(mus) == pytest.approx(0.04, rel=0.02)
-    assert math.sqrt(np.median(vs)) < 0.01
-    # gamma gaps (mean 3 cm, sd 1.5 cm), no error: the variance within a factor of two
-    vs = []
-    for _ in range(200):
-        x = np.concatenate([[0.0], np.cumsum(rng.gamma(4.0, 0.0075, 39))])
-        vs.append(spacing_prior(x)[1])
-    assert 0.5 * 0.015 ** 2 < np.median(vs) < 2.0 * 0.015 ** 2
+    # evenly spaced, small white errors: a variance far below the spacing's square
+    vs = [spacing_prior(np.sort(np.arange(20) * 0.04 + rng.normal(0, 0.003, 20)))[1]
+          for _ in range(200)]
+    assert math.sqrt(np.median(vs)) < 0.006
+    # gamma gaps (mean 3 cm, sd 1.5 cm), small errors: the variance unbiased on average
+    # for short and long surveys alike (a plain slope over the lags: 0.5 of it at 12 tags)
+    for n in (12, 40):
+        vs = []
+        for _ in range(1000):
+            x = np.concatenate([[0.0], np.cumsum(rng.gamma(4.0, 0.0075, n - 1))])
+            vs.append(spacing_prior(np.sort(x + rng.normal(0, 0.002, n)))[1])
+        assert 0.8 < np.mean(vs) / 0.015 ** 2 < 1.25, n
+
+
+def test_spacing_prior_mean_ignores_strays():
+    x = np.arange(20) * 0.02
+    mu, _ = spacing_prior(np.concatenate([[-0.6], x, [x[-1] + 0.7]]))
+    assert mu == pytest.approx(0.02, rel=1e-9)
+    assert spacing_prior(x)[0] == pytest.approx(0.02, rel=1e-9)
+
+
+def test_order_confidence_small_survey_is_flat():
+    x = [0.0, 0.03, 0.05, 0.09]
+    a = [_est(str(i), v, 0.02) for i, v in enumerate(x)]
+    b = [_est(str(i), v, 0.02) for i, v in enumerate(x)]
+    order_confidence(a)
+    order_confidence(b, spacing_prior=True)
+    assert [e.confidence for e in a] == [e.confidence for e in b]
+
+
+def test_order_probability_against_a_fine_integral():
+    # a gamma prior of shape 4 (mean 3 cm), gaps' sd 0.5-3 cm: the 256-point grid agrees
+    # with a 200 000-point integral to 0.005
+    mu, shape = 0.03, 4.0
+    t = np.linspace(1e-7, 0.2, 200_000)
+    q = t ** (shape - 1) * np.exp(-shape * t / mu)
+    for s in (0.005, 0.01, 0.03):
+        g = np.array([0.0, 0.005, 0.02, 0.05])
+        a = (np.exp(-0.5 * ((g[:, None] - t) / s) ** 2) * q).sum(1)
+        b = (np.exp(-0.5 * ((g[:, None] + t) / s) ** 2) * q).sum(1)
+        got = order_probability(g, np.full(4, s), (mu, mu * mu / shape))
+        np.testing.assert_allclose(got, a / (a + b), atol=0.005)
 
 
 def _reliability_gap(spacing: bool, rng: np.random.Generator) -> tuple[float, float]:

@@ -15,7 +15,10 @@ and
 by quadrature on a fixed grid (:func:`order_probability`). Nothing here is fitted to data:
 the prior is the survey's own mean and variance of gaps, its shape held between the
 exponential (a = 1, the maximum-entropy law of a positive gap with a known mean) and
-near-regular spacing (a = :data:`MAX_SHAPE`). numpy only (the CLI's locate path avoids
+near-regular spacing (a = :data:`MAX_SHAPE`). Where the gaps really scatter as an
+exponential law (items dropped at random, not stood side by side) the product of two gap
+probabilities is too sure under either prior (synthetic shelves of 8 tags: 0.12 in
+[0.8, 0.95)), this one no more than the flat one. numpy only (the CLI's locate path avoids
 importing scipy).
 """
 
@@ -28,22 +31,38 @@ import numpy as np
 MIN_TAGS = 5
 """Fewest ranked tags whose spacing is estimated; fewer keep the flat prior."""
 
-MAX_SHAPE = 1.0e4
-"""Largest gamma shape (coefficient of variation 1 %): a survey whose gaps scatter no more
-than its errors explain is treated as regularly spaced, not as exactly so."""
+MAX_SHAPE = 100.0
+"""Largest gamma shape (coefficient of variation 10 %): a survey whose gaps scatter no more
+than its errors explain is treated as nearly regularly spaced, never as exactly so. On the
+real development sets (6-8 tags 4-8 cm apart) shapes of 30, 100 and 10⁴ gave the same
+reliability table to 0.003."""
 
 _GRID = 256
 _SPAN = 8.0  # the grid covers the mean ± this many prior standard deviations
 
 
+def _lag_bias(n: int, k: int) -> float:
+    """E[var_k] / v for a random walk of n points with independent gaps of variance v:
+    ``np.var`` of the N = n − k overlapping lag-k differences, each of variance k·v, less
+    the variance of their mean, (v/N²)·Σ_ij max(0, k − |i − j|)."""
+    big_n = n - k
+    d = np.arange(1, min(k - 1, big_n - 1) + 1)
+    overlap = big_n * k + 2.0 * float(np.sum((big_n - d) * (k - d)))
+    return k - overlap / big_n ** 2
+
+
 def spacing_prior(x_m: np.ndarray) -> tuple[float, float] | None:
     """The mean and variance of the true gap between neighbours, from sorted positions.
 
-    The mean is the span over the number of gaps. The variance comes from how the spread
-    of differences between tags k apart grows with k: with independent gaps of variance
-    v, var(x_{i+k} − x_i) = k·v + c, c the placement errors' share (the same for every k
-    where the errors of tags a few apart are alike); the least-squares slope over
-    k = 1 … K (K = n/3, between 2 and 6) estimates v, never below 0.
+    The mean is the spread of the inner tags over their number of gaps: the positions of
+    ranks ⌊0.1 (n − 1)⌋ and ⌈0.9 (n − 1)⌉, so that a stray tag beyond either end of the
+    shelf (or one placed far off) does not widen it. The variance comes from how the
+    spread of differences between tags k apart grows with k: with independent gaps of
+    variance v, the sample variance of the lag-k differences has expectation v·b_k + c,
+    b_k = k less the variance of their mean (:func:`_lag_bias`: overlapping differences of
+    a short survey share most of their gaps, so a plain slope over k comes out at a third
+    of v for 12 tags), c the placement errors' share; least squares over k = 1 … K
+    (K = n/3, between 2 and 6) gives v, never below 0.
 
     Parameters
     ----------
@@ -59,13 +78,15 @@ def spacing_prior(x_m: np.ndarray) -> tuple[float, float] | None:
     n = len(x)
     if n < MIN_TAGS or not np.all(np.isfinite(x)):
         return None
-    mu = float(x[-1] - x[0]) / (n - 1)
+    lo, hi = math.floor(0.1 * (n - 1)), math.ceil(0.9 * (n - 1))
+    mu = float(x[hi] - x[lo]) / (hi - lo)
     if not mu > 0:
         return None
     ks = np.arange(1, max(2, min(6, n // 3)) + 1)
     spread = np.array([np.var(x[k:] - x[:-k]) for k in ks])
-    slope = float(np.polyfit(ks.astype(np.float64), spread, 1)[0])
-    return mu, max(slope, 0.0)
+    design = np.column_stack([[_lag_bias(n, int(k)) for k in ks], np.ones(len(ks))])
+    v = float(np.linalg.lstsq(design, spread, rcond=None)[0][0])
+    return mu, max(v, 0.0)
 
 
 def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,

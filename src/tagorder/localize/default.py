@@ -133,9 +133,10 @@ order. So:
     a spacing apart, rarely at zero. Development data, session 17: 100 clean matched
     1-3 cm dev shelves 14 -> 8 false alarms with the misplaced books found at 3-6 cm
     unchanged (186 of 200, no false alarm); the real sets' reliability, pooled, in
-    [0.5, 0.8) 0.666 stated / 0.886 observed -> 0.649 / 0.851 and in [0.8, 0.95)
-    0.880 / 0.975 -> 0.887 / 0.980 (more tags above 0.99, all right); the simulated
-    settings' pooled reliability within 0.06 in every bin (dev seeds; 0.08 on the bench's).
+    [0.5, 0.8) 0.666 stated / 0.886 observed -> 0.651 / 0.872 and in [0.8, 0.95)
+    0.880 / 0.975 -> 0.885 / 0.981 (as far off as before; 278 tags above 0.99, 246
+    before, all right); the simulated settings' pooled reliability within 0.08 in every
+    bin on dev seeds, on the bench's 0.102 under-confident in [0.5, 0.8) (0.041 before).
     On the bench's 100 ``targets`` shelves the clean false alarms went 12 -> 6 but the
     misplaced books found at 3-6 cm 87.4 -> 84.9 % (``bench/results/README.md``,
     "Session 17").

@@ -30,7 +30,8 @@ def test_flat_prior_is_phi():
 
 
 def test_regular_spacing_is_the_two_point_posterior():
-    # with the true gap ±mu only, P = N(g-mu)/(N(g-mu)+N(g+mu)) = logistic(2 g mu / s^2)
+    # with the true gap ±mu only, P = N(g-mu)/(N(g-mu)+N(g+mu)) = logistic(2 g mu / s^2);
+    # a variance of 0 is the shape MAX_SHAPE (CV 10 %), close to that
     mu, s = 0.08, 0.05
     g = np.linspace(0.0, 0.2, 9)
     want = 1.0 / (1.0 + np.exp(-2.0 * g * mu / s ** 2))
@@ -56,10 +57,11 @@ def test_spacing_prior_estimates():
     assert spacing_prior(np.arange(MIN_TAGS - 1) * 0.05) is None
     assert spacing_prior(np.array([0.0, 0.1, np.nan, 0.3, 0.4, 0.5])) is None
     assert spacing_prior(np.zeros(8)) is None
-    # evenly spaced, small white errors: a variance far below the spacing's square
+    # evenly spaced, white errors of 3 mm: the errors are not taken for spacing (the gaps'
+    # own variance, 2 * 0.003^2 = 1.8e-5, would be; the estimate's mean is ~6e-7)
     vs = [spacing_prior(np.sort(np.arange(20) * 0.04 + rng.normal(0, 0.003, 20)))[1]
           for _ in range(200)]
-    assert math.sqrt(np.median(vs)) < 0.006
+    assert np.mean(vs) < 0.2 * 2 * 0.003 ** 2
     # gamma gaps (mean 3 cm, sd 1.5 cm), small errors: the variance unbiased on average
     # for short and long surveys alike (a plain slope over the lags: 0.5 of it at 12 tags)
     for n in (12, 40):
@@ -84,6 +86,8 @@ def test_order_confidence_small_survey_is_flat():
     order_confidence(a)
     order_confidence(b, spacing_prior=True)
     assert [e.confidence for e in a] == [e.confidence for e in b]
+    p = normal_cdf(np.diff(x) / math.hypot(0.02, 0.02))
+    assert b[1].confidence == pytest.approx(p[0] * p[1])
 
 
 def test_order_probability_against_a_fine_integral():

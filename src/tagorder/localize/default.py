@@ -136,7 +136,7 @@ order. So:
     [0.5, 0.8) 0.666 stated / 0.886 observed -> 0.651 / 0.872 and in [0.8, 0.95)
     0.880 / 0.975 -> 0.885 / 0.981 (as far off as before; 278 tags above 0.99, 246
     before, all right); the simulated settings' pooled reliability within 0.08 in every
-    bin on dev seeds, on the bench's 0.102 under-confident in [0.5, 0.8) (0.041 before).
+    bin on dev seeds, on the bench's 0.102 under-confident in [0.5, 0.8) (0.041 before session 17).
     On the bench's 100 ``targets`` shelves the clean false alarms went 12 -> 6 but the
     misplaced books found at 3-6 cm 87.4 -> 84.9 % (``bench/results/README.md``,
     "Session 17").

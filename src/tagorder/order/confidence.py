@@ -55,14 +55,21 @@ def spacing_prior(x_m: np.ndarray) -> tuple[float, float] | None:
     """The mean and variance of the true gap between neighbours, from sorted positions.
 
     The mean is the spread of the inner tags over their number of gaps: the positions of
-    ranks ⌊0.1 (n − 1)⌋ and ⌈0.9 (n − 1)⌉, so that a stray tag beyond either end of the
-    shelf (or one placed far off) does not widen it. The variance comes from how the
+    ranks ⌊0.1 (n − 1)⌋ and ⌈0.9 (n − 1)⌉, so that from 11 tags on a stray tag beyond
+    either end of the shelf (or one placed far off) does not widen it (below 11 tags these
+    are the ends). The variance comes from how the
     spread of differences between tags k apart grows with k: with independent gaps of
     variance v, the sample variance of the lag-k differences has expectation v·b_k + c,
     b_k = k less the variance of their mean (:func:`_lag_bias`: overlapping differences of
-    a short survey share most of their gaps, so a plain slope over k comes out at a third
-    of v for 12 tags), c the placement errors' share; least squares over k = 1 … K
-    (K = n/3, between 2 and 6) gives v, never below 0.
+    a short survey share most of their gaps, so a plain slope over k comes out at about
+    half of v on average for 12 tags, a third in the median), c the placement errors'
+    share; least squares over k = 1 … K (K = n/3, between 2 and 6) gives v, never below 0.
+    c is taken as the same for every k; for white errors of σ it is 2σ²(1 − k/N²), which
+    biases v low where σ² is large against it (a regular shelf then looks more regular
+    still). Modelling that k-dependence from the tags' σ's (its scale fitted) changed no
+    pooled reliability bin by more than 0.006 on the real sets or on the dev settings
+    (session 17), so it is not done. With n ≤ 8 there are two lags, so the estimate is
+    noisy (its sd about 1.6-5 times v for gamma-4 gaps) and 0 in 20-50 % of surveys.
 
     Parameters
     ----------

@@ -1113,9 +1113,8 @@ def pool_sigma(ests: list[TagEstimate]) -> None:
     multipath from a false alarm (the full shrinkage, both sides, took the 0.4-1.2 m sweep
     from 15 to 24 false alarms on 50 shelves). Surveys of fewer than
     :data:`POOL_MIN_TAGS` tags with a finite σ are left as they are. Idempotent."""
-    sig = np.array([e.info.get("sigma_x_m", np.nan) for e in ests], dtype=np.float64)
-    own = np.array([e.info.get("sigma_tag_x_m", v) for e, v in zip(ests, sig, strict=True)],
-                   dtype=np.float64)
+    own = np.array([e.info.get("sigma_tag_x_m", e.info.get("sigma_x_m", np.nan))
+                    for e in ests], dtype=np.float64)
     ok = np.isfinite(own) & (own > 0)
     if ok.sum() < POOL_MIN_TAGS:
         return

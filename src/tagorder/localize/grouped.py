@@ -51,7 +51,6 @@ from tagorder.localize.neighbours import (
 )
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
-from tagorder.normal import normal_cdf
 from tagorder.order import confidence
 
 
@@ -97,13 +96,10 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     sd = np.hypot(s[:-1], s[1:])
     ok = np.isfinite(sd) & (sd > 0)
     gap = np.abs(np.diff(x))
-    if spacing_prior:
-        prior = confidence.spacing_prior(x)
-        p_gap = np.full(len(gap), 0.5)
-        if ok.any():
-            p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)
-    else:
-        p_gap = np.where(ok, normal_cdf(gap / np.where(ok, sd, 1.0)), 0.5)
+    prior = confidence.spacing_prior(x) if spacing_prior else None
+    p_gap = np.full(len(gap), 0.5)
+    if ok.any():
+        p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap

@@ -28,6 +28,8 @@ import math
 
 import numpy as np
 
+from tagorder.normal import normal_cdf
+
 MIN_TAGS = 5
 """Fewest ranked tags whose spacing is estimated; fewer keep the flat prior."""
 
@@ -117,8 +119,6 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
     g = np.abs(np.asarray(gap_m, dtype=np.float64))
     s = np.asarray(sd_m, dtype=np.float64)
     if prior is None:
-        from tagorder.normal import normal_cdf
-
         return np.asarray(normal_cdf(g / s), dtype=np.float64).reshape(g.shape)
     mu, var = prior
     shape = MAX_SHAPE if var <= 0 else min(max(mu * mu / var, 1.0), MAX_SHAPE)

@@ -292,6 +292,14 @@ def _unit_number(name: str, value: Any) -> float:
     return float(value)
 
 
+def _flag(name: str, value: Any) -> bool:
+    """``value`` as a bool (a bool or numpy bool only, not 0/1 or a string), else
+    ValueError naming option ``name``."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+    return bool(value)
+
+
 def _finite_at_least_0(name: str, value: Any) -> float:
     """``value`` as a float, or ValueError naming option ``name`` unless it is a finite real
     number >= 0 (not a bool, a string or a complex number)."""
@@ -730,14 +738,9 @@ class DefaultLocalizer(HologramLocalizer):
         self.sample_tags = int(sample_tags)
         self.angle_taper = _finite_at_least_0("angle_taper", angle_taper)
         self.window_sigmas = _finite_at_least_0("window_sigmas", window_sigmas)
-        if not isinstance(survey_pi, bool | np.bool_):
-            raise ValueError(f"survey_pi must be true or false, got {survey_pi!r}")
-        self.survey_pi = bool(survey_pi)
-        for flag, value in (("sigma_pool", sigma_pool), ("spacing_prior", spacing_prior)):
-            if not isinstance(value, bool | np.bool_):
-                raise ValueError(f"{flag} must be true or false, got {value!r}")
-        self.sigma_pool = bool(sigma_pool)
-        self.spacing_prior = bool(spacing_prior)
+        self.survey_pi = _flag("survey_pi", survey_pi)
+        self.sigma_pool = _flag("sigma_pool", sigma_pool)
+        self.spacing_prior = _flag("spacing_prior", spacing_prior)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 

@@ -98,7 +98,7 @@ def finish(loc: Localizer, estimates: list[TagEstimate], ctx: Context, *,
     stand-ins of the placed tags (in EPC order, as ``Reads.by_tag`` yields them) whose
     per-tag hook returns the estimates already made, so whatever the method does after
     its per-tag loop (``default``: the long placements' σ, the baseline choice, the
-    coherent choice with its joint refinement and the order confidence;
+    coherent choice with its joint refinement, the σ pooling and the order confidence;
     ``tagorder-grouped``: the joint
     refinement of neighbours) runs unchanged. A method whose ``_locate_all`` reads the
     tags' reads raises ``ValueError``.

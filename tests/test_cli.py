@@ -61,6 +61,23 @@ def test_locate_unknown_method_fails_cleanly(bundle_dir):
     assert "unknown method" in r.output
 
 
+def test_locate_misplaced_rate_is_passed_and_checked(bundle_dir, tmp_path):
+    """A lower prior rate of misplaced books can only shorten the list (the shelf
+    posterior falls with it); a rate outside (0, 1) is refused with its name."""
+    lists = {}
+    for rate in ("0.3", "0.001"):
+        out = tmp_path / f"r{rate}.json"
+        r = runner.invoke(app, ["locate", str(bundle_dir), "--misplaced-rate", rate,
+                                "--out", str(out)])
+        assert r.exit_code == 0, r.output
+        lists[rate] = set(json.loads(out.read_text())["misplaced"])
+    assert lists["0.001"] <= lists["0.3"]
+    assert lists["0.3"]  # the demo shelf has misplaced books to find
+    r = runner.invoke(app, ["locate", str(bundle_dir), "--misplaced-rate", "1.5"])
+    assert r.exit_code != 0
+    assert "rate must be in (0, 1)" in r.output
+
+
 def test_locate_bad_bundle_names_file_row_column(bundle_dir, tmp_path):
     import shutil
 

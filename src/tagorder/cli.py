@@ -191,6 +191,10 @@ def locate(
     = None,
     all_: Annotated[bool, typer.Option(
         "--all", help="Print every row, also for long aisles (over 60 items).")] = False,
+    misplaced_rate: Annotated[float, typer.Option(
+        help="Prior probability that a book is misplaced (the catalogue diff's: an item is "
+             "listed only where P(out of place) >= 0.99 given it), in (0, 1). Lower for a "
+             "tidier library: a shorter, surer list.")] = 0.1,
 ) -> None:
     """Locate and order the tags of a bundle or recording; list misplaced items if it has a
     catalogue."""
@@ -223,7 +227,8 @@ def locate(
         with _progress() as prog:
             task = prog.add_task(f"{method}", total=None)
             tick = lambda n: prog.advance(task, n)  # noqa: E731
-            result = locate(source, method, options=opts, executor=executor, progress=tick)
+            result = locate(source, method, options=opts, executor=executor, progress=tick,
+                            misplaced_rate=misplaced_rate)
     except (TagorderError, KeyError, TypeError, ValueError) as exc:
         _fail(exc)
     for note in source.notes:

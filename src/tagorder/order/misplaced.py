@@ -5,14 +5,36 @@ a longest increasing subsequence (LIS) of catalogue positions read along the mea
 order. Ties between equally long subsequences are broken towards keeping the books the
 method is most confident of.
 
-An item is reported **misplaced only when the method is sure**: where every estimate
+An item is reported **misplaced only when the method is sure**. Where every estimate
 carries an along-shelf standard deviation (``info["sigma_x_m"]``, calibrated; the default
-method's is), the probability that a candidate is really out of its catalogue slot is
+method's is), two probabilities that a candidate is really out of its catalogue slot are
+computed, and the smaller is its P(out):
 
-    P(out) = 1 − Φ((x̂ − x̂_L) / s_L) · Φ((x̂_R − x̂) / s_R),   s_• = √(σ² + σ_•²),
+- the three-book test (sessions 8-17): the candidate against the correctly placed books
+  L and R its catalogue slot lies between,
 
-with L and R the correctly placed books its catalogue slot lies between (Gaussian errors,
-independent between tags; a book measured beyond its slot has one factor well below ½).
+      P₃(out) = 1 − Φ((x̂ − x̂_L) / s_L) · Φ((x̂_R − x̂) / s_R),   s_• = √(σ² + σ_•²)
+
+  (Gaussian errors, independent between tags, a flat prior on where the candidate
+  stands);
+- where the shelf has at least five placed books, every one with a position and a σ, the
+  shelf posterior of :func:`tagorder.order.slots.slot_probability` (session 18): the
+  shelf's measured positions as a random walk with the survey's own spacing, the
+  candidate inserted at each place it could stand, and a stated prior rate of misplaced
+  books (``rate``, default :data:`tagorder.order.slots.RATE`). It answers the clerk's
+  question (is *this* book out of place, on a shelf where nearly every book is in place)
+  and weighs what the three books cannot see: a book that really stands where it was
+  measured leaves two spacings between its measured neighbours and one between its
+  catalogue neighbours.
+
+Why both: on 300 simulated shelves of the matched room (development seeds 100-199, then
+0-99 and 200-299) the shelf posterior alone cut the false alarms on clean 1-3 cm shelves
+from 17 to 6 (recall at 3-6 cm 89.7 → 87.7 %), but on the real D3 recordings, whose
+placements are off by 10-20 cm at σ's of 5-7 cm run after run, it trusted those
+neighbours' positions and raised the false alarms on clean shelves from 3 to 5 in 96 runs;
+asking both to be sure gave 2 there, 4 on the simulated clean shelves and 86.5 % recall
+(``bench/results/README.md``, session 18).
+
 It is ``misplaced`` when P(out) ≥ ``sure`` (0.99), otherwise ``uncertain`` with the reason
 (its P(out)). For methods without a σ, an item displaced by a single position whose
 measured position is within ``swap_tolerance_m`` of its slot is indistinguishable from a
@@ -29,6 +51,8 @@ import numpy as np
 
 from tagorder.model import Catalog, Misplacement, TagEstimate
 from tagorder.normal import normal_cdf
+from tagorder.order.confidence import spacing_prior
+from tagorder.order.slots import RATE, gap_variance, slot_probability
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
@@ -123,8 +147,50 @@ def p_out_of_place(t: TagEstimate, left: TagEstimate | None, right: TagEstimate 
     return 1.0 - p_in
 
 
+@dataclass
+class _Row:
+    """A shelf's placed books as arrays, for :func:`slot_probability`."""
+
+    x_m: np.ndarray
+    sigma_m: np.ndarray
+    index: dict[str, int]
+    prior: tuple[float, float]
+
+    @classmethod
+    def of(cls, placed: list[TagEstimate]) -> _Row | None:
+        """None where a book lacks a position or σ, or the shelf has no spacing prior
+        (fewer than five books)."""
+        xs = [t.x_m for t in placed]
+        sig = [_sigma(t) for t in placed]
+        if any(x is None for x in xs) or any(q is None for q in sig):
+            return None
+        x = np.asarray(xs, dtype=np.float64)
+        s = np.asarray(sig, dtype=np.float64)
+        order = np.argsort(x, kind="stable")
+        prior = spacing_prior(x[order])
+        if prior is None:
+            return None
+        var = gap_variance(x[order], s[order], prior[0])
+        return cls(x, s, {t.epc: i for i, t in enumerate(placed)}, (prior[0], var))
+
+    def p_out(self, t: TagEstimate, left: TagEstimate | None, right: TagEstimate | None,
+              rate: float) -> float:
+        i = self.index[t.epc]
+
+        def among_others(j: int) -> int:  # index j of placed, with t taken out
+            return j - 1 if j > i else j
+
+        lo = among_others(self.index[left.epc]) + 1 if left is not None else 0
+        hi = among_others(self.index[right.epc]) if right is not None else len(self.x_m) - 1
+        p_in = slot_probability(np.delete(self.x_m, i), np.delete(self.sigma_m, i),
+                                float(self.x_m[i]), float(self.sigma_m[i]), (lo, hi),
+                                self.prior, rate=rate)
+        return 1.0 - p_in
+
+
 def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
-                     swap_tolerance_m: float = 0.015, sure: float = 0.99) -> MisplacedReport:
+                     swap_tolerance_m: float = 0.015, sure: float = 0.99,
+                     rate: float = RATE) -> MisplacedReport:
     """Misplaced books with where they are and where they belong, per catalogue shelf.
 
     Parameters
@@ -136,9 +202,13 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
         See the module docstring (methods without σ).
     sure : float
         Smallest P(out of place) reported as misplaced (methods with σ).
+    rate : float
+        Prior probability that a book is misplaced (:mod:`tagorder.order.slots`).
     """
     if not 0.5 < sure < 1.0:
         raise ValueError(f"sure must be in (0.5, 1), got {sure!r}")
+    if not 0.0 < rate < 1.0:
+        raise ValueError(f"rate must be in (0, 1), got {rate!r}")
     report = MisplacedReport()
     labels = catalog.label_of()
     by_epc = {e.epc: e for e in estimates}
@@ -151,6 +221,7 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
         moved = set(find_misplaced(measured, expected, [t.confidence for t in placed]))
         kept = [t for t in placed if t.epc not in moved]
         kept_pos = [exp_pos[t.epc] for t in kept]
+        row = _Row.of(placed) if moved else None
         for idx, t in enumerate(placed):
             if t.epc not in moved:
                 continue
@@ -165,6 +236,8 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
             x_here = t.x_m if t.x_m is not None else t.order_key
             gap = min((abs(x_here - x) for x in xs), default=np.inf)
             p_out = p_out_of_place(t, left, right)
+            if row is not None and p_out is not None:
+                p_out = min(p_out, row.p_out(t, left, right, rate))
             if p_out is not None and p_out < sure:
                 report.uncertain.append(t.epc)
                 report.uncertain_reason[t.epc] = (

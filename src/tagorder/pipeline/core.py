@@ -9,6 +9,7 @@ from tagorder import DEFAULT_METHOD as DEFAULT_METHOD  # re-exported (tagorder.p
 from tagorder.model import Bundle, Catalog, Poses, Result, Survey, TagEstimate
 from tagorder.model.geometry import extent, resolve_antenna_positions
 from tagorder.order import assign_ranks, misplaced_report
+from tagorder.order.slots import RATE
 
 
 def search_region(survey: Survey, poses: Poses, antenna_xyz_m: np.ndarray | None) -> np.ndarray:
@@ -57,14 +58,16 @@ def prepare(bundle: Bundle) -> tuple[Bundle, list[str]]:
 
 
 def assemble_result(name: str, estimates: list[TagEstimate], unplaced: dict[str, str],
-                    ignored: list[str], catalog: Catalog | None) -> Result:
-    """A Result from per-tag estimates: ranks, the catalogue diff and the notes (every
-    executor's, :func:`tagorder.pipeline.locate`)."""
+                    ignored: list[str], catalog: Catalog | None, *,
+                    misplaced_rate: float = RATE) -> Result:
+    """A Result from per-tag estimates: ranks, the catalogue diff (``misplaced_rate``: the
+    prior rate of misplaced books, :func:`tagorder.order.misplaced_report`) and the notes
+    (every executor's, :func:`tagorder.pipeline.locate`)."""
     ranked = assign_ranks(estimates)
     result = Result(method=name, tags=ranked, unplaced=sorted(unplaced), notes=dict(unplaced))
     result.notes.update({e: "not in the catalogue (ignored)" for e in ignored})
     if catalog is not None:
-        rep = misplaced_report(ranked, catalog)
+        rep = misplaced_report(ranked, catalog, rate=misplaced_rate)
         result.misplaced = [m.epc for m in rep.misplaced]
         result.misplacements = rep.misplaced
         result.uncertain = rep.uncertain

@@ -17,6 +17,7 @@ from typing import Any
 
 from tagorder.localize import get_method
 from tagorder.model import Bundle, Result
+from tagorder.order.slots import RATE
 from tagorder.pipeline.core import DEFAULT_METHOD, assemble_result
 from tagorder.pipeline.executors import Executor, InProcess, Job
 from tagorder.pipeline.jobs import LocateJob, finish, streamable
@@ -56,6 +57,7 @@ def locate(
     options: dict[str, Any] | None = None,
     executor: Executor | None = None,
     progress: Callable[[int], None] | None = None,
+    misplaced_rate: float = RATE,
 ) -> Result:
     """Locate and order every tag of a survey with ``method`` and diff the catalogue.
 
@@ -74,6 +76,9 @@ def locate(
         Where the per-tag work runs (default: this process).
     progress : callable, optional
         Called with the number of tags just finished.
+    misplaced_rate : float
+        Prior probability that a book is misplaced, in (0, 1), for the catalogue diff
+        (:mod:`tagorder.order.slots`; default 0.1).
 
     Returns
     -------
@@ -90,7 +95,8 @@ def locate(
             raise ValueError(f"method {method!r} compares tags with each other; it cannot "
                              "be split into per-tag tasks (run it in this process)")
         estimates, unplaced = loc.locate(src.tags(), ctx, progress=progress)
-        return assemble_result(loc.name, estimates, unplaced, src.ignored, src.catalog)
+        return assemble_result(loc.name, estimates, unplaced, src.ignored, src.catalog,
+                               misplaced_rate=misplaced_rate)
     job = LocateJob(method, opts, ctx)
     outputs, estimates = run_job(
         src, job, executor, progress=progress,
@@ -99,7 +105,8 @@ def locate(
     unplaced: dict[str, str] = {}
     for _, unpl in outputs:
         unplaced.update(unpl)
-    return assemble_result(loc.name, estimates, unplaced, src.ignored, src.catalog)
+    return assemble_result(loc.name, estimates, unplaced, src.ignored, src.catalog,
+                           misplaced_rate=misplaced_rate)
 
 
 def locate_bundle(
@@ -108,9 +115,11 @@ def locate_bundle(
     *,
     options: dict[str, Any] | None = None,
     progress: Callable[[int], None] | None = None,
+    misplaced_rate: float = RATE,
 ) -> Result:
     """:func:`locate` on a bundle in memory, in this process."""
-    return locate(MemorySource(bundle), method, options=options, progress=progress)
+    return locate(MemorySource(bundle), method, options=options, progress=progress,
+                  misplaced_rate=misplaced_rate)
 
 
 __all__ = ["locate", "locate_bundle", "run_job"]

@@ -76,6 +76,7 @@ def test_locate_misplaced_rate_is_passed_and_checked(bundle_dir, tmp_path):
     r = runner.invoke(app, ["locate", str(bundle_dir), "--misplaced-rate", "1.5"])
     assert r.exit_code != 0
     assert "rate must be in (0, 1)" in r.output
+    assert "wrote" not in r.output
 
 
 def test_locate_bad_bundle_names_file_row_column(bundle_dir, tmp_path):

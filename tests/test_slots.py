@@ -46,8 +46,7 @@ def test_kalman_walk_matches_the_direct_evidence_for_every_variance():
     var = np.array([1e-5, 1e-4, 4e-4])
     got = walk_loglik(x, s, 0.04, var)
     want = np.array([chain_loglik(x, s, 0.04, v, ordered=False) for v in var])
-    # the same up to the constant -(m - 1)·log(2π)/2 - log σ₀, common to all variances
-    assert np.ptp(got - want) < 1e-9
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
 
 
 def test_the_order_correction_penalises_a_book_measured_behind_its_successor():
@@ -175,3 +174,22 @@ def test_the_reported_probability_is_never_above_the_three_book_test():
             assert m.probability <= p_out_of_place(by[m.epc], left, right) + 1e-12
             checked += 1
     assert checked >= 10
+
+
+def test_a_sigma_far_below_its_neighbours_does_not_break_the_posterior():
+    """σ = 1e-10 m beside σ = 5 cm left the walk's covariance not positive definite (a
+    review's find): the posterior floors σ at 0.1 mm, and the report still comes back."""
+    names = [f"B{i:02d}" for i in range(10)]
+    x = dict(zip(names, _row(10, 0.05), strict=True))
+    x["B02"], x["B03"] = x["B03"] + 0.001, x["B02"]
+    ests = [TagEstimate(e, v, 1.0, 0.4, order_key=v,
+                        info={"sigma_x_m": 1e-10 if e == "B05" else 0.05})
+            for e, v in x.items()]
+    rep = misplaced_report(assign_ranks(ests), _catalog(names))
+    assert len(rep.misplaced) + len(rep.uncertain) == 1
+
+
+def test_slot_probability_wants_the_others_in_ascending_order():
+    with pytest.raises(ValueError, match="ascending"):
+        slot_probability(np.array([0.0, 0.1, 0.05]), np.full(3, 0.01), 0.2, 0.01, (3, 3),
+                         (0.05, 1e-4))

@@ -19,7 +19,7 @@ computed, and the smaller is its P(out):
   stands);
 - where the shelf has at least five placed books, every one with a position and a σ, the
   shelf posterior of :func:`tagorder.order.slots.slot_probability` (session 18): the
-  shelf's measured positions as a random walk with the survey's own spacing, the
+  shelf's measured positions as a random walk with the shelf's own spacing, the
   candidate inserted at each place it could stand, and a stated prior rate of misplaced
   books (``rate``, default :data:`tagorder.order.slots.RATE`). It answers the clerk's
   question (is *this* book out of place, on a shelf where nearly every book is in place)
@@ -53,6 +53,11 @@ from tagorder.model import Catalog, Misplacement, TagEstimate
 from tagorder.normal import normal_cdf
 from tagorder.order.confidence import spacing_prior
 from tagorder.order.slots import RATE, gap_variance, slot_probability
+
+SIGMA_FLOOR_M = 1e-4
+"""Smallest σ the shelf posterior takes (0.1 mm; no method places a tag better): a σ many
+orders of magnitude below its neighbours' leaves the walk's covariance not positive
+definite in floating point."""
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
@@ -158,23 +163,28 @@ class _Row:
 
     @classmethod
     def of(cls, placed: list[TagEstimate]) -> _Row | None:
-        """None where a book lacks a position or σ, or the shelf has no spacing prior
-        (fewer than five books)."""
+        """None (the three-book test alone) where a book lacks a position or σ, the ranks
+        do not follow x (a method ranking by something else: the walk's windows are in
+        x), or the shelf has no spacing (fewer than five books, or no inner span).
+        σ's below :data:`SIGMA_FLOOR_M` are raised to it here."""
         xs = [t.x_m for t in placed]
         sig = [_sigma(t) for t in placed]
         if any(x is None for x in xs) or any(q is None for q in sig):
             return None
         x = np.asarray(xs, dtype=np.float64)
-        s = np.asarray(sig, dtype=np.float64)
-        order = np.argsort(x, kind="stable")
-        prior = spacing_prior(x[order])
+        if len(x) > 1 and np.any(np.diff(x) < 0):
+            return None
+        s = np.maximum(np.asarray(sig, dtype=np.float64), SIGMA_FLOOR_M)
+        prior = spacing_prior(x)
         if prior is None:
             return None
-        var = gap_variance(x[order], s[order], prior[0])
+        var = gap_variance(x, s, prior[0])
         return cls(x, s, {t.epc: i for i, t in enumerate(placed)}, (prior[0], var))
 
     def p_out(self, t: TagEstimate, left: TagEstimate | None, right: TagEstimate | None,
-              rate: float) -> float:
+              rate: float) -> float | None:
+        """P(out of its slot) by the shelf posterior; None if its algebra fails (a
+        covariance not positive definite in floating point)."""
         i = self.index[t.epc]
 
         def among_others(j: int) -> int:  # index j of placed, with t taken out
@@ -182,9 +192,12 @@ class _Row:
 
         lo = among_others(self.index[left.epc]) + 1 if left is not None else 0
         hi = among_others(self.index[right.epc]) if right is not None else len(self.x_m) - 1
-        p_in = slot_probability(np.delete(self.x_m, i), np.delete(self.sigma_m, i),
-                                float(self.x_m[i]), float(self.sigma_m[i]), (lo, hi),
-                                self.prior, rate=rate)
+        try:
+            p_in = slot_probability(np.delete(self.x_m, i), np.delete(self.sigma_m, i),
+                                    float(self.x_m[i]), float(self.sigma_m[i]), (lo, hi),
+                                    self.prior, rate=rate)
+        except np.linalg.LinAlgError:
+            return None
         return 1.0 - p_in
 
 
@@ -236,8 +249,9 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
             x_here = t.x_m if t.x_m is not None else t.order_key
             gap = min((abs(x_here - x) for x in xs), default=np.inf)
             p_out = p_out_of_place(t, left, right)
-            if row is not None and p_out is not None:
-                p_out = min(p_out, row.p_out(t, left, right, rate))
+            p_row = row.p_out(t, left, right, rate) if row is not None else None
+            if p_out is not None and p_row is not None:
+                p_out = min(p_out, p_row)
             if p_out is not None and p_out < sure:
                 report.uncertain.append(t.epc)
                 report.uncertain_reason[t.epc] = (

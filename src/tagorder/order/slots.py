@@ -20,8 +20,9 @@ spacing:
 - the prior: in its slot with probability 1 − ``rate`` (spread evenly over the slot's
   indices), misplaced with probability ``rate``, half of it spread evenly over every other
   index of the shelf and half over the other indices within ``reach`` places of the slot
-  (a reshelving error lands near the book's place more often than anywhere; on a shelf of
-  at most 2·``reach`` + 1 books the two halves are the same).
+  (a reshelving error lands near the book's place more often than anywhere; where every
+  index is within ``reach`` of the slot, as on any shelf of at most ``reach`` books, the
+  two halves are the same).
 
 The posterior is exact for this model but for one approximation and one truncation: the
 likelihood ratio between two insertion indices is computed on a window of ``window`` books
@@ -152,8 +153,8 @@ def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
     Returns
     -------
     ndarray, shape (g,)
-        log p(x | order) for each variance, with the same constant as
-        :func:`chain_loglik` up to −(m − 1)·log(2π)/2 + log(σ₀) terms common to all.
+        log p(x | order) for each variance: :func:`chain_loglik` with ``ordered=False``,
+        the same constant included.
     """
     x = np.asarray(x_m, dtype=np.float64)
     s2 = np.asarray(sigma_m, dtype=np.float64) ** 2
@@ -174,17 +175,21 @@ def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
 
 
 def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float) -> float:
-    """The gap variance that best explains a shelf's sorted positions given their σ's.
+    """The gap variance that best explains a shelf's positions given their σ's.
 
-    Maximum likelihood of the random walk (module docstring) over shapes mu² / v on a
-    log grid from :data:`MIN_SHAPE` to ``MAX_SHAPE``. It uses the books' own σ's, so the
+    Maximum likelihood of the random walk (module docstring) in the positions' ascending
+    order, over shapes mu² / v on a log grid from :data:`MIN_SHAPE` to ``MAX_SHAPE``,
+    without the positivity correction (sorted positions have none to make). It uses the
+    books' own σ's, so the
     placement errors are not counted as scatter of the gaps (the lag-variance estimate of
     :func:`tagorder.order.confidence.spacing_prior` must fit them as an intercept, which
     at 20 books leaves it noisy: on 60 development shelves 1-3 cm apart four in five came
     out less regular than mu² / v = 4, where the truth is 12).
     """
     var = mu_m * mu_m / _SHAPES
-    ll = walk_loglik(np.sort(np.asarray(x_m, dtype=np.float64)), sigma_m, mu_m, var)
+    x = np.asarray(x_m, dtype=np.float64)
+    order = np.argsort(x, kind="stable")
+    ll = walk_loglik(x[order], np.asarray(sigma_m, dtype=np.float64)[order], mu_m, var)
     return float(var[int(np.argmax(ll))])
 
 
@@ -197,13 +202,14 @@ def slot_probability(x_m: np.ndarray, sigma_m: np.ndarray, x_book_m: float,
     Parameters
     ----------
     x_m, sigma_m : ndarray, shape (n,)
-        The other books of the shelf in their measured order: positions and σ's, metres.
+        The other books of the shelf in their measured order (x ascending): positions and
+        σ's, metres.
     x_book_m, sigma_book_m : float
         The candidate's measured position and σ, metres.
     slot : (int, int)
         First and last insertion index (0 … n, inclusive) of its slot.
     prior : (mu_m, var_m2)
-        The survey's spacing (:func:`tagorder.order.confidence.spacing_prior`).
+        The shelf's mean gap and gap variance (:func:`gap_variance`), metres and m².
     rate : float
         Prior probability that a book is misplaced, in (0, 1).
     reach : int
@@ -226,7 +232,9 @@ def slot_probability(x_m: np.ndarray, sigma_m: np.ndarray, x_book_m: float,
         raise ValueError(f"slot {slot} outside the insertion indices 0..{n}")
     mu, var = prior
     var = min(max(var, mu * mu / MAX_SHAPE), mu * mu / MIN_SHAPE)
-    here = int(np.searchsorted(np.sort(x), x_book_m))  # where it was measured
+    if n > 1 and np.any(np.diff(x) < 0):
+        raise ValueError("the other books' positions must be in ascending order")
+    here = int(np.searchsorted(x, x_book_m))  # where it was measured
     hs = sorted(set(range(lo_s, hi_s + 1))
                 | set(range(max(0, here - window), min(n, here + window) + 1)))
     n_slot = hi_s - lo_s + 1
@@ -243,8 +251,11 @@ def slot_probability(x_m: np.ndarray, sigma_m: np.ndarray, x_book_m: float,
             inside[j] = True
             log_prior = math.log1p(-rate) - math.log(n_slot)
         else:
-            near = (lo_s - reach <= h <= hi_s + reach) and n_near > 0
-            mass = 0.5 / n_out + (0.5 / n_near if near else 0.0)
+            if n_near == 0:  # reach 0: all of it anywhere
+                mass = 1.0 / n_out
+            else:
+                near = lo_s - reach <= h <= hi_s + reach
+                mass = 0.5 / n_out + (0.5 / n_near if near else 0.0)
             log_prior = math.log(rate) + math.log(mass)
         log_post[j] = with_book - without + log_prior
     if not inside.any():  # pragma: no cover - the slot's indices are always weighed

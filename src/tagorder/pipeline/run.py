@@ -85,6 +85,8 @@ def locate(
     Result
         The same whatever the source and executor (``truth`` is never passed on).
     """
+    if not 0.0 < misplaced_rate < 1.0:
+        raise ValueError(f"misplaced rate must be in (0, 1), got {misplaced_rate!r}")
     src = (source if isinstance(source, Source)
            else MemorySource(source) if isinstance(source, Bundle) else open_source(source))
     opts = dict(options or {})

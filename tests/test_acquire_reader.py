@@ -154,7 +154,8 @@ def test_close_gets_every_read_when_the_caller_is_preempted(live, monkeypatch):
     finally:
         emu.close()
     assert took < 5.0 and not rc.close_notes
-    assert sum(len(b) for _, b in rc.drain()) == n_sent > 300
+    # the wait returns once 300 are sent; a prompt close may stop at exactly that many
+    assert sum(len(b) for _, b in rc.drain()) == n_sent >= 300
 
 
 def test_reader_without_impinj_extensions_is_a_clear_error(live):

@@ -193,3 +193,18 @@ def test_slot_probability_wants_the_others_in_ascending_order():
     with pytest.raises(ValueError, match="ascending"):
         slot_probability(np.array([0.0, 0.1, 0.05]), np.full(3, 0.01), 0.2, 0.01, (3, 3),
                          (0.05, 1e-4))
+
+
+def test_gap_variance_reaches_exponential_gaps_when_asked():
+    """The order confidence's gamma prior may be as broad as an exponential law (shape 1);
+    the walk's grid stops at MIN_SHAPE."""
+    rng = np.random.default_rng(8)
+    mu, shapes_walk, shapes_conf = 0.04, [], []
+    for _ in range(20):
+        x = np.concatenate([[0.0], np.cumsum(rng.exponential(mu, 59))])
+        x = np.sort(x + rng.normal(0, 0.003, 60))
+        sig = np.full(60, 0.003)
+        shapes_walk.append(mu * mu / gap_variance(x, sig, mu))
+        shapes_conf.append(mu * mu / gap_variance(x, sig, mu, min_shape=1.0))
+    assert min(shapes_walk) >= MIN_SHAPE - 1e-9
+    assert np.median(shapes_conf) < 2.0

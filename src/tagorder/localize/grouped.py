@@ -52,6 +52,7 @@ from tagorder.localize.neighbours import (
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 from tagorder.order import confidence
+from tagorder.order.slots import SIGMA_FLOOR_M, gap_variance
 
 
 def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -86,7 +87,10 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``).
 
     ``spacing_prior``: the true gaps' prior is the survey's own spacing
-    (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ)."""
+    (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ): its mean gap from
+    :func:`~tagorder.order.confidence.spacing_prior`, its variance the maximum-likelihood
+    one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100;
+    the lag-variance slope where a σ is missing)."""
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
         return
@@ -97,6 +101,11 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     ok = np.isfinite(sd) & (sd > 0)
     gap = np.abs(np.diff(x))
     prior = confidence.spacing_prior(x) if spacing_prior else None
+    if prior is not None and np.all(np.isfinite(s) & (s > 0)):
+        # the gaps' variance given the tags' σ's (maximum likelihood of the shelf as a
+        # random walk, session 18) rather than the lag-variance slope's
+        prior = (prior[0], gap_variance(x, np.maximum(s, SIGMA_FLOOR_M), prior[0],
+                                        min_shape=1.0))
     p_gap = np.full(len(gap), 0.5)
     if ok.any():
         p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)

@@ -52,12 +52,7 @@ import numpy as np
 from tagorder.model import Catalog, Misplacement, TagEstimate
 from tagorder.normal import normal_cdf
 from tagorder.order.confidence import spacing_prior
-from tagorder.order.slots import RATE, gap_variance, slot_probability
-
-SIGMA_FLOOR_M = 1e-4
-"""Smallest σ the shelf posterior takes (0.1 mm; no method places a tag better): a σ many
-orders of magnitude below its neighbours' leaves the walk's covariance not positive
-definite in floating point."""
+from tagorder.order.slots import RATE, SIGMA_FLOOR_M, gap_variance, slot_probability
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:

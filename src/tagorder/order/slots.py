@@ -70,6 +70,11 @@ REACH = 20
 WINDOW = 4
 """Books either side of an insertion index whose gaps weigh it."""
 
+SIGMA_FLOOR_M = 1e-4
+"""Smallest σ the walk is given (0.1 mm; no method places a tag better): a σ many orders of
+magnitude below its neighbours' leaves its covariance not positive definite in floating
+point."""
+
 MIN_SHAPE = 4.0
 """Least mu² / v of the walk's Gaussian gap (coefficient of variation 0.5): beyond it more
 than 2 % of the gap's mass lies below zero, and the walk no longer keeps the books in
@@ -174,11 +179,13 @@ def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
     return ll
 
 
-def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float) -> float:
+def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float, *,
+                 min_shape: float = MIN_SHAPE) -> float:
     """The gap variance that best explains a shelf's positions given their σ's.
 
     Maximum likelihood of the random walk (module docstring) in the positions' ascending
-    order, over shapes mu² / v on a log grid from :data:`MIN_SHAPE` to ``MAX_SHAPE``,
+    order, over 15 shapes mu² / v on a log grid from ``min_shape`` (the walk's
+    :data:`MIN_SHAPE`; the order confidence's gamma prior takes 1) to ``MAX_SHAPE``,
     without the positivity correction (sorted positions have none to make). It uses the
     books' own σ's, so the
     placement errors are not counted as scatter of the gaps (the lag-variance estimate of
@@ -186,7 +193,8 @@ def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float) -> float:
     at 20 books leaves it noisy: on 60 development shelves 1-3 cm apart four in five came
     out less regular than mu² / v = 4, where the truth is 12).
     """
-    var = mu_m * mu_m / _SHAPES
+    shapes = _SHAPES if min_shape == MIN_SHAPE else np.geomspace(min_shape, MAX_SHAPE, 15)
+    var = mu_m * mu_m / shapes
     x = np.asarray(x_m, dtype=np.float64)
     order = np.argsort(x, kind="stable")
     ll = walk_loglik(x[order], np.asarray(sigma_m, dtype=np.float64)[order], mu_m, var)

@@ -52,7 +52,7 @@ from tagorder.localize.neighbours import (
 from tagorder.localize.preprocess import VirtualArray
 from tagorder.model import TagEstimate, TagReads
 from tagorder.order import confidence
-from tagorder.order.slots import SIGMA_FLOOR_M, gap_variance
+from tagorder.order.slots import shelf_spacing
 
 
 def row_residuals(prob: Problem, xyz_m: np.ndarray) -> np.ndarray:
@@ -100,12 +100,14 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     sd = np.hypot(s[:-1], s[1:])
     ok = np.isfinite(sd) & (sd > 0)
     gap = np.abs(np.diff(x))
-    prior = confidence.spacing_prior(x) if spacing_prior else None
-    if prior is not None and np.all(np.isfinite(s) & (s > 0)):
+    if not spacing_prior:
+        prior = None
+    elif np.all(np.isfinite(s) & (s > 0)):
         # the gaps' variance given the tags' σ's (maximum likelihood of the shelf as a
         # random walk, session 18) rather than the lag-variance slope's
-        prior = (prior[0], gap_variance(x, np.maximum(s, SIGMA_FLOOR_M), prior[0],
-                                        min_shape=1.0))
+        prior = shelf_spacing(x, s, min_shape=1.0)
+    else:
+        prior = confidence.spacing_prior(x)
     p_gap = np.full(len(gap), 0.5)
     if ok.any():
         p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)

@@ -30,7 +30,7 @@ computed, and the smaller is its P(out):
 Why both: on 300 simulated shelves of the matched room (development seeds 100-199, then
 0-99 and 200-299) the shelf posterior alone cut the false alarms on clean 1-3 cm shelves
 from 17 to 6 (recall at 3-6 cm 89.7 → 87.7 %), but on the real D3 recordings, whose
-placements are off by 10-20 cm at σ's of 5-7 cm run after run, it trusted those
+placements are off by 7-20 cm at σ's of 5-8 cm run after run, it trusted those
 neighbours' positions and raised the false alarms on clean shelves from 3 to 5 in 96 runs;
 asking both to be sure gave 2 there, 4 on the simulated clean shelves and 86.5 % recall
 (``bench/results/README.md``, session 18).
@@ -51,8 +51,7 @@ import numpy as np
 
 from tagorder.model import Catalog, Misplacement, TagEstimate
 from tagorder.normal import normal_cdf
-from tagorder.order.confidence import spacing_prior
-from tagorder.order.slots import RATE, SIGMA_FLOOR_M, gap_variance, slot_probability
+from tagorder.order.slots import RATE, SIGMA_FLOOR_M, check_rate, shelf_spacing, slot_probability
 
 
 def _weighted_lis(seq: Sequence[int], weight: Sequence[float]) -> list[int]:
@@ -161,7 +160,7 @@ class _Row:
         """None (the three-book test alone) where a book lacks a position or σ, the ranks
         do not follow x (a method ranking by something else: the walk's windows are in
         x), or the shelf has no spacing (fewer than five books, or no inner span).
-        σ's below :data:`SIGMA_FLOOR_M` are raised to it here."""
+        σ's below :data:`~tagorder.order.slots.SIGMA_FLOOR_M` are raised to it."""
         xs = [t.x_m for t in placed]
         sig = [_sigma(t) for t in placed]
         if any(x is None for x in xs) or any(q is None for q in sig):
@@ -170,11 +169,10 @@ class _Row:
         if len(x) > 1 and np.any(np.diff(x) < 0):
             return None
         s = np.maximum(np.asarray(sig, dtype=np.float64), SIGMA_FLOOR_M)
-        prior = spacing_prior(x)
+        prior = shelf_spacing(x, s)
         if prior is None:
             return None
-        var = gap_variance(x, s, prior[0])
-        return cls(x, s, {t.epc: i for i, t in enumerate(placed)}, (prior[0], var))
+        return cls(x, s, {t.epc: i for i, t in enumerate(placed)}, prior)
 
     def p_out(self, t: TagEstimate, left: TagEstimate | None, right: TagEstimate | None,
               rate: float) -> float | None:
@@ -215,8 +213,7 @@ def misplaced_report(estimates: list[TagEstimate], catalog: Catalog, *,
     """
     if not 0.5 < sure < 1.0:
         raise ValueError(f"sure must be in (0.5, 1), got {sure!r}")
-    if not 0.0 < rate < 1.0:
-        raise ValueError(f"rate must be in (0, 1), got {rate!r}")
+    check_rate(rate)
     report = MisplacedReport()
     labels = catalog.label_of()
     by_epc = {e.epc: e for e in estimates}

@@ -57,7 +57,7 @@ import math
 import numpy as np
 
 from tagorder.normal import normal_cdf
-from tagorder.order.confidence import MAX_SHAPE
+from tagorder.order.confidence import MAX_SHAPE, spacing_prior
 
 RATE = 0.1
 """Default prior probability that a book is misplaced: issue 9's scenario (1-3 misplaced
@@ -201,6 +201,30 @@ def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float, *,
     return float(var[int(np.argmax(ll))])
 
 
+def check_rate(rate: float) -> float:
+    """``rate`` if it is a probability strictly between 0 and 1, else ValueError."""
+    if not 0.0 < rate < 1.0:
+        raise ValueError(f"misplaced rate must be in (0, 1), got {rate!r}")
+    return rate
+
+
+def shelf_spacing(x_m: np.ndarray, sigma_m: np.ndarray, *,
+                  min_shape: float = MIN_SHAPE) -> tuple[float, float] | None:
+    """A row's mean gap and gap variance from its ascending positions and their σ's.
+
+    The mean is :func:`tagorder.order.confidence.spacing_prior`'s (the inner ranks'
+    spread), the variance :func:`gap_variance`'s with σ's floored at
+    :data:`SIGMA_FLOOR_M`. None where ``spacing_prior`` has none (fewer than five tags,
+    no inner span).
+    """
+    x = np.asarray(x_m, dtype=np.float64)
+    prior = spacing_prior(x)
+    if prior is None:
+        return None
+    sigma = np.maximum(np.asarray(sigma_m, dtype=np.float64), SIGMA_FLOOR_M)
+    return prior[0], gap_variance(x, sigma, prior[0], min_shape=min_shape)
+
+
 def slot_probability(x_m: np.ndarray, sigma_m: np.ndarray, x_book_m: float,
                      sigma_book_m: float, slot: tuple[int, int],
                      prior: tuple[float, float], *, rate: float = RATE,
@@ -230,8 +254,7 @@ def slot_probability(x_m: np.ndarray, sigma_m: np.ndarray, x_book_m: float,
     float
         In [0, 1].
     """
-    if not 0.0 < rate < 1.0:
-        raise ValueError(f"rate must be in (0, 1), got {rate!r}")
+    check_rate(rate)
     x = np.asarray(x_m, dtype=np.float64)
     s = np.asarray(sigma_m, dtype=np.float64)
     n = len(x)

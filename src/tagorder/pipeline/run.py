@@ -17,7 +17,7 @@ from typing import Any
 
 from tagorder.localize import get_method
 from tagorder.model import Bundle, Result
-from tagorder.order.slots import RATE
+from tagorder.order.slots import RATE, check_rate
 from tagorder.pipeline.core import DEFAULT_METHOD, assemble_result
 from tagorder.pipeline.executors import Executor, InProcess, Job
 from tagorder.pipeline.jobs import LocateJob, finish, streamable
@@ -85,8 +85,7 @@ def locate(
     Result
         The same whatever the source and executor (``truth`` is never passed on).
     """
-    if not 0.0 < misplaced_rate < 1.0:
-        raise ValueError(f"misplaced rate must be in (0, 1), got {misplaced_rate!r}")
+    check_rate(misplaced_rate)
     src = (source if isinstance(source, Source)
            else MemorySource(source) if isinstance(source, Bundle) else open_source(source))
     opts = dict(options or {})

@@ -235,3 +235,28 @@ def test_interrupted_too_often_is_failed_not_retried(db_url, tmp_path):
         assert w.claim() is None  # nothing else to take
     finally:
         db.dispose()
+
+
+def test_the_misplaced_rate_setting_reaches_the_catalogue_diff(tmp_path, shelves):
+    """``Settings.misplaced_rate`` (``tagorder serve --misplaced-rate``) is the prior the
+    workers' catalogue diff uses: the service lists what the pipeline lists at that rate,
+    and on this shelf a far lower rate drops one of the three books."""
+    from tagorder.io import load_bundle
+    from tagorder.pipeline import locate_bundle
+
+    bundle = load_bundle(shelves[2])
+    flagged = {}
+    for rate in (0.3, 1e-9):
+        want = set(locate_bundle(bundle, "default", misplaced_rate=rate).misplaced)
+        url = f"sqlite:///{tmp_path / f'rate{rate}.db'}"
+        with client_for(url, tmp_path / f"d{rate}", misplaced_rate=rate) as c:
+            up = make_token(c.app, "upload")
+            r = upload(c, archive(shelves[2]), up)
+            assert r.status_code == 202, r.text
+            j = wait_status(c.get, r.json()["id"])
+            assert j["status"] == "done", j["error"]
+            flagged[rate] = set(j["result"]["misplaced"])
+            assert flagged[rate] == want
+            alerts = c.get("/api/alerts", params={"status": "open"}).json()
+            assert {a["epc"] for a in alerts} == want
+    assert flagged[1e-9] < flagged[0.3], "this shelf no longer tells the rates apart"

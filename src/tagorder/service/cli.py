@@ -43,13 +43,23 @@ def serve(
     smtp_port: Annotated[int, typer.Option(help="SMTP port.")] = 25,
     smtp_to: Annotated[list[str] | None, typer.Option(help="E-mail alerts to (repeatable).")]
     = None,
+    misplaced_rate: Annotated[float, typer.Option(
+        help="Prior probability that a book is misplaced, in (0, 1): an item is alerted "
+             "only where P(out of place) >= 0.99 given it. Lower for a tidier library.")]
+    = 0.1,
 ) -> None:
     """Run the backend service: API, workers and the dashboard."""
     import uvicorn
 
+    from tagorder.order.slots import check_rate
     from tagorder.service import create_app
 
+    try:
+        check_rate(misplaced_rate)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--misplaced-rate") from exc
     settings = _settings(db, data_dir, workers=workers, lease_s=lease_s,
+                         misplaced_rate=misplaced_rate,
                          abandon_after_s=abandon_after_h * 3600.0,
                          max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                          webhook_url=webhook_url, smtp_host=smtp_host, smtp_port=smtp_port,

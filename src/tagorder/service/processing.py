@@ -16,15 +16,17 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from tagorder.model import Bundle, Result
+from tagorder.order.slots import RATE
 from tagorder.service.catalog import catalog_for, import_catalog
 from tagorder.service.db import Database
 from tagorder.service.models import Alert, Measurement, Notification, Shelf
 from tagorder.service.settings import Settings
 
 
-def locate_stored(db: Database, bundle_dir: Path, method: str
-                  ) -> tuple[Result, Bundle, list[str]]:
-    """Load the bundle, choose its catalogue (module docstring), run the pipeline.
+def locate_stored(db: Database, bundle_dir: Path, method: str, *,
+                  misplaced_rate: float = RATE) -> tuple[Result, Bundle, list[str]]:
+    """Load the bundle, choose its catalogue (module docstring), run the pipeline
+    (``misplaced_rate``: the catalogue diff's prior rate, :mod:`tagorder.order.slots`).
 
     The database is used in short transactions only: none is open while locating."""
     from tagorder.io import load_bundle
@@ -45,7 +47,7 @@ def locate_stored(db: Database, bundle_dir: Path, method: str
             names = ", ".join(s.name for s in shelves)
         notes.append("the server knew none of these items: the bundle's catalog.csv was "
                      f"imported (shelves {names})")
-    result = locate_bundle(bundle, method)
+    result = locate_bundle(bundle, method, misplaced_rate=misplaced_rate)
     return result, bundle, notes
 
 

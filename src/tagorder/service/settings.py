@@ -29,6 +29,9 @@ class Settings:
         Processing threads (0: none; surveys stay queued, for tests of the queue).
     method : str
         The localization method surveys are processed with.
+    misplaced_rate : float
+        Prior probability that a book is misplaced, in (0, 1): an item is alerted only
+        where P(out of place) ≥ 0.99 given it (:mod:`tagorder.order.slots`).
     lease_s : float
         A running survey whose worker has not been heard of for this long (the process
         died) is taken up again by another worker.
@@ -57,6 +60,7 @@ class Settings:
     max_upload_bytes: int = 200 * 1024 * 1024
     workers: int = 1
     method: str = "default"
+    misplaced_rate: float = 0.1
     lease_s: float = 60.0
     max_attempts: int = 3
     poll_s: float = 0.5

@@ -192,7 +192,8 @@ class Workers:
                 assert survey is not None
                 path = self.settings.data_dir / "surveys" / survey.digest
                 method = survey.method
-            result, bundle, notes = locate_stored(self.db, path, method)
+            result, bundle, notes = locate_stored(
+                self.db, path, method, misplaced_rate=self.settings.misplaced_rate)
             self.record_done(sid, result, bundle, notes)
         except Exception as exc:
             if isinstance(exc, BundleError):

@@ -128,3 +128,23 @@ def test_locate_stream_and_local_dask_match_in_memory(bundle_dir, tmp_path):
         orders[name] = [t["epc"] for t in sorted(res["tags"], key=lambda t: t["rank"])]
     assert orders["stream"] == orders["memory"]
     assert orders["dask"] == orders["memory"]
+
+
+def test_the_clis_misplaced_rate_defaults_are_the_librarys():
+    """The CLIs keep their imports light, so their defaults are literals: they must stay
+    slots.RATE, and serve refuses a rate outside (0, 1) before it starts."""
+    import inspect
+
+    from tagorder.cli import locate
+    from tagorder.order.slots import RATE
+    from tagorder.service.cli import serve
+    from tagorder.service.settings import Settings
+
+    for fn in (locate, serve):
+        assert inspect.signature(fn).parameters["misplaced_rate"].default == RATE
+    assert Settings().misplaced_rate == RATE
+    with pytest.raises(ValueError, match="rate"):
+        Settings(misplaced_rate=float("nan"))
+    r = runner.invoke(app, ["serve", "--misplaced-rate", "2"])
+    assert r.exit_code != 0
+    assert "misplaced rate must be in (0, 1)" in r.output

@@ -194,7 +194,7 @@ def locate(
     misplaced_rate: Annotated[float, typer.Option(
         help="Prior probability that a book is misplaced (the catalogue diff's: an item is "
              "listed only where P(out of place) >= 0.99 given it), in (0, 1). Lower for a "
-             "tidier library: a shorter, surer list.")] = 0.1,
+             "tidier library: a shorter, surer list.")] = 0.1,  # slots.RATE (a test checks)
 ) -> None:
     """Locate and order the tags of a bundle or recording; list misplaced items if it has a
     catalogue."""

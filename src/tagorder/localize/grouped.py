@@ -89,8 +89,9 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     ``spacing_prior``: the true gaps' prior is the survey's own spacing
     (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ): its mean gap from
     :func:`~tagorder.order.confidence.spacing_prior`, its variance the maximum-likelihood
-    one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100;
-    the lag-variance slope where a σ is missing)."""
+    one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100),
+    or the lag-variance slope for the whole survey where any tag's σ is not finite and
+    positive."""
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
         return

@@ -44,26 +44,24 @@ def serve(
     smtp_to: Annotated[list[str] | None, typer.Option(help="E-mail alerts to (repeatable).")]
     = None,
     misplaced_rate: Annotated[float, typer.Option(
-        help="Prior probability that a book is misplaced, in (0, 1): an item is alerted "
-             "only where P(out of place) >= 0.99 given it. Lower for a tidier library.")]
-    = 0.1,
+        help="Prior probability that a book is misplaced, in (0, 1), for the default "
+             "method's catalogue diff: an item is alerted only where P(out of place) >= "
+             "0.99 given it. Lower for a tidier library.")] = 0.1,  # slots.RATE
 ) -> None:
     """Run the backend service: API, workers and the dashboard."""
     import uvicorn
 
-    from tagorder.order.slots import check_rate
     from tagorder.service import create_app
 
-    try:
-        check_rate(misplaced_rate)
+    try:  # Settings checks the rate
+        settings = _settings(db, data_dir, workers=workers, lease_s=lease_s,
+                             misplaced_rate=misplaced_rate,
+                             abandon_after_s=abandon_after_h * 3600.0,
+                             max_upload_bytes=int(max_upload_mb * 1024 * 1024),
+                             webhook_url=webhook_url, smtp_host=smtp_host,
+                             smtp_port=smtp_port, smtp_to=tuple(smtp_to or ()))
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--misplaced-rate") from exc
-    settings = _settings(db, data_dir, workers=workers, lease_s=lease_s,
-                         misplaced_rate=misplaced_rate,
-                         abandon_after_s=abandon_after_h * 3600.0,
-                         max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-                         webhook_url=webhook_url, smtp_host=smtp_host, smtp_port=smtp_port,
-                         smtp_to=tuple(smtp_to or ()))
     if demo:
         from tagorder.service.demo import load_demo
 

@@ -6,6 +6,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tagorder.order.slots import RATE, check_rate
+
 
 def default_data_dir() -> Path:
     """``$TAGORDER_DATA_DIR`` or ``./tagorder-data``."""
@@ -30,8 +32,10 @@ class Settings:
     method : str
         The localization method surveys are processed with.
     misplaced_rate : float
-        Prior probability that a book is misplaced, in (0, 1): an item is alerted only
-        where P(out of place) ≥ 0.99 given it (:mod:`tagorder.order.slots`).
+        Prior probability that a book is misplaced, in (0, 1), for the catalogue diff of
+        methods with σ's (the default's): an item is alerted only where P(out of place)
+        ≥ 0.99, the smaller of the three-book test and the shelf posterior at this rate
+        (:mod:`tagorder.order.misplaced`). Checked when the settings are made.
     lease_s : float
         A running survey whose worker has not been heard of for this long (the process
         died) is taken up again by another worker.
@@ -60,7 +64,7 @@ class Settings:
     max_upload_bytes: int = 200 * 1024 * 1024
     workers: int = 1
     method: str = "default"
-    misplaced_rate: float = 0.1
+    misplaced_rate: float = RATE
     lease_s: float = 60.0
     max_attempts: int = 3
     poll_s: float = 0.5
@@ -72,6 +76,9 @@ class Settings:
     smtp_to: tuple[str, ...] = ()
     notify_attempts: int = 5
     notify_backoff_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_rate(self.misplaced_rate)
 
     def url(self) -> str:
         """The database URL in use."""

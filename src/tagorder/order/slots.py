@@ -139,9 +139,6 @@ def chain_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float, var_m2: floa
     return ll
 
 
-_SHAPES = np.geomspace(MIN_SHAPE, MAX_SHAPE, 15)
-
-
 def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
                 var_m2: np.ndarray) -> np.ndarray:
     """:func:`chain_loglik` for many gap variances at once, by a Kalman filter (O(m)).
@@ -193,7 +190,7 @@ def gap_variance(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float, *,
     at 20 books leaves it noisy: on 60 development shelves 1-3 cm apart four in five came
     out less regular than mu² / v = 4, where the truth is 12).
     """
-    shapes = _SHAPES if min_shape == MIN_SHAPE else np.geomspace(min_shape, MAX_SHAPE, 15)
+    shapes = np.geomspace(min_shape, MAX_SHAPE, 15)
     var = mu_m * mu_m / shapes
     x = np.asarray(x_m, dtype=np.float64)
     order = np.argsort(x, kind="stable")

@@ -145,7 +145,12 @@ order. So:
     placement errors as scatter of the gaps: dev seeds 100-109 pooled, [0.5, 0.8) 0.076
     -> 0.057 under-confident (the bench's seeds: 0.102 -> 0.076); the real sets'
     [0, 0.5) 0.37 / 0.45 -> 0.37 / 0.38 and [0.8, 0.95) 0.89 / 0.98 -> 0.89 / 0.96,
-    [0.5, 0.8) 0.65 / 0.87 -> 0.65 / 0.86.
+    [0.5, 0.8) 0.65 / 0.87 -> 0.65 / 0.86. Since session 19 a gap's error is Student's t
+    with :data:`~tagorder.order.confidence.ERROR_DOF` = 4 degrees of freedom at the σ's
+    (``error_dof``; :mod:`tagorder.order.confidence`, "Heavy tails"): the real errors over
+    their σ are peaked with long tails. The real sets' [0.5, 0.8) 0.65 / 0.86 -> 0.64 /
+    0.72, [0.8, 0.95) 0.89 / 0.96 -> 0.90 / 0.96; the bench's simulated settings, pooled,
+    [0, 0.5) 0.38 / 0.42 -> 0.40 / 0.34, [0.5, 0.8) 0.62 / 0.69 -> 0.64 / 0.62.
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
@@ -181,6 +186,7 @@ from tagorder.localize.neighbours import (
 )
 from tagorder.localize.preprocess import PI_MIN_TAGS, VirtualArray, pi_declared, virtual_array
 from tagorder.model import TagEstimate, TagReads
+from tagorder.order.confidence import ERROR_DOF, check_dof
 
 __all__ = ["DefaultLocalizer", "order_confidence", "pair_residuals", "pair_sigma_x",
            "sandwich_sigma_x"]
@@ -673,6 +679,11 @@ class DefaultLocalizer(HologramLocalizer):
         The confidence's prior on the true gap between neighbours is the survey's own
         spacing (:mod:`tagorder.order.confidence`; item 11); False the flat prior,
         Φ(gap/σ), as before session 17.
+    error_dof : int or None
+        The confidence's law of a gap's error: Student's t with this many degrees of
+        freedom (≥ 3) at the tags' σ's (:data:`~tagorder.order.confidence.ERROR_DOF`, 4;
+        :mod:`tagorder.order.confidence`, "Heavy tails"); None Gaussian, as before
+        session 19.
     sample_tags : int
         With ``baseline='adaptive'``, about how many tags of a larger survey are split
         for the risk estimate (:func:`~tagorder.localize.baseline.in_sample`; default
@@ -705,6 +716,7 @@ class DefaultLocalizer(HologramLocalizer):
                  window_sigmas: float = WINDOW_SIGMAS, survey_pi: bool = True,
                  coherent_peak: float = COHERENT_PEAK, coherent_rho: float = COHERENT_RHO,
                  sigma_pool: bool = True, spacing_prior: bool = True,
+                 error_dof: int | None = ERROR_DOF,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -747,6 +759,7 @@ class DefaultLocalizer(HologramLocalizer):
         self.survey_pi = _flag("survey_pi", survey_pi)
         self.sigma_pool = _flag("sigma_pool", sigma_pool)
         self.spacing_prior = _flag("spacing_prior", spacing_prior)
+        self.error_dof = check_dof(error_dof)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 
@@ -803,7 +816,7 @@ class DefaultLocalizer(HologramLocalizer):
             choose_coherent(ests, self.coherent_peak, self.coherent_rho)
         if self.sigma_pool:
             pool_sigma(ests)
-        order_confidence(ests, spacing_prior=self.spacing_prior)
+        order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof)
         return ests, unplaced
 
     def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray,

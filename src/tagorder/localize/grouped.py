@@ -82,9 +82,12 @@ def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
     return float(1.0 / np.sqrt(info)) if info > 0 else float("inf")
 
 
-def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) -> None:
+def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
+                     error_dof: int | None = None) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
-    both its neighbours along x (Gaussian errors with the tags' ``sigma_x_m``).
+    both its neighbours along x (errors of sd the tags' ``sigma_x_m``: Gaussian, or with
+    ``error_dof`` = ν Student's t of ν degrees of freedom, :mod:`tagorder.order.confidence`,
+    "Heavy tails").
 
     ``spacing_prior``: the true gaps' prior is the survey's own spacing
     (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ): its mean gap from
@@ -92,6 +95,7 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
     one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100),
     or the lag-variance slope for the whole survey where any tag's σ is not finite and
     positive."""
+    error_dof = confidence.check_dof(error_dof)
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
         return
@@ -111,7 +115,8 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False) ->
         prior = confidence.spacing_prior(x)
     p_gap = np.full(len(gap), 0.5)
     if ok.any():
-        p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior)
+        p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior, error_dof,
+                                                 span_m=float(x[-1] - x[0]))
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap

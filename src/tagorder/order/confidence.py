@@ -20,6 +20,28 @@ exponential law (items dropped at random, not stood side by side) the product of
 probabilities is too sure under either prior (synthetic shelves of 8 tags: 0.12 in
 [0.8, 0.95)), this one no more than the flat one. numpy only (the CLI's locate path avoids
 importing scipy).
+
+Heavy tails (session 19). The errors are not Gaussian. A tag's along-shelf error over its σ
+(each run's median error removed) has about unit rms, but it is peaked with long tails: on
+the real development sets (24 runs each) the median |z| is 0.44-0.56 on D1, D2 test and D3
+(Gaussian 0.67) and 0.70 on D2 train, |z| > 1 for 19-33 % (Gaussian 32 %), |z| > 2 for
+0-16 % (4.6 %); the matched D2-geometry room has 0.51 / 27 % / 2.6 %. Under a Gaussian law,
+then, most gaps of one or two σ are surer than stated: the real [0.5, 0.8) bin said 0.65
+for tags right 86 % of the time, and the simulated one 0.62 for 0.68-0.69 (the robot
+settings). With ``dof`` = ν the gap's error is Student's t with ν degrees of freedom and
+the same sd (its kernel (1 + z²/ν)^(−(ν+1)/2) in the quadrature, its CDF for the flat
+prior). ``default`` takes :data:`ERROR_DOF`; ``tagorder-grouped`` and the rest keep the
+Gaussian law.
+
+A t law's tails are polynomial, so against the gamma prior alone a measured gap far beyond
+any spacing would be put down to two huge errors, and grow *less* sure the larger it is
+(on a 1 m survey 3 cm apart, the gap's sd 5 cm: 0.88 at 10 cm, 0.80 at 20 cm, 0.64 at
+50 cm). But such a gap is a real one (a shelf's
+end, books taken out). So with ``dof`` the prior on |t| is a mixture: the spacing's gamma
+law, and with weight :data:`OTHER_GAP` a uniform law on [0, L], L the survey's span: a
+gap's probability tends to 1 as it grows (there: 0.88, 0.81, 0.96); between a spacing's
+explanation and a real gap's it may still dip.
+(Under the Gaussian law the gamma prior's tail is the heavier one, and it is not needed.)
 """
 
 from __future__ import annotations
@@ -28,7 +50,7 @@ import math
 
 import numpy as np
 
-from tagorder.normal import normal_cdf
+from tagorder.normal import normal_cdf, student_cdf
 
 MIN_TAGS = 5
 """Fewest ranked tags whose spacing is estimated; fewer keep the flat prior."""
@@ -38,6 +60,17 @@ MAX_SHAPE = 100.0
 than its errors explain is treated as nearly regularly spaced, never as exactly so. On the
 real development sets (6-8 tags 4-8 cm apart) shapes of 30, 100 and 10⁴ gave the same
 reliability table to 0.003."""
+
+ERROR_DOF = 4
+"""``default``'s gap-error law: Student's t with 4 degrees of freedom (module docstring,
+"Heavy tails"). Chosen from ν = 3, 4, 5 and Gaussian on development data (the real
+train sets, and the simulated settings at seeds 100-105), by the worst pooled reliability
+bin: ν = 3 simulated 0.090 too sure; ν = 4 simulated 0.051 too sure, real train 0.051 too
+unsure; ν = 5 real train 0.10 and Gaussian 0.19 too unsure."""
+
+OTHER_GAP = 0.01
+"""With ``dof``: the prior probability that a gap between neighbours is not a spacing
+(module docstring, "Heavy tails")."""
 
 _GRID = 256
 _SPAN = 8.0  # the grid covers the mean ± this many prior standard deviations
@@ -98,8 +131,19 @@ def spacing_prior(x_m: np.ndarray) -> tuple[float, float] | None:
     return mu, max(v, 0.0)
 
 
+def check_dof(dof: int | None) -> int | None:
+    """``dof`` if it is None (Gaussian errors) or an integer ≥ 3 (a unit-variance t law
+    needs ν > 2); a ValueError naming it otherwise."""
+    if dof is None:
+        return None
+    if isinstance(dof, bool) or not isinstance(dof, int | np.integer) or dof < 3:
+        raise ValueError(f"error_dof must be None (Gaussian) or an integer >= 3, got {dof!r}")
+    return int(dof)
+
+
 def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
-                      prior: tuple[float, float] | None) -> np.ndarray:
+                      prior: tuple[float, float] | None,
+                      dof: int | None = None, span_m: float | None = None) -> np.ndarray:
     """P(the true order is the measured one) for each measured gap (module docstring).
 
     Parameters
@@ -110,6 +154,13 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
         Standard deviation of each gap's error, metres, > 0 and finite.
     prior : (mu_m, var_m2) or None
         :func:`spacing_prior`'s; None is the flat prior, Φ(g/s).
+    dof : int or None
+        The gap error's law: None Gaussian of sd ``sd_m``; ν ≥ 3 Student's t with ν
+        degrees of freedom scaled to the same sd (scale s·√((ν − 2)/ν); module
+        docstring, "Heavy tails").
+    span_m : float or None
+        With a prior and ``dof``: the longest a gap that is not a spacing can be (the
+        survey's span, metres); None takes the largest of ``gap_m`` and the mean spacing.
 
     Returns
     -------
@@ -118,7 +169,12 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
     """
     g = np.abs(np.asarray(gap_m, dtype=np.float64))
     s = np.asarray(sd_m, dtype=np.float64)
+    dof = check_dof(dof)
+    if dof is not None:
+        s = s * math.sqrt((dof - 2) / dof)  # the t law's scale for an sd of sd_m
     if prior is None:
+        if dof is not None:
+            return student_cdf(g / s, dof).reshape(g.shape)
         return np.asarray(normal_cdf(g / s), dtype=np.float64).reshape(g.shape)
     mu, var = prior
     shape = MAX_SHAPE if var <= 0 else min(max(mu * mu / var, 1.0), MAX_SHAPE)
@@ -127,11 +183,28 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
     t = lo + (np.arange(_GRID) + 0.5) * (hi - lo) / _GRID  # (G,) midpoints, all > 0
     log_q = (shape - 1.0) * np.log(t) - shape * t / mu
     log_q -= log_q.max()
-    a = -0.5 * ((g[:, None] - t[None, :]) / s[:, None]) ** 2 + log_q[None, :]
-    b = -0.5 * ((g[:, None] + t[None, :]) / s[:, None]) ** 2 + log_q[None, :]
-    # g ≥ 0 and t > 0: every term of a is at least its term of b, so the largest of all
-    # is in a, its sum is ≥ 1 after the shift, and the result is in [0.5, 1]
-    top = a.max(axis=1)[:, None]
-    sum_a = np.exp(a - top).sum(axis=1)
-    sum_b = np.exp(b - top).sum(axis=1)
-    return sum_a / (sum_a + sum_b)
+    if dof is None:
+        a = -0.5 * ((g[:, None] - t[None, :]) / s[:, None]) ** 2 + log_q[None, :]
+        b = -0.5 * ((g[:, None] + t[None, :]) / s[:, None]) ** 2 + log_q[None, :]
+        # g ≥ 0 and t > 0: every term of a is at least its term of b, so the largest of
+        # all is in a, its sum is ≥ 1 after the shift, and the result is in [0.5, 1]
+        top = a.max(axis=1)[:, None]
+        sum_a = np.exp(a - top).sum(axis=1)
+        sum_b = np.exp(b - top).sum(axis=1)
+        return sum_a / (sum_a + sum_b)
+    # the t law's tails are polynomial: densities in linear space do not underflow
+    w = np.exp(log_q)
+    w /= w.sum()  # the gamma law on the grid, total 1
+    c = math.exp(math.lgamma(0.5 * (dof + 1)) - math.lgamma(0.5 * dof)) / math.sqrt(dof * math.pi)
+    z_a = (g[:, None] - t[None, :]) / s[:, None]
+    z_b = (g[:, None] + t[None, :]) / s[:, None]
+    dens_a = (c / s) * ((1.0 + z_a * z_a / dof) ** (-0.5 * (dof + 1)) @ w)
+    dens_b = (c / s) * ((1.0 + z_b * z_b / dof) ** (-0.5 * (dof + 1)) @ w)
+    # a gap that is not a spacing: uniform on [0, L] (module docstring, "Heavy tails")
+    length = float(span_m) if span_m is not None and span_m > 0 else max(float(g.max()), mu)
+    f_g = student_cdf(g / s, dof)
+    flat_a = (f_g - student_cdf((g - length) / s, dof)) / length
+    flat_b = (student_cdf((g + length) / s, dof) - f_g) / length
+    num = (1.0 - OTHER_GAP) * dens_a + OTHER_GAP * flat_a
+    den = num + (1.0 - OTHER_GAP) * dens_b + OTHER_GAP * flat_b
+    return np.clip(num / den, 0.5, 1.0)

@@ -1,0 +1,136 @@
+"""Session 19: the confidence's heavy-tailed error law (tagorder.order.confidence,
+"Heavy tails") and the t CDF it needs without scipy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import t as student_t
+
+from tagorder.localize.default import DefaultLocalizer
+from tagorder.localize.grouped import order_confidence
+from tagorder.model import TagEstimate
+from tagorder.normal import normal_cdf, student_cdf
+from tagorder.order.confidence import ERROR_DOF, check_dof, order_probability
+
+
+def _est(epc: str, x: float, sigma: float) -> TagEstimate:
+    return TagEstimate(epc=epc, x_m=x, y_m=0.5, z_m=0.0, order_key=x, confidence=0.0,
+                       info={"sigma_x_m": sigma})
+
+
+def test_student_cdf_is_scipys():
+    z = np.linspace(-40.0, 40.0, 801)
+    for dof in (1, 2, 3, 4, 5, 8, 13, 30):
+        np.testing.assert_allclose(student_cdf(z, dof), student_t.cdf(z, dof), atol=1e-13)
+    assert student_cdf(0.0, 4).shape == ()
+    assert float(student_cdf(0.0, 7)) == 0.5
+    for bad in (0, -3, 2.5, True, "4"):
+        with pytest.raises(ValueError, match="dof"):
+            student_cdf(1.0, bad)
+
+
+def test_check_dof():
+    assert check_dof(None) is None
+    assert check_dof(np.int64(4)) == 4
+    for bad in (2, 1, 0, 4.0, True, "4"):
+        with pytest.raises(ValueError, match="error_dof"):
+            check_dof(bad)
+    with pytest.raises(ValueError, match="error_dof"):
+        DefaultLocalizer(error_dof=2)
+    assert DefaultLocalizer().error_dof == ERROR_DOF == 4
+    assert DefaultLocalizer(error_dof=None).error_dof is None
+
+
+def test_flat_prior_is_the_unit_variance_t_cdf():
+    g = np.array([0.0, 0.01, 0.03, 0.1, 0.3])
+    s = np.array([0.02, 0.02, 0.05, 0.01, 0.02])
+    for dof in (3, 4, 9):
+        scale = s * math.sqrt((dof - 2) / dof)
+        np.testing.assert_allclose(order_probability(g, s, None, dof),
+                                   student_t.cdf(g / scale, dof), rtol=1e-12)
+    # the same sd, heavier tails: surer for a gap of about one sd, less sure far out
+    one, far = np.array([0.02]), np.array([0.1])
+    sd = np.array([0.02])
+    assert order_probability(one, sd, None, 4)[0] > normal_cdf(1.0)
+    assert 1.0 - order_probability(far, sd, None, 4)[0] > 100 * (1.0 - normal_cdf(5.0))
+
+
+def test_t_kernel_against_a_fine_integral_and_bounds():
+    mu, shape, dof = 0.03, 4.0, 4
+    t = np.linspace(1e-7, 0.3, 200_000)
+    q = t ** (shape - 1) * np.exp(-shape * t / mu)
+    for s in (0.005, 0.01, 0.03):
+        c = s * math.sqrt((dof - 2) / dof)
+        g = np.array([0.0, 0.005, 0.02, 0.05])
+        a = (student_t.pdf((g[:, None] - t) / c, dof) * q).sum(1)
+        b = (student_t.pdf((g[:, None] + t) / c, dof) * q).sum(1)
+        got = order_probability(g, np.full(4, s), (mu, mu * mu / shape), dof)
+        np.testing.assert_allclose(got, a / (a + b), atol=0.005)
+    g = np.linspace(0.0, 0.5, 51)
+    for s in (1e-6, 0.01, 0.05, 10.0):
+        p = order_probability(g, np.full_like(g, s), (mu, 1e-4), dof, span_m=1.0)
+        assert np.all(np.isfinite(p)) and np.all((p >= 0.5 - 1e-12) & (p <= 1.0))
+        assert p[0] == pytest.approx(0.5)
+    assert order_probability(np.array([0.05]), np.array([1e-6]), (mu, 1e-4), dof)[0] == 1.0
+    assert order_probability(np.array([0.05]), np.array([100.0]), (mu, 1e-4), dof)[0] < 0.501
+    # many degrees of freedom: the Gaussian answer
+    g = np.array([0.01, 0.03, 0.06])
+    np.testing.assert_allclose(order_probability(g, np.full(3, 0.02), (mu, 1e-4), 2000),
+                               order_probability(g, np.full(3, 0.02), (mu, 1e-4)),
+                               atol=2e-3)
+
+
+def test_a_gap_far_beyond_the_spacing_is_a_real_gap():
+    # 3 cm spacing, gap sd 5 cm, a 1 m survey: under the spacing's gamma law alone a t
+    # law's polynomial tails make a 50 cm gap ambiguous; the uniform share says it is real
+    mu, sd = 0.03, np.full(3, 0.05)
+    g = np.array([0.1, 0.5, 0.9])
+    p = order_probability(g, sd, (mu, 1e-4), 4, span_m=1.0)
+    assert p[1] > 0.95 and p[2] > p[1]
+    gauss = order_probability(g, sd, (mu, 1e-4))
+    assert np.all(gauss[1:] > 0.999)
+    # the uniform share is what does it
+    from tagorder.order import confidence
+    old = confidence.OTHER_GAP
+    try:
+        confidence.OTHER_GAP = 0.0
+        assert order_probability(g, sd, (mu, 1e-4), 4, span_m=1.0)[1] < 0.7
+    finally:
+        confidence.OTHER_GAP = old
+
+
+def _reliability(dof: int | None, rng: np.random.Generator) -> dict[str, float]:
+    """observed - stated per bin (bins with at least 80 tags) on synthetic shelves of 12
+    regularly spaced items (gamma gaps, mean 5 cm, CV 0.2) read with errors t(3) of sd σ:
+    peaked with long tails, as measured on the real recordings."""
+    stated, right = [], []
+    for _ in range(400):
+        n = 12
+        x_true = np.concatenate([[0.0], np.cumsum(rng.gamma(25.0, 0.002, n - 1))])
+        sig = rng.uniform(0.015, 0.05, n)
+        x = x_true + sig * rng.standard_t(3, n) / math.sqrt(3.0)
+        ests = [_est(f"{i:02d}", float(v), float(s))
+                for i, (v, s) in enumerate(zip(x, sig, strict=True))]
+        order_confidence(ests, spacing_prior=True, error_dof=dof)
+        measured = [e.epc for e in sorted(ests, key=lambda e: e.order_key)]
+        for e in ests:
+            stated.append(e.confidence)
+            right.append(measured.index(e.epc) == int(e.epc))
+    c, ok = np.array(stated), np.array(right, dtype=float)
+    out = {}
+    for lo, hi in ((0.0, 0.5), (0.5, 0.8), (0.8, 0.95), (0.95, 0.99), (0.99, 1.01)):
+        m = (c >= lo) & (c < hi)
+        if m.sum() >= 80:
+            out[f"{lo:g}"] = float(ok[m].mean() - c[m].mean())
+    return out
+
+
+def test_heavy_tails_calibrate_where_the_gaussian_law_is_underconfident():
+    gauss = _reliability(None, np.random.default_rng(5))
+    heavy = _reliability(ERROR_DOF, np.random.default_rng(5))
+    assert gauss["0.5"] > 0.08  # the Gaussian law says too little in the middle
+    assert max(abs(v) for v in heavy.values()) < 0.06
+    assert abs(heavy["0.5"]) < 0.5 * gauss["0.5"]

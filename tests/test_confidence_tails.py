@@ -35,7 +35,7 @@ def test_student_cdf_is_scipys():
 def test_check_dof():
     assert check_dof(None) is None
     assert check_dof(np.int64(4)) == 4
-    for bad in (2, 1, 0, 4.0, True, "4"):
+    for bad in (2, 1, 0, 4.0, True, "4", 201, 10 ** 8):
         with pytest.raises(ValueError, match="error_dof"):
             check_dof(bad)
     with pytest.raises(ValueError, match="error_dof"):
@@ -74,13 +74,87 @@ def test_t_kernel_against_a_fine_integral_and_bounds():
         p = order_probability(g, np.full_like(g, s), (mu, 1e-4), dof, span_m=1.0)
         assert np.all(np.isfinite(p)) and np.all((p >= 0.5 - 1e-12) & (p <= 1.0))
         assert p[0] == pytest.approx(0.5)
-    assert order_probability(np.array([0.05]), np.array([1e-6]), (mu, 1e-4), dof)[0] == 1.0
+    assert order_probability(np.array([0.05]), np.array([1e-6]), (mu, 1e-4), dof)[0] \
+        == pytest.approx(1.0, abs=1e-9)
     assert order_probability(np.array([0.05]), np.array([100.0]), (mu, 1e-4), dof)[0] < 0.501
     # many degrees of freedom: the Gaussian answer
     g = np.array([0.01, 0.03, 0.06])
-    np.testing.assert_allclose(order_probability(g, np.full(3, 0.02), (mu, 1e-4), 2000),
+    np.testing.assert_allclose(order_probability(g, np.full(3, 0.02), (mu, 1e-4), 200),
                                order_probability(g, np.full(3, 0.02), (mu, 1e-4)),
                                atol=2e-3)
+
+
+def _mixture_reference(g: float, s: float, mu: float, shape: float, span: float,
+                       dof: int, eps: float) -> float:
+    """P(true order | gap g) by scipy's quad: t errors of sd s, the true gap's prior
+    (1 - eps) gamma(mean mu, shape) + eps uniform on [0, span]."""
+    from scipy.integrate import quad
+
+    c = s * math.sqrt((dof - 2) / dof)
+    top = 8.0 * mu
+
+    def gamma(t: float) -> float:
+        return t ** (shape - 1) * math.exp(-shape * t / mu)
+
+    z = quad(gamma, 0, top, points=[mu], limit=200)[0]
+
+    def side(sign: float) -> float:
+        def f(t: float) -> float:
+            return student_t.pdf((g - sign * t) / c, dof) / c
+
+        near = quad(lambda t: f(t) * gamma(t) / z, 0, top, points=[mu], limit=200)[0]
+        return (1 - eps) * near + eps * quad(f, 0, span, points=[g], limit=200)[0] / span
+
+    return side(1.0) / (side(1.0) + side(-1.0))
+
+
+def test_the_mixture_against_quadrature():
+    # the 1 % uniform share on [0, L] with L != 1, integrated by scipy: a wrong weight or a
+    # density that does not integrate to one shows
+    from tagorder.order import confidence
+    rng = np.random.default_rng(2)
+    for _ in range(12):
+        mu, shape = rng.uniform(0.01, 0.08), rng.uniform(4.0, 60.0)
+        s, span, g = rng.uniform(0.005, 0.06), rng.uniform(0.3, 3.0), rng.uniform(0.0, 0.3)
+        want = _mixture_reference(g, s, mu, shape, span, 4, confidence.OTHER_GAP)
+        got = order_probability(np.array([g]), np.array([s]), (mu, mu * mu / shape), 4,
+                                span_m=span)[0]
+        assert got == pytest.approx(want, abs=3e-3), (mu, shape, s, span, g)
+    # a span shorter than a gap measured is taken as that gap
+    one = order_probability(np.array([1.0]), np.array([0.05]), (0.03, 1e-4), 4, span_m=0.3)
+    assert one[0] > 0.99
+    # edge cases behave as the Gaussian branch does
+    assert order_probability(np.array([]), np.array([]), (0.03, 1e-4), 4).shape == (0,)
+    assert order_probability(np.array([0.05]), np.array([np.inf]), (0.03, 1e-4), 4)[0] == 0.5
+
+
+def test_order_confidence_passes_the_span_and_default_its_law():
+    from tagorder import sim
+    from tagorder.pipeline import locate_bundle
+
+    x = np.array([0.0, 0.03, 0.05, 0.09, 0.12, 0.15, 0.55, 0.58])
+    sig = np.full(len(x), 0.02)
+    ests = [_est(str(i), float(v), 0.02) for i, v in enumerate(x)]
+    order_confidence(ests, spacing_prior=True, error_dof=4)
+    from tagorder.order.slots import shelf_spacing
+    prior = shelf_spacing(x, sig, min_shape=1.0)
+    p = order_probability(np.diff(x), np.full(len(x) - 1, math.hypot(0.02, 0.02)), prior, 4,
+                          span_m=float(x[-1] - x[0]))
+    assert ests[6].confidence == pytest.approx(p[5] * p[6], rel=1e-12)
+    assert ests[0].confidence == pytest.approx(p[0], rel=1e-12)
+    # default: its confidences are order_confidence's with its error law
+    bundle = sim.simulate("mobitagbot-prevalent", seed=4, n_tags=12)
+    conf = {}
+    for dof in (ERROR_DOF, None):
+        got = locate_bundle(bundle, "default", options={"error_dof": dof}).tags
+        again = [TagEstimate(epc=e.epc, x_m=e.x_m, y_m=e.y_m, z_m=e.z_m,
+                             order_key=e.order_key, confidence=0.0, info=dict(e.info))
+                 for e in got]
+        order_confidence(again, spacing_prior=True, error_dof=dof)
+        assert [e.confidence for e in got] == pytest.approx([e.confidence for e in again],
+                                                            rel=1e-12)
+        conf[dof] = [e.confidence for e in got]
+    assert conf[ERROR_DOF] != pytest.approx(conf[None], abs=1e-3)
 
 
 def test_a_gap_far_beyond_the_spacing_is_a_real_gap():

@@ -68,6 +68,10 @@ train sets, and the simulated settings at seeds 100-105), by the worst pooled re
 bin: ν = 3 simulated 0.090 too sure; ν = 4 simulated 0.051 too sure, real train 0.051 too
 unsure; ν = 5 real train 0.10 and Gaussian 0.19 too unsure."""
 
+MAX_DOF = 200
+"""Most degrees of freedom accepted (the t CDF's sums take ν/2 terms; at 200 the law is
+within 0.002 of the Gaussian, which ``None`` gives)."""
+
 OTHER_GAP = 0.01
 """With ``dof``: the prior probability that a gap between neighbours is not a spacing
 (module docstring, "Heavy tails")."""
@@ -132,12 +136,14 @@ def spacing_prior(x_m: np.ndarray) -> tuple[float, float] | None:
 
 
 def check_dof(dof: int | None) -> int | None:
-    """``dof`` if it is None (Gaussian errors) or an integer ≥ 3 (a unit-variance t law
-    needs ν > 2); a ValueError naming it otherwise."""
+    """``dof`` if it is None (Gaussian errors) or an integer in [3, :data:`MAX_DOF`] (a
+    unit-variance t law needs ν > 2); a ValueError naming it otherwise."""
     if dof is None:
         return None
-    if isinstance(dof, bool) or not isinstance(dof, int | np.integer) or dof < 3:
-        raise ValueError(f"error_dof must be None (Gaussian) or an integer >= 3, got {dof!r}")
+    if isinstance(dof, bool) or not isinstance(dof, int | np.integer) \
+            or not 3 <= dof <= MAX_DOF:
+        raise ValueError(f"error_dof must be None (Gaussian) or an integer in [3, {MAX_DOF}], "
+                         f"got {dof!r}")
     return int(dof)
 
 
@@ -160,7 +166,8 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
         docstring, "Heavy tails").
     span_m : float or None
         With a prior and ``dof``: the longest a gap that is not a spacing can be (the
-        survey's span, metres); None takes the largest of ``gap_m`` and the mean spacing.
+        survey's span, metres), never less than the largest finite gap of ``gap_m`` or the
+        mean spacing (which None takes).
 
     Returns
     -------
@@ -170,6 +177,8 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
     g = np.abs(np.asarray(gap_m, dtype=np.float64))
     s = np.asarray(sd_m, dtype=np.float64)
     dof = check_dof(dof)
+    if g.size == 0:
+        return np.zeros(g.shape, dtype=np.float64)
     if dof is not None:
         s = s * math.sqrt((dof - 2) / dof)  # the t law's scale for an sd of sd_m
     if prior is None:
@@ -200,11 +209,17 @@ def order_probability(gap_m: np.ndarray, sd_m: np.ndarray,
     z_b = (g[:, None] + t[None, :]) / s[:, None]
     dens_a = (c / s) * ((1.0 + z_a * z_a / dof) ** (-0.5 * (dof + 1)) @ w)
     dens_b = (c / s) * ((1.0 + z_b * z_b / dof) ** (-0.5 * (dof + 1)) @ w)
-    # a gap that is not a spacing: uniform on [0, L] (module docstring, "Heavy tails")
-    length = float(span_m) if span_m is not None and span_m > 0 else max(float(g.max()), mu)
+    # a gap that is not a spacing: uniform on [0, L] (module docstring, "Heavy tails"),
+    # L never shorter than a gap measured
+    finite = g[np.isfinite(g)]
+    widest = max(float(finite.max()) if finite.size else 0.0, mu)
+    length = max(float(span_m), widest) if span_m is not None and span_m > 0 else widest
     f_g = student_cdf(g / s, dof)
     flat_a = (f_g - student_cdf((g - length) / s, dof)) / length
     flat_b = (student_cdf((g + length) / s, dof) - f_g) / length
     num = (1.0 - OTHER_GAP) * dens_a + OTHER_GAP * flat_a
     den = num + (1.0 - OTHER_GAP) * dens_b + OTHER_GAP * flat_b
-    return np.clip(num / den, 0.5, 1.0)
+    with np.errstate(invalid="ignore"):
+        p = np.clip(num / den, 0.5, 1.0)
+    # an unbounded error says nothing, as Φ(g/∞) = 0.5 does
+    return np.where(np.isinf(s), 0.5, p)

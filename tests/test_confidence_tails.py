@@ -208,3 +208,32 @@ def test_heavy_tails_calibrate_where_the_gaussian_law_is_underconfident():
     assert gauss["0.5"] > 0.08  # the Gaussian law says too little in the middle
     assert max(abs(v) for v in heavy.values()) < 0.06
     assert abs(heavy["0.5"]) < 0.5 * gauss["0.5"]
+
+
+def test_a_tag_without_a_sigma_is_a_step_the_walk_does_not_observe():
+    from tagorder.order.slots import walk_loglik
+
+    rng = np.random.default_rng(8)
+    x = np.cumsum(rng.gamma(12.0, 0.0025, 12))
+    s = rng.uniform(0.005, 0.02, 12)
+    var = np.array([1e-6, 1e-5, 1e-4])
+    for k in (0, 5, 11):
+        s_inf, s_huge = s.copy(), s.copy()
+        s_inf[k], s_huge[k] = np.inf, 1e3
+        # an observation of σ = 1 km adds about -½ log(σ²) and no information; an
+        # unobserved one adds nothing
+        np.testing.assert_allclose(walk_loglik(x, s_inf, 0.03, var),
+                                   walk_loglik(x, s_huge, 0.03, var) + 0.5 * math.log(1e6),
+                                   atol=1e-4)
+    assert np.all(walk_loglik(x, np.full(12, np.inf), 0.03, var) == 0.0)
+    # the order confidence keeps the maximum-likelihood prior with one σ unknown: the
+    # other tags' confidences barely move when that σ goes from huge to unknown
+    a = [_est(f"{i:02d}", float(v), float(w)) for i, (v, w) in enumerate(zip(x, s, strict=True))]
+    b = [_est(f"{i:02d}", float(v), float(w)) for i, (v, w) in enumerate(zip(x, s, strict=True))]
+    a[5].info["sigma_x_m"] = math.inf
+    b[5].info["sigma_x_m"] = 1e3
+    order_confidence(a, spacing_prior=True, error_dof=4)
+    order_confidence(b, spacing_prior=True, error_dof=4)
+    far = [i for i in range(12) if abs(i - 5) > 1]
+    assert [a[i].confidence for i in far] == pytest.approx([b[i].confidence for i in far],
+                                                           abs=1e-9)

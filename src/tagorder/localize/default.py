@@ -141,7 +141,8 @@ order. So:
     misplaced books found at 3-6 cm 87.4 -> 84.9 % (``bench/results/README.md``,
     "Session 17"). Since session 18 the prior's variance is the maximum-likelihood one
     given the tags' σ's (:func:`tagorder.order.slots.gap_variance`, shapes 1-100; the
-    lag-variance slope where any tag's σ is not finite), which need not count the
+    lag-variance slope where fewer than five tags have a finite σ; since session 19 a tag
+    without one is a step of the walk that is not observed), which need not count the
     placement errors as scatter of the gaps: dev seeds 100-109 pooled, [0.5, 0.8) 0.076
     -> 0.057 under-confident (the bench's seeds: 0.102 -> 0.076); the real sets'
     [0, 0.5) 0.37 / 0.45 -> 0.37 / 0.38 and [0.8, 0.95) 0.89 / 0.98 -> 0.89 / 0.96,

@@ -92,9 +92,10 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     ``spacing_prior``: the true gaps' prior is the survey's own spacing
     (:mod:`tagorder.order.confidence`) instead of flat, Φ(gap/σ): its mean gap from
     :func:`~tagorder.order.confidence.spacing_prior`, its variance the maximum-likelihood
-    one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100),
-    or the lag-variance slope for the whole survey where any tag's σ is not finite and
-    positive."""
+    one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100;
+    a tag whose σ is not finite and positive is a position the walk does not observe),
+    or the lag-variance slope where fewer than
+    :data:`~tagorder.order.confidence.MIN_TAGS` tags have one."""
     error_dof = confidence.check_dof(error_dof)
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
@@ -107,10 +108,11 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     gap = np.abs(np.diff(x))
     if not spacing_prior:
         prior = None
-    elif np.all(np.isfinite(s) & (s > 0)):
+    elif np.count_nonzero(known := np.isfinite(s) & (s > 0)) >= confidence.MIN_TAGS:
         # the gaps' variance given the tags' σ's (maximum likelihood of the shelf as a
-        # random walk, session 18) rather than the lag-variance slope's
-        prior = shelf_spacing(x, s, min_shape=1.0)
+        # random walk, session 18) rather than the lag-variance slope's; a tag whose σ
+        # is unknown is a step of the walk that is not observed (session 19)
+        prior = shelf_spacing(x, np.where(known, s, np.inf), min_shape=1.0)
     else:
         prior = confidence.spacing_prior(x)
     p_gap = np.full(len(gap), 0.5)

@@ -146,7 +146,8 @@ def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
     Parameters
     ----------
     x_m, sigma_m : ndarray, shape (m,)
-        Measured positions in their true order and their σ's, metres.
+        Measured positions in their true order and their σ's, metres. A position whose σ
+        is not finite is not observed (the walk steps over it).
     mu_m : float
         Mean gap, metres.
     var_m2 : ndarray, shape (g,)
@@ -156,17 +157,23 @@ def walk_loglik(x_m: np.ndarray, sigma_m: np.ndarray, mu_m: float,
     -------
     ndarray, shape (g,)
         log p(x | order) for each variance: :func:`chain_loglik` with ``ordered=False``,
-        the same constant included.
+        the same constant included (zeros where no σ is finite).
     """
     x = np.asarray(x_m, dtype=np.float64)
     s2 = np.asarray(sigma_m, dtype=np.float64) ** 2
     v = np.asarray(var_m2, dtype=np.float64)
-    mean = np.full(v.shape, x[0])
-    p = np.full(v.shape, s2[0])
     ll = np.zeros(v.shape)
-    for k in range(1, len(x)):
+    seen = np.flatnonzero(np.isfinite(s2))
+    if len(seen) == 0:
+        return ll
+    first = int(seen[0])
+    mean = np.full(v.shape, x[first])
+    p = np.full(v.shape, s2[first])
+    for k in range(first + 1, len(x)):
         mean = mean + mu_m
         p = p + v
+        if not np.isfinite(s2[k]):
+            continue  # a position of unknown σ says nothing: the walk only steps on
         total = p + s2[k]
         resid = x[k] - mean
         ll -= 0.5 * (np.log(total) + resid * resid / total)

@@ -189,7 +189,13 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
         # free space, 8 cm apart: both order every tag and place it within a centimetre
         assert a["exact"] == 1.0 and a["x_err_p90_m"] < 0.01
         assert a["false_alarms_per_run"] == 0
-    assert "| default |" in (res_dir / "real.md").read_text()
+    md = (res_dir / "real.md").read_text()
+    assert "| default |" in md
+    # default's reliability per set, from the same tags as the pooled table
+    per_set = md[md.index("## `default`'s confidence reliability per set"):]
+    rel = res["sets"]["D2-test"]["default"]["reliability"]
+    assert sum(r["n"] for r in rel) == 16
+    assert all(f"| D2-test | {r['bin']} | {r['n']} |" in per_set for r in rel)
     # --merge reruns one method and keeps the other's rows
     before = res["sets"]["D2-test"]["adarf-l1"]
     r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),

@@ -188,6 +188,17 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
         for r in rel:
             lines.append(f"| {m} | {r['bin']} | {r['n']} | {r['stated']:.3f} | "
                          f"{r['observed']:.3f} |")
+    per_set = [(name, agg["default"]["reliability"]) for name, agg in res["sets"].items()
+               if "default" in agg and agg["default"].get("reliability")]
+    if per_set:
+        lines += ["", "## `default`'s confidence reliability per set", "",
+                  "The pooled table's tags by set (the train sets have one channel, the "
+                  "test sets eight; small bins are noisy).", "",
+                  "| set | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+        for name, rel in per_set:
+            for r in rel:
+                lines.append(f"| {name} | {r['bin']} | {r['n']} | {r['stated']:.3f} | "
+                             f"{r['observed']:.3f} |")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -67,6 +67,18 @@ class Localizer(ABC):  # noqa: B024  (hooks have default bodies)
         if options:
             raise TypeError(f"{type(self).__name__} got unknown options: {sorted(options)}")
 
+    def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
+        """The context of a second per-tag pass, from the first pass's estimates, or None
+        (the default: one pass). :func:`tagorder.pipeline.locate` runs the per-tag phase
+        again with it and hands both passes to :meth:`combine_passes`."""
+        return None
+
+    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate]
+                       ) -> list[TagEstimate]:
+        """Each tag's estimate from the two passes (default: the first's), in ``first``'s
+        order. Must return ``first`` unchanged when ``second`` is ``first``."""
+        return first
+
     def locate(
         self,
         tags: Iterable[TagReads],

@@ -153,6 +153,23 @@ order. So:
     0.72, [0.8, 0.95) 0.89 / 0.96 -> 0.90 / 0.96; the bench's simulated settings, pooled,
     [0, 0.5) 0.38 / 0.42 -> 0.40 / 0.34, [0.5, 0.8) 0.62 / 0.69 -> 0.64 / 0.62.
 
+12. **A shared depth** (session 19): the items of one shelf stand at about one distance
+    from the reader's path, but one antenna along one line leaves each tag's depth poorly
+    determined (the first pass's depths scatter by a median absolute deviation of ~12 cm
+    on the real sets and in the matched room), and a wrong depth moves x or picks a wrong
+    lobe. So every tag is placed a second time with the search's depth held to the first
+    pass's median depth ± ``shared_depth_m`` (3 cm; :meth:`second_context`, a second
+    per-tag pass of :func:`tagorder.pipeline.locate`), and takes that placement unless its
+    short pairs' peak there is lower than its own by more than ``shared_depth_drop`` (3 %;
+    :meth:`combine_passes`): a tag whose data insist on another depth keeps it. The
+    whole-survey steps (items 3, 6, 7 and 9-11) then run on the tags so chosen. Development data
+    (40 dev seeds a setting, exact order, one pass → two): matched 1-3 cm 0.356 → 0.389,
+    0.8 m 0.603 → 0.627, 0.4 m 0.294 → 0.302, a tenth of the read rate 0.302 → 0.306, a
+    quarter 0.546 → 0.539; real D3 train 0.719 → 0.740, the other real sets unchanged.
+    The window alone, without the per-tag test, lost 4 points at 0.4 m and at a tenth of
+    the read rate (``bench/results/README.md``, "Session 19"). It doubles the per-tag
+    work.
+
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
 only 0.15–0.4; it is kept for the surveys of item 10); its per-row coherent model is kept
@@ -295,6 +312,18 @@ ANGLE_TAPER = 0.5
 """g of the default's angle taper (:meth:`DefaultLocalizer.weights`): each virtual
 antenna's weight divided by 1 + g·u² about the tag's first placement (module docstring,
 item 8)."""
+
+
+SHARED_DEPTH_M = 0.03
+"""Half-width of the second pass's depth window about the survey's median depth, metres
+(module docstring, item 12); 0 turns the second pass off."""
+
+SHARED_DEPTH_DROP = 0.03
+"""A tag keeps its first pass (its own depth) where its short pairs' peak in the shared
+window is lower than its own by more than this share (item 12)."""
+
+SHARED_DEPTH_MIN_TAGS = 5
+"""Fewest tags placed in the first pass for a survey's median depth."""
 
 
 def _unit_number(name: str, value: Any) -> float:
@@ -685,6 +714,13 @@ class DefaultLocalizer(HologramLocalizer):
         freedom (≥ 3) at the tags' σ's (:data:`~tagorder.order.confidence.ERROR_DOF`, 4;
         :mod:`tagorder.order.confidence`, "Heavy tails"); None Gaussian, as before
         session 19.
+    shared_depth_m : float
+        Half-width (m) of the second pass's depth window about the survey's median
+        depth (:data:`SHARED_DEPTH_M`; module docstring, item 12); 0 one pass, as before
+        session 19.
+    shared_depth_drop : float
+        A tag keeps its own depth where its short peak in the shared window is lower by
+        more than this share (:data:`SHARED_DEPTH_DROP`).
     sample_tags : int
         With ``baseline='adaptive'``, about how many tags of a larger survey are split
         for the risk estimate (:func:`~tagorder.localize.baseline.in_sample`; default
@@ -718,6 +754,8 @@ class DefaultLocalizer(HologramLocalizer):
                  coherent_peak: float = COHERENT_PEAK, coherent_rho: float = COHERENT_RHO,
                  sigma_pool: bool = True, spacing_prior: bool = True,
                  error_dof: int | None = ERROR_DOF,
+                 shared_depth_m: float = SHARED_DEPTH_M,
+                 shared_depth_drop: float = SHARED_DEPTH_DROP,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -761,6 +799,8 @@ class DefaultLocalizer(HologramLocalizer):
         self.sigma_pool = _flag("sigma_pool", sigma_pool)
         self.spacing_prior = _flag("spacing_prior", spacing_prior)
         self.error_dof = check_dof(error_dof)
+        self.shared_depth_m = _finite_at_least_0("shared_depth_m", shared_depth_m)
+        self.shared_depth_drop = _unit_number("shared_depth_drop", shared_depth_drop)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 
@@ -803,8 +843,59 @@ class DefaultLocalizer(HologramLocalizer):
                                f"({', '.join(f'{g:g}' for g in self.gaps_m)} m)")
         return replace(base, combine=Combine.PAIRS, pairs=ps)
 
+    def _median_depth(self, estimates: list[TagEstimate]) -> float | None:
+        """The first pass's median depth (``y_m``), None where a second pass is off or
+        fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a finite one."""
+        if self.shared_depth_m == 0:
+            return None
+        y = np.array([e.y_m for e in estimates if e.y_m is not None], dtype=np.float64)
+        y = y[np.isfinite(y)]
+        return float(np.median(y)) if len(y) >= SHARED_DEPTH_MIN_TAGS else None
+
+    def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
+        """Item 12: the search region with its depth held to the first pass's median depth
+        ± ``shared_depth_m`` (within the region), or None."""
+        y = self._median_depth(estimates)
+        if y is None:
+            return None
+        reg = np.array(ctx.region_m, dtype=np.float64)
+        lo = min(max(reg[1, 0], y - self.shared_depth_m), reg[1, 1])
+        hi = max(min(reg[1, 1], y + self.shared_depth_m), lo)
+        reg[1] = (lo, hi)
+        return replace(ctx, region_m=reg)
+
+    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate]
+                       ) -> list[TagEstimate]:
+        """Item 12: each tag's shared-depth estimate unless its short pairs' peak there is
+        lower than in the first pass by more than ``shared_depth_drop`` of it (or the
+        second pass did not place it); ``info["depth"]`` says which (``'shared'`` or
+        ``'own'``), ``info["shared_depth_m"]`` the window's centre. ``first`` itself
+        where ``second`` is ``first``."""
+        if second is first:
+            return first
+        y = self._median_depth(first)
+        by_epc = {e.epc: e for e in second}
+        out = []
+        for e in first:
+            s = by_epc.get(e.epc)
+            pf, ps = e.info.get("peak"), None if s is None else s.info.get("peak")
+            take = (s is not None and s is not e and pf is not None and ps is not None
+                    and ps >= pf - self.shared_depth_drop * abs(pf))
+            pick = s if take else e
+            assert pick is not None
+            if s is not e:
+                pick.info["depth"] = "shared" if take else "own"
+                pick.info["shared_depth_m"] = y
+            out.append(pick)
+        return out
+
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
+        tags = list(tags)
         ests, unplaced = super()._locate_all(tags, ctx, progress)
+        ctx2 = self.second_context(ests, ctx)
+        if ctx2 is not None:
+            again, _ = super()._locate_all(tags, ctx2, None)
+            ests = self.combine_passes(ests, again)
         if self.pi_ambiguity is None and self.survey_pi:
             survey_pi(ests)
         long_sigma(ests)

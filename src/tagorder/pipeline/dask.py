@@ -121,8 +121,12 @@ class DaskCluster(Executor):
             self._client = Client(self._cluster)
         else:
             self._client = Client(self.scheduler)
-        self._job = self._client.scatter(job, broadcast=True)
+        self._job = self._client.scatter(job, broadcast=True, hash=False)
         self.mapper = cluster_map(self._client)
+
+    def swap(self, job: Job) -> None:
+        assert self._client is not None, "start(job) first"
+        self._job = self._client.scatter(job, broadcast=True, hash=False)
 
     def __exit__(self, *exc: object) -> None:
         if self._client is not None:
@@ -138,7 +142,7 @@ class DaskCluster(Executor):
         n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
         remote = source.remote(self.tasks_per_worker * n_workers, split_last=n_workers)
         if remote is not None:
-            reader_f = client.scatter(remote.reader, broadcast=True)
+            reader_f = client.scatter(remote.reader, broadcast=True, hash=False)
             job_f = self._job
             yield from remote_map(
                 remote, lambda part: client.submit(_read_and_run, job_f, reader_f, part, pid,

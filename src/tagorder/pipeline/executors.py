@@ -103,6 +103,10 @@ class Executor:
     def start(self, job: Job) -> None:
         """Hand ``job`` to the workers (once, before :meth:`map`)."""
 
+    def swap(self, job: Job) -> None:
+        """Hand the started workers another job (a method's second per-tag pass)."""
+        self.start(job)
+
     def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
         """(number of tags, job output) per batch of ``source``'s tags, in order."""
         raise NotImplementedError
@@ -183,6 +187,11 @@ class Processes(Executor):
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
+
+    def swap(self, job: Job) -> None:
+        # the job is each worker's initializer argument: a new pool
+        self.__exit__()
+        self.start(job)
 
     def map(self, job: Job, source: Source) -> Iterator[tuple[int, Any]]:
         pool = self._pool

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from tagorder.localize import get_method
-from tagorder.model import Bundle, Result
+from tagorder.model import Bundle, Result, TagEstimate
 from tagorder.order.slots import RATE, check_rate
 from tagorder.pipeline.core import DEFAULT_METHOD, assemble_result
 from tagorder.pipeline.executors import Executor, InProcess, Job
@@ -99,10 +99,21 @@ def locate(
         return assemble_result(loc.name, estimates, unplaced, src.ignored, src.catalog,
                                misplaced_rate=misplaced_rate)
     job = LocateJob(method, opts, ctx)
-    outputs, estimates = run_job(
-        src, job, executor, progress=progress,
-        after=lambda ex, outs: finish(loc, [e for ests, _ in outs for e in ests], ctx,
-                                      mapper=ex.mapper))
+
+    def second(ex: Executor, outs: list[Any]) -> list[TagEstimate]:
+        # the whole-survey phase, after the method's second per-tag pass where it asks
+        # for one (Localizer.second_context), on the same workers
+        first = [e for ests, _ in outs for e in ests]
+        ctx2 = loc.second_context(first, ctx)
+        if ctx2 is not None:
+            job2 = LocateJob(method, opts, ctx2)
+            ex.swap(job2)
+            with src.again():
+                again = [e for _, (ests, _) in ex.map(job2, src) for e in ests]
+            first = loc.combine_passes(first, again)
+        return finish(loc, first, ctx, mapper=ex.mapper)
+
+    outputs, estimates = run_job(src, job, executor, progress=progress, after=second)
     unplaced: dict[str, str] = {}
     for _, unpl in outputs:
         unplaced.update(unpl)

@@ -19,7 +19,9 @@ duplicates dropped, antenna positions resolved) in the order their reads end.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -77,6 +79,16 @@ class Source:
     def notes(self) -> list[str]:
         """The loader's recoveries (complete once :meth:`tags` is exhausted)."""
         raise NotImplementedError
+
+    @contextmanager
+    def again(self) -> Iterator[None]:
+        """A further reading of the tags (a method's second per-tag pass): the counters
+        and notes are those of the first reading."""
+        saved = copy.deepcopy(self.stats)
+        try:
+            yield
+        finally:
+            self.stats = saved
 
     def remote(self, tasks: int, *, min_tasks: int = 1, split_last: int = 0
                ) -> Remote | None:

@@ -1,0 +1,110 @@
+"""Session 19: default's second pass at the survey's median depth (module docstring of
+tagorder.localize.default, item 12) and the pipeline's second per-tag pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tagorder import sim
+from tagorder.localize import Context, get_method
+from tagorder.localize.default import SHARED_DEPTH_DROP, SHARED_DEPTH_M, DefaultLocalizer
+from tagorder.model import TagEstimate
+from tagorder.pipeline import locate, locate_bundle
+from tagorder.pipeline.core import prepare
+from tagorder.pipeline.sources import MemorySource, open_source
+
+
+def _est(epc: str, y: float, peak: float) -> TagEstimate:
+    return TagEstimate(epc=epc, x_m=0.1, y_m=y, z_m=0.4, order_key=0.1, confidence=0.0,
+                       info={"peak": peak})
+
+
+def _ctx(bundle) -> Context:
+    return MemorySource(bundle).context()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return sim.simulate("mobitagbot-prevalent", seed=7, environment="matched", n_tags=10)
+
+
+def test_second_context_holds_the_depth_about_the_median(scene):
+    loc = DefaultLocalizer()
+    ctx = _ctx(scene)
+    ests = [_est(str(i), y, 0.9) for i, y in enumerate([0.9, 0.95, 1.0, 1.02, 1.3, 0.7])]
+    ctx2 = loc.second_context(ests, ctx)
+    y = float(np.median([e.y_m for e in ests]))
+    assert ctx2.region_m[1].tolist() == pytest.approx([y - SHARED_DEPTH_M, y + SHARED_DEPTH_M])
+    np.testing.assert_array_equal(ctx2.region_m[[0, 2]], ctx.region_m[[0, 2]])
+    np.testing.assert_array_equal(ctx.region_m, _ctx(scene).region_m)  # not changed
+    # within the region: a median at its edge keeps a window inside it
+    lo = float(ctx.region_m[1, 0])
+    edge = [_est(str(i), lo, 0.9) for i in range(6)]
+    w = loc.second_context(edge, ctx).region_m[1]
+    assert w[0] == lo and w[1] == pytest.approx(lo + SHARED_DEPTH_M)
+    # off, or too few tags with a depth: one pass
+    assert DefaultLocalizer(shared_depth_m=0).second_context(ests, ctx) is None
+    assert loc.second_context(ests[:4], ctx) is None
+    assert loc.second_context(ests[:4] + [_est("x", float("nan"), 0.9)], ctx) is None
+
+
+def test_combine_keeps_a_tag_whose_own_depth_fits_clearly_better():
+    loc = DefaultLocalizer()
+    first = [_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)]
+    drop = SHARED_DEPTH_DROP * 0.80
+    peaks = [0.82, 0.80, 0.80 - 0.5 * drop, 0.80 - 2 * drop, 0.5]
+    second = [_est(str(i), 1.02, p) for i, p in enumerate(peaks)]  # tag 5 not placed
+    out = loc.combine_passes(first, second)
+    assert [e.info["depth"] for e in out] == ["shared", "shared", "shared", "own", "own", "own"]
+    assert [e is s for e, s in zip(out[:3], second[:3], strict=True)] == [True] * 3
+    assert all(e is f for e, f in zip(out[3:], first[3:], strict=True))
+    y = float(np.median([e.y_m for e in first]))
+    assert all(e.info["shared_depth_m"] == pytest.approx(y) for e in out)
+    # the whole-survey phase on estimates already combined: nothing changes
+    again = loc.combine_passes(out, list(out))
+    assert all(a is b for a, b in zip(again, out, strict=True))
+    assert loc.combine_passes(out, out) is out
+
+
+def test_options_validated():
+    for bad in (-0.01, float("nan"), True, "0.03"):
+        with pytest.raises(ValueError, match="shared_depth_m"):
+            DefaultLocalizer(shared_depth_m=bad)
+    for bad in (-0.1, 1.5, True):
+        with pytest.raises(ValueError, match="shared_depth_drop"):
+            DefaultLocalizer(shared_depth_drop=bad)
+
+
+def test_the_pipeline_and_the_method_alone_run_both_passes(scene):
+    res = locate_bundle(scene, "default")
+    assert {t.info["depth"] for t in res.tags} <= {"shared", "own"}
+    assert len({t.info["shared_depth_m"] for t in res.tags}) == 1
+    # the method on its own (Localizer.locate) gives the pipeline's estimates
+    work, _ = prepare(scene)
+    src = MemorySource(work)
+    ests, _ = get_method("default").locate(src.tags(), src.context())
+    by = {e.epc: e for e in ests}
+    for t in res.tags:
+        assert by[t.epc].x_m == t.x_m and by[t.epc].confidence == t.confidence
+    # one pass is what shared_depth_m=0 gives, and the pass makes a difference here
+    one = locate_bundle(scene, "default", options={"shared_depth_m": 0})
+    assert all("depth" not in t.info for t in one.tags)
+    assert [t.x_m for t in one.tags] != [t.x_m for t in res.tags]
+
+
+def test_a_source_read_twice_keeps_the_first_readings_notes(scene, tmp_path):
+    from tagorder.io import write_bundle
+
+    write_bundle(scene, tmp_path / "b", reads_format="csv")
+    reads = tmp_path / "b" / "reads.csv"
+    lines = reads.read_text().splitlines()
+    reads.write_text("\n".join(lines + lines[5:8]) + "\n")  # three duplicate reads
+    src1, src2 = open_source(tmp_path / "b"), open_source(tmp_path / "b")
+    locate(src1, "default", options={"shared_depth_m": 0})
+    two = locate(src2, "default")
+    assert {t.info["depth"] for t in two.tags} <= {"shared", "own"}
+    assert any("duplicate" in n for n in src1.notes)
+    assert src2.notes == src1.notes
+    assert src2.stats.n_rows == src1.stats.n_rows == len(lines) - 1 + 3
+    assert src2.stats.duplicates_dropped == src1.stats.duplicates_dropped == 3

@@ -44,8 +44,7 @@ def test_fast_no_false_alarm_on_clean_close_shelves_in_the_matched_room(monkeypa
     matched room, in continuous motion with 16 channels, the per-row σ alone
     (``sigma='model'``) flagged 45 books on 20 such shelves (bench/results/README.md); the
     default's σ (the larger of it and the block sandwich) must flag none on these three,
-    and the per-row σ alone is the control that shows the check can fail (2 of them before
-    session 19's shared depth, 1 since)."""
+    and the per-row σ alone is the control that shows the check can fail."""
     from tagorder.bench import accuracy as acc
 
     ov = {"environment": "matched", "spacing_min_m": 0.01, "spacing_max_m": 0.03}
@@ -53,7 +52,7 @@ def test_fast_no_false_alarm_on_clean_close_shelves_in_the_matched_room(monkeypa
     monkeypatch.setitem(acc.EXTRA, "default-model-sigma", ("default", {"sigma": "model"}))
     scenes = [run_scene(st, s) for s in (100, 101, 102)]
     assert sum(sc["default"]["fp"] for sc in scenes) == 0
-    assert sum(sc["default-model-sigma"]["fp"] for sc in scenes) >= 1
+    assert sum(sc["default-model-sigma"]["fp"] for sc in scenes) >= 2
 
 
 @pytest.mark.slow

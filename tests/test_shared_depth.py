@@ -3,6 +3,8 @@ tagorder.localize.default, item 12) and the pipeline's second per-tag pass."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,9 @@ from tagorder.model import TagEstimate
 from tagorder.pipeline import locate, locate_bundle
 from tagorder.pipeline.core import prepare
 from tagorder.pipeline.sources import MemorySource, open_source
+
+ON = 0.03  # the measured half-width (off by default: SHARED_DEPTH_M)
+OPTS = {"shared_depth_m": ON}
 
 
 def _est(epc: str, y: float, peak: float) -> TagEstimate:
@@ -29,28 +34,39 @@ def scene():
     return sim.simulate("mobitagbot-prevalent", seed=7, environment="matched", n_tags=10)
 
 
+def test_off_by_default(scene):
+    assert SHARED_DEPTH_M == 0 and DefaultLocalizer().shared_depth_m == 0
+    ests = [_est(str(i), 1.0, 0.9) for i in range(8)]
+    assert DefaultLocalizer().second_context(ests, _ctx(scene)) is None
+    assert all("depth" not in t.info for t in locate_bundle(scene, "default").tags)
+
+
 def test_second_context_holds_the_depth_about_the_median(scene):
-    loc = DefaultLocalizer()
+    loc = DefaultLocalizer(shared_depth_m=ON)
     ctx = _ctx(scene)
     ests = [_est(str(i), y, 0.9) for i, y in enumerate([0.9, 0.95, 1.0, 1.02, 1.3, 0.7])]
     ctx2 = loc.second_context(ests, ctx)
     y = float(np.median([e.y_m for e in ests]))
-    assert ctx2.region_m[1].tolist() == pytest.approx([y - SHARED_DEPTH_M, y + SHARED_DEPTH_M])
+    assert ctx2.region_m[1].tolist() == pytest.approx([y - ON, y + ON])
     np.testing.assert_array_equal(ctx2.region_m[[0, 2]], ctx.region_m[[0, 2]])
     np.testing.assert_array_equal(ctx.region_m, _ctx(scene).region_m)  # not changed
     # within the region: a median at its edge keeps a window inside it
     lo = float(ctx.region_m[1, 0])
     edge = [_est(str(i), lo, 0.9) for i in range(6)]
     w = loc.second_context(edge, ctx).region_m[1]
-    assert w[0] == lo and w[1] == pytest.approx(lo + SHARED_DEPTH_M)
+    assert w[0] == lo and w[1] == pytest.approx(lo + ON)
     # off, or too few tags with a depth: one pass
     assert DefaultLocalizer(shared_depth_m=0).second_context(ests, ctx) is None
     assert loc.second_context(ests[:4], ctx) is None
     assert loc.second_context(ests[:4] + [_est("x", float("nan"), 0.9)], ctx) is None
+    # a known depth (a region no deeper than the window): no second pass
+    known = replace(ctx, region_m=np.array(ctx.region_m, dtype=float))
+    known.region_m[1] = (1.0, 1.0)
+    assert loc.second_context(ests, known) is None
 
 
 def test_combine_keeps_a_tag_whose_own_depth_fits_clearly_better():
-    loc = DefaultLocalizer()
+    loc = DefaultLocalizer(shared_depth_m=ON)
     first = [_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)]
     drop = SHARED_DEPTH_DROP * 0.80
     peaks = [0.82, 0.80, 0.80 - 0.5 * drop, 0.80 - 2 * drop, 0.5]
@@ -77,13 +93,13 @@ def test_options_validated():
 
 
 def test_the_pipeline_and_the_method_alone_run_both_passes(scene):
-    res = locate_bundle(scene, "default")
+    res = locate_bundle(scene, "default", options=OPTS)
     assert {t.info["depth"] for t in res.tags} <= {"shared", "own"}
     assert len({t.info["shared_depth_m"] for t in res.tags}) == 1
     # the method on its own (Localizer.locate) gives the pipeline's estimates
     work, _ = prepare(scene)
     src = MemorySource(work)
-    ests, _ = get_method("default").locate(src.tags(), src.context())
+    ests, _ = get_method("default", **OPTS).locate(src.tags(), src.context())
     by = {e.epc: e for e in ests}
     for t in res.tags:
         assert by[t.epc].x_m == t.x_m and by[t.epc].confidence == t.confidence
@@ -102,9 +118,29 @@ def test_a_source_read_twice_keeps_the_first_readings_notes(scene, tmp_path):
     reads.write_text("\n".join(lines + lines[5:8]) + "\n")  # three duplicate reads
     src1, src2 = open_source(tmp_path / "b"), open_source(tmp_path / "b")
     locate(src1, "default", options={"shared_depth_m": 0})
-    two = locate(src2, "default")
+    two = locate(src2, "default", options=OPTS)
     assert {t.info["depth"] for t in two.tags} <= {"shared", "own"}
     assert any("duplicate" in n for n in src1.notes)
     assert src2.notes == src1.notes
     assert src2.stats.n_rows == src1.stats.n_rows == len(lines) - 1 + 3
     assert src2.stats.duplicates_dropped == src1.stats.duplicates_dropped == 3
+
+
+def test_combine_keeps_the_first_pass_coherent_and_tests_the_doubled_phase_one():
+    # the review's find: the coherent regime's test (item 9) must read every tag's fit over
+    # the whole region, so a tag taking the shared placement keeps the first pass's
+    # coherent candidate; its doubled-phase candidate passes the same peak test
+    loc = DefaultLocalizer(shared_depth_m=ON)
+    first = [_est(str(i), 1.0, 0.80) for i in range(6)]
+    second = [_est(str(i), 1.0, 0.80) for i in range(6)]
+    for f, s in zip(first, second, strict=True):
+        f.info["rows"], s.info["rows"] = {"fit": 0.98}, {"fit": 0.96}
+    first[0].info["pi_alt"], second[0].info["pi_alt"] = _est("0", 1.0, 0.60), _est("0", 1.0, 0.50)
+    first[1].info["pi_alt"], second[1].info["pi_alt"] = _est("1", 1.0, 0.60), _est("1", 1.0, 0.60)
+    out = loc.combine_passes(first, second)
+    assert all(e is s for e, s in zip(out, second, strict=True))
+    assert all(e.info["rows"] == {"fit": 0.98} for e in out)
+    assert out[0].info["pi_alt"] is first[0].info["pi_alt"]  # 0.50 < 0.60 - 3 %
+    assert out[0].info["pi_alt"].info["depth"] == "own"
+    assert out[1].info["pi_alt"] is second[1].info["pi_alt"]
+    assert out[1].info["pi_alt"].info["depth"] == "shared"

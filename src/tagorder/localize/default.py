@@ -153,22 +153,25 @@ order. So:
     0.72, [0.8, 0.95) 0.89 / 0.96 -> 0.90 / 0.96; the bench's simulated settings, pooled,
     [0, 0.5) 0.38 / 0.42 -> 0.40 / 0.34, [0.5, 0.8) 0.62 / 0.69 -> 0.64 / 0.62.
 
-12. **A shared depth** (session 19): the items of one shelf stand at about one distance
-    from the reader's path, but one antenna along one line leaves each tag's depth poorly
-    determined (the first pass's depths scatter by a median absolute deviation of ~12 cm
-    on the real sets and in the matched room), and a wrong depth moves x or picks a wrong
-    lobe. So every tag is placed a second time with the search's depth held to the first
-    pass's median depth ± ``shared_depth_m`` (3 cm; :meth:`second_context`, a second
-    per-tag pass of :func:`tagorder.pipeline.locate`), and takes that placement unless its
-    short pairs' peak there is lower than its own by more than ``shared_depth_drop`` (3 %;
-    :meth:`combine_passes`): a tag whose data insist on another depth keeps it. The
-    whole-survey steps (items 3, 6, 7 and 9-11) then run on the tags so chosen. Development data
-    (40 dev seeds a setting, exact order, one pass → two): matched 1-3 cm 0.356 → 0.389,
-    0.8 m 0.603 → 0.627, 0.4 m 0.294 → 0.302, a tenth of the read rate 0.302 → 0.306, a
-    quarter 0.546 → 0.539; real D3 train 0.719 → 0.740, the other real sets unchanged.
-    The window alone, without the per-tag test, lost 4 points at 0.4 m and at a tenth of
-    the read rate (``bench/results/README.md``, "Session 19"). It doubles the per-tag
-    work.
+12. **A shared depth** (session 19; built, **off by default**: ``shared_depth_m=0.03`` turns
+    it on). The items of one shelf stand at about one distance from the reader's path, but
+    one antenna along one line leaves each tag's depth poorly determined (the first pass's
+    depths scatter by a median absolute deviation of ~12 cm on the real sets and in the
+    matched room), and a wrong depth moves x or picks a wrong lobe. With it on, every tag
+    is placed a second time with the search's depth held to the first pass's median depth
+    ± ``shared_depth_m`` (:meth:`second_context`, a second per-tag pass of
+    :func:`tagorder.pipeline.locate`; surveys of at least :data:`SHARED_DEPTH_MIN_TAGS`
+    placed tags) and takes that placement unless its short pairs' peak there is below its
+    own by more than ``shared_depth_drop`` (3 %) of the own peak's magnitude
+    (:meth:`combine_passes`); the coherent candidate (item 9) stays the first pass's, and
+    the doubled-phase one (item 3) passes the same test. Development data, 40-300 dev
+    seeds a setting, paired: matched 1-3 cm +3.3 points, the sweeps' 1 m baseline +1.6 to
+    +3.8, no matched-room setting significantly worse; real D3 train 71.9 -> 74.0 %. Not
+    adopted: a review found it lost on STPP's home ground with a sparse, π-flipped cart
+    (the coherent regime's test read the narrowed fits: −9.7 points on 100 seeds; with
+    the first pass's coherent candidate kept, still −3.6 ± 1.4 on 40), and the real
+    reliability moved out of 0.1 ([0, 0.5) 0.10 too sure, [0.5, 0.8) 0.13 under)
+    (``bench/results/README.md``, "Session 19").
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
@@ -314,9 +317,10 @@ antenna's weight divided by 1 + g·u² about the tag's first placement (module d
 item 8)."""
 
 
-SHARED_DEPTH_M = 0.03
+SHARED_DEPTH_M = 0.0
 """Half-width of the second pass's depth window about the survey's median depth, metres
-(module docstring, item 12); 0 turns the second pass off."""
+(module docstring, item 12); 0, the default, turns the second pass off. 0.03 is the
+measured setting (item 12), not adopted: it lost on STPP's sparse π-flipped cart."""
 
 SHARED_DEPTH_DROP = 0.03
 """A tag keeps its first pass (its own depth) where its short pairs' peak in the shared
@@ -854,13 +858,16 @@ class DefaultLocalizer(HologramLocalizer):
 
     def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
         """Item 12: the search region with its depth held to the first pass's median depth
-        ± ``shared_depth_m`` (within the region), or None."""
+        ± ``shared_depth_m`` (within the region), or None (off, too few tags, or a region
+        no deeper than that window)."""
         y = self._median_depth(estimates)
         if y is None:
             return None
         reg = np.array(ctx.region_m, dtype=np.float64)
         lo = min(max(reg[1, 0], y - self.shared_depth_m), reg[1, 1])
         hi = max(min(reg[1, 1], y + self.shared_depth_m), lo)
+        if lo <= reg[1, 0] and hi >= reg[1, 1]:
+            return None  # the depth is held already (a known depth): nothing to search again
         reg[1] = (lo, hi)
         return replace(ctx, region_m=reg)
 
@@ -878,16 +885,40 @@ class DefaultLocalizer(HologramLocalizer):
         out = []
         for e in first:
             s = by_epc.get(e.epc)
-            pf, ps = e.info.get("peak"), None if s is None else s.info.get("peak")
-            take = (s is not None and s is not e and pf is not None and ps is not None
-                    and ps >= pf - self.shared_depth_drop * abs(pf))
+            if s is e:
+                out.append(e)
+                continue
+            take = s is not None and self._fits_as_well(s, e)
             pick = s if take else e
             assert pick is not None
-            if s is not e:
-                pick.info["depth"] = "shared" if take else "own"
-                pick.info["shared_depth_m"] = y
+            if take and s is not None:
+                # the survey-level candidates keep the first pass's search: the coherent
+                # placement (item 9's regime test reads every tag's fit over the whole
+                # region) always, the doubled-phase one (item 3) unless it passes the same
+                # test
+                if "rows" in e.info:
+                    s.info["rows"] = e.info["rows"]
+                elif "rows" in s.info:
+                    del s.info["rows"]
+                alt_e, alt_s = e.info.get("pi_alt"), s.info.get("pi_alt")
+                if alt_e is not None and not (alt_s is not None
+                                              and self._fits_as_well(alt_s, alt_e)):
+                    s.info["pi_alt"] = alt_e
+                elif alt_e is None:
+                    s.info.pop("pi_alt", None)
+            for est in (pick, pick.info.get("pi_alt")):
+                if est is not None:
+                    est.info["depth"] = "shared" if take and est is not e.info.get(
+                        "pi_alt") else "own"
+                    est.info["shared_depth_m"] = y
             out.append(pick)
         return out
+
+    def _fits_as_well(self, shared: TagEstimate, own: TagEstimate) -> bool:
+        """Whether ``shared``'s short peak is at most ``shared_depth_drop`` of ``own``'s
+        (absolute) value below it."""
+        pf, ps = own.info.get("peak"), shared.info.get("peak")
+        return pf is not None and ps is not None and ps >= pf - self.shared_depth_drop * abs(pf)
 
     def _locate_all(self, tags, ctx, progress):  # type: ignore[override]
         tags = list(tags)

@@ -888,28 +888,25 @@ class DefaultLocalizer(HologramLocalizer):
             if s is e:
                 out.append(e)
                 continue
-            take = s is not None and self._fits_as_well(s, e)
-            pick = s if take else e
-            assert pick is not None
-            if take and s is not None:
+            if s is None or not self._fits_as_well(s, e):
+                pick, labels = e, [(e, "own"), (e.info.get("pi_alt"), "own")]
+            else:
                 # the survey-level candidates keep the first pass's search: the coherent
                 # placement (item 9's regime test reads every tag's fit over the whole
                 # region) always, the doubled-phase one (item 3) unless it passes the same
-                # test
+                # test (both passes make these candidates for the same tags)
+                pick = s
                 if "rows" in e.info:
                     s.info["rows"] = e.info["rows"]
-                elif "rows" in s.info:
-                    del s.info["rows"]
                 alt_e, alt_s = e.info.get("pi_alt"), s.info.get("pi_alt")
                 if alt_e is not None and not (alt_s is not None
                                               and self._fits_as_well(alt_s, alt_e)):
                     s.info["pi_alt"] = alt_e
-                elif alt_e is None:
-                    s.info.pop("pi_alt", None)
-            for est in (pick, pick.info.get("pi_alt")):
+                alt = s.info.get("pi_alt")
+                labels = [(s, "shared"), (alt, "own" if alt is alt_e else "shared")]
+            for est, label in labels:
                 if est is not None:
-                    est.info["depth"] = "shared" if take and est is not e.info.get(
-                        "pi_alt") else "own"
+                    est.info["depth"] = label
                     est.info["shared_depth_m"] = y
             out.append(pick)
         return out

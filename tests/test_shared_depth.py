@@ -65,6 +65,34 @@ def test_second_context_holds_the_depth_about_the_median(scene):
     assert loc.second_context(ests, known) is None
 
 
+def test_the_shared_depth_is_the_median_of_three_candidates_medians(scene):
+    # a sparse survey's short pairs at the region's bound, its long and coherent
+    # placements near the truth: the window follows the two that agree
+    loc = DefaultLocalizer(shared_depth_m=ON)
+    ctx = _ctx(scene)
+    ests = [_est(str(i), 0.80, 0.9) for i in range(6)]
+    for i, e in enumerate(ests):
+        e.info["long"] = {"y_m": 1.00 + 0.002 * i}
+        e.info["rows"] = {"y_m": 1.02 - 0.002 * i}
+    y_long = float(np.median([e.info["long"]["y_m"] for e in ests]))
+    y_rows = float(np.median([e.info["rows"]["y_m"] for e in ests]))
+    w = loc.second_context(ests, ctx).region_m[1]
+    y = float(np.median([0.80, y_long, y_rows]))
+    assert y_long < y_rows and y == pytest.approx(y_long)
+    assert w.tolist() == pytest.approx([y - ON, y + ON])
+    # tags without those candidates count in their medians only where they have them
+    ests[0].info.pop("rows")
+    ests[1].info["long"] = {"y_m": float("nan")}
+    w2 = loc.second_context(ests, ctx).region_m[1]
+    y2 = float(np.median([0.80, np.median([e.info["long"]["y_m"] for e in ests[:1] + ests[2:]]),
+                          np.median([e.info["rows"]["y_m"] for e in ests[1:]])]))
+    assert w2.tolist() == pytest.approx([y2 - ON, y2 + ON])
+    # with only the short pairs' depths: their median, as before
+    bare = [_est(str(i), y, 0.9) for i, y in enumerate([0.9, 0.95, 1.0, 1.02, 1.3])]
+    w3 = loc.second_context(bare, ctx).region_m[1]
+    assert w3.tolist() == pytest.approx([1.0 - ON, 1.0 + ON])
+
+
 def test_combine_keeps_a_tag_whose_own_depth_fits_clearly_better():
     loc = DefaultLocalizer(shared_depth_m=ON)
     first = [_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)]
@@ -107,6 +135,14 @@ def test_the_pipeline_and_the_method_alone_run_both_passes(scene):
     one = locate_bundle(scene, "default", options={"shared_depth_m": 0})
     assert all("depth" not in t.info for t in one.tags)
     assert [t.x_m for t in one.tags] != [t.x_m for t in res.tags]
+
+
+def test_progress_counts_the_second_pass(scene):
+    ticks: list[int] = []
+    locate(scene, "default", options=OPTS, progress=ticks.append)
+    once: list[int] = []
+    locate(scene, "default", progress=once.append)
+    assert sum(once) == len(scene.truth.epc) and sum(ticks) == 2 * sum(once)
 
 
 def test_a_source_read_twice_keeps_the_first_readings_notes(scene, tmp_path):

@@ -158,20 +158,25 @@ order. So:
     one antenna along one line leaves each tag's depth poorly determined (the first pass's
     depths scatter by a median absolute deviation of ~12 cm on the real sets and in the
     matched room), and a wrong depth moves x or picks a wrong lobe. With it on, every tag
-    is placed a second time with the search's depth held to the first pass's median depth
+    is placed a second time with the search's depth held to the first pass's shared depth
     ± ``shared_depth_m`` (:meth:`second_context`, a second per-tag pass of
     :func:`tagorder.pipeline.locate`; surveys of at least :data:`SHARED_DEPTH_MIN_TAGS`
     placed tags) and takes that placement unless its short pairs' peak there is below its
     own by more than ``shared_depth_drop`` (3 %) of the own peak's magnitude
     (:meth:`combine_passes`); the coherent candidate (item 9) stays the first pass's, and
-    the doubled-phase one (item 3) passes the same test. Development data, 40-300 dev
-    seeds a setting, paired: matched 1-3 cm +3.3 points, the sweeps' 1 m baseline +1.6 to
-    +3.8, no matched-room setting significantly worse; real D3 train 71.9 -> 74.0 %. Not
-    adopted: a review found it lost on STPP's home ground with a sparse, π-flipped cart
-    (the coherent regime's test read the narrowed fits: −9.7 points on 100 seeds; with
-    the first pass's coherent candidate kept, still −3.6 ± 1.4 on 40), and the real
-    reliability moved out of 0.1 ([0, 0.5) 0.10 too sure, [0.5, 0.8) 0.13 under)
-    (``bench/results/README.md``, "Session 19").
+    the doubled-phase one (item 3) passes the same test. The shared depth is the median of
+    three medians over the tags: of the short pairs' depths, the long pairs' and the
+    coherent placements' (session 20: a sparse survey's few short pairs put its depths at
+    the region's bounds, 6 cm from the truth on average on ``stpp-home-pi`` with a
+    third of the read rate, where the long and coherent ones are within 1.5 and 0.7 cm).
+    Development data, paired against one pass: matched 1-3 cm +2.2 ± 0.5 points (dev
+    seeds 100-399), 3-6 cm +2.1 ± 0.7, stop-and-go +4.1, the 1 m baseline +4.4, no
+    setting measured worse; ``stpp-home-pi`` with a sparse cart +0.5 ± 0.7 (100 seeds;
+    −3.6 ± 1.4 with the short pairs' median alone); real D3 train 73.0 → 74.0 % (96
+    runs). Not adopted: with it the real reliability moves out of 0.1 (D3 train's
+    [0, 0.5) bin 0.39 stated, 0.27 observed, a run-block bootstrap's 90 % interval of the
+    difference −0.20 to −0.04; 0.38 / 0.39 with one pass) (``bench/results/README.md``,
+    "Session 19" and "Session 20").
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
@@ -848,13 +853,24 @@ class DefaultLocalizer(HologramLocalizer):
         return replace(base, combine=Combine.PAIRS, pairs=ps)
 
     def _median_depth(self, estimates: list[TagEstimate]) -> float | None:
-        """The first pass's median depth (``y_m``), None where a second pass is off or
-        fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a finite one."""
+        """The first pass's shared depth: the median of three medians over the tags, of
+        the depths of the short pairs' placement (``y_m``), the long pairs' (``"long"``)
+        and the coherent one (``"rows"``), each over the tags that have it; None where a
+        second pass is off or fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a
+        finite short one. (A sparse survey's few short pairs pull its depths to the
+        region's bounds; the median of the three keeps the two that agree.)"""
         if self.shared_depth_m == 0:
             return None
-        y = np.array([e.y_m for e in estimates if e.y_m is not None], dtype=np.float64)
-        y = y[np.isfinite(y)]
-        return float(np.median(y)) if len(y) >= SHARED_DEPTH_MIN_TAGS else None
+        meds = []
+        for key in (None, "long", "rows"):
+            y = np.array([e.y_m if key is None else (e.info.get(key) or {}).get("y_m")
+                          for e in estimates], dtype=np.float64)
+            y = y[np.isfinite(y)]
+            if key is None and len(y) < SHARED_DEPTH_MIN_TAGS:
+                return None
+            if len(y):
+                meds.append(float(np.median(y)))
+        return float(np.median(meds))
 
     def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
         """Item 12: the search region with its depth held to the first pass's median depth

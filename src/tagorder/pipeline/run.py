@@ -75,7 +75,8 @@ def locate(
     executor : Executor, optional
         Where the per-tag work runs (default: this process).
     progress : callable, optional
-        Called with the number of tags just finished.
+        Called with the number of tags just finished (a method's second per-tag pass,
+        :meth:`~tagorder.localize.base.Localizer.second_context`, counts its tags again).
     misplaced_rate : float
         Prior probability that a book is misplaced, in (0, 1), for the catalogue diff
         (:mod:`tagorder.order.slots`; default 0.1).
@@ -108,8 +109,12 @@ def locate(
         if ctx2 is not None:
             job2 = LocateJob(method, opts, ctx2)
             ex.swap(job2)
+            again = []
             with src.again():
-                again = [e for _, (ests, _) in ex.map(job2, src) for e in ests]
+                for n, (ests, _) in ex.map(job2, src):
+                    again.extend(ests)
+                    if progress is not None:
+                        progress(n)  # the second pass's tags count again
             first = loc.combine_passes(first, again)
         return finish(loc, first, ctx, mapper=ex.mapper)
 

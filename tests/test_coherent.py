@@ -111,9 +111,11 @@ def test_sparse_cart_orders_better_coherently() -> None:
     """STPP's home ground at a third of the read rate, 6 scenes (seeds 300-305, neither
     the bench's nor the dev sweep's): the coherent regime orders at least 0.15 more of the
     tags exactly than the pairs alone (dev seeds 100-119: 0.745 -> 0.993), and every
-    survey takes it."""
-    on = _exact("stpp-home", range(300, 306), {}, **SPARSE_CART)
-    off = _exact("stpp-home", range(300, 306), {"coherent_peak": 1.0}, **SPARSE_CART)
+    survey takes it. Item 13's read-centre check is off in both (it also mends many of
+    the pairs' far lobes there: item 9's effect is measured alone)."""
+    on = _exact("stpp-home", range(300, 306), {"centre_check": False}, **SPARSE_CART)
+    off = _exact("stpp-home", range(300, 306), {"coherent_peak": 1.0, "centre_check": False},
+                 **SPARSE_CART)
     assert on >= 0.9 and on - off >= 0.15, (on, off)
     res = locate_bundle(sim.simulate("stpp-home", seed=300, **SPARSE_CART), "default")
     assert all(t.info["baseline"] == "rows" for t in res.tags)

@@ -9,7 +9,7 @@ override :meth:`Localizer._locate_all`.
 from __future__ import annotations
 
 from abc import ABC
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -39,12 +39,19 @@ class Context:
         How many tags the survey has to locate, where the source knows it before the
         first (None: unknown). The default method splits a sample of a large
         survey's tags for its baseline choice (:func:`tagorder.localize.baseline.in_sample`).
+    x_windows_m : mapping or None
+        EPC -> (x_lo, x_hi), metres: a tag's search held to that band of x as well (where
+        it meets the region; a method's second pass, :meth:`Localizer.second_context`).
+    only_windowed : bool
+        Place only the tags of ``x_windows_m`` (the others are left out, not unplaced).
     """
 
     survey: Survey
     poses: Poses
     region_m: np.ndarray
     n_tags: int | None = None
+    x_windows_m: Mapping[str, tuple[float, float]] | None = None
+    only_windowed: bool = False
 
     @property
     def frequencies_hz(self) -> np.ndarray | None:
@@ -109,7 +116,9 @@ class Localizer(ABC):  # noqa: B024  (hooks have default bodies)
         out: list[TagEstimate] = []
         unplaced: dict[str, str] = {}
         for t in tags:
-            if len(t) < self.min_reads:
+            if ctx.only_windowed and t.epc not in (ctx.x_windows_m or {}):
+                pass  # a second pass for other tags
+            elif len(t) < self.min_reads:
                 unplaced[t.epc] = f"only {len(t)} reads (need {self.min_reads})"
             else:
                 try:

@@ -178,6 +178,31 @@ order. So:
     difference −0.20 to −0.04; 0.38 / 0.39 with one pass) (``bench/results/README.md``,
     "Session 19" and "Session 20").
 
+13. **The read centre** (session 20; ``centre_check``, on). A reader hears a tag
+    loudest about where it passes it, so the RSSI-weighted mean antenna x of a tag's
+    reads (its read centre, :func:`~tagorder.localize.readcentre.read_centre_x`) follows
+    its x: loosely (on the real recordings up to 0.33 m off, a short aperture pulling
+    the end tags' centres inwards), but a placement on a far lobe of a phase image
+    lies further off than that. Sparse surveys make such lobes: with a third of the
+    read rate, 16 hopping channels and two antennas a tag has 1-2 reads per (antenna,
+    channel) row, and a coherent or long-pair image then has near-equal peaks tens of
+    cm apart (``stpp-home``: 3 tags of 40 surveys 0.4-0.76 m off, each moving up to 9
+    places; with 30 % of reads π-flipped, 106 tags). After the first pass
+    (:meth:`second_context`) a line is fitted through the survey's centres against its
+    placements (Theil-Sen; :func:`~tagorder.localize.readcentre.centre_windows`); a tag
+    any of whose candidate placements (short, long, coherent, and its doubled-phase
+    alternative's) lies more than 5 robust σ of the residuals, and at least
+    :data:`~tagorder.localize.readcentre.CENTRE_FLOOR_M` (0.4 m), out of line is placed
+    again in the band of x its centre allows, and takes that placement
+    (:meth:`combine_passes`; ``info["read_centre"]``). Reads without RSSI, surveys of
+    fewer than 5 such tags, or centres that do not follow the placements (slope < 0.2):
+    no check. Development data, paired against no check (exact order, seeds 0-99 or
+    dev 100-199): ``stpp-home`` with a sparse cart 0.973 → 0.994, with 30 % π flips
+    0.608 → 0.773; the matched room at 0.4 m 0.292 → 0.349, a tenth of the read rate
+    0.309 → 0.324; one tag of one survey in 100 moved wrongly at 1 m, at 4 channels and
+    with misplaced books at 3-6 cm (−0.001); every real set unchanged (no tag is out of
+    line); see ``bench/results/README.md``, "Session 20".
+
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
 only 0.15–0.4; it is kept for the surveys of item 10); its per-row coherent model is kept
@@ -211,6 +236,7 @@ from tagorder.localize.neighbours import (
     residual_table,
 )
 from tagorder.localize.preprocess import PI_MIN_TAGS, VirtualArray, pi_declared, virtual_array
+from tagorder.localize.readcentre import centre_windows, read_centre_x
 from tagorder.model import TagEstimate, TagReads
 from tagorder.order.confidence import ERROR_DOF, check_dof
 
@@ -359,6 +385,21 @@ def _finite_at_least_0(name: str, value: Any) -> float:
                                        and math.isfinite(value) and value >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     return float(value)
+
+
+def _candidate_xs(est: TagEstimate) -> list[float]:
+    """x (m) of every placement the whole-survey phase may give ``est``: its own (the
+    short pairs'), its long and coherent ones, and its doubled-phase alternative's."""
+    out = []
+    for e in (est, est.info.get("pi_alt")):
+        if e is None:
+            continue
+        out.append(e.x_m)
+        for key in ("long", "rows"):
+            cand = e.info.get(key)
+            if cand is not None:
+                out.append(cand.get("x_m"))
+    return out
 
 
 def _about(region: np.ndarray, near_m: np.ndarray, scale: float = 1.0) -> np.ndarray:
@@ -727,6 +768,11 @@ class DefaultLocalizer(HologramLocalizer):
         Half-width (m) of the second pass's depth window about the survey's median
         depth (:data:`SHARED_DEPTH_M`; module docstring, item 12); 0 one pass, as before
         session 19.
+    centre_check : bool
+        A tag placed far out of line with where it was heard loudest is placed again
+        within the band its read centre allows (module docstring, item 13;
+        :mod:`tagorder.localize.readcentre`); False leaves every first placement, as
+        before session 20.
     shared_depth_drop : float
         A tag keeps its own depth where its short peak in the shared window is lower by
         more than this share (:data:`SHARED_DEPTH_DROP`).
@@ -765,6 +811,7 @@ class DefaultLocalizer(HologramLocalizer):
                  error_dof: int | None = ERROR_DOF,
                  shared_depth_m: float = SHARED_DEPTH_M,
                  shared_depth_drop: float = SHARED_DEPTH_DROP,
+                 centre_check: bool = True,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -810,6 +857,7 @@ class DefaultLocalizer(HologramLocalizer):
         self.error_dof = check_dof(error_dof)
         self.shared_depth_m = _finite_at_least_0("shared_depth_m", shared_depth_m)
         self.shared_depth_drop = _unit_number("shared_depth_drop", shared_depth_drop)
+        self.centre_check = _flag("centre_check", centre_check)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 
@@ -872,10 +920,10 @@ class DefaultLocalizer(HologramLocalizer):
                 meds.append(float(np.median(y)))
         return float(np.median(meds))
 
-    def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
-        """Item 12: the search region with its depth held to the first pass's median depth
-        ± ``shared_depth_m`` (within the region), or None (off, too few tags, or a region
-        no deeper than that window)."""
+    def _depth_window(self, estimates: list[TagEstimate], ctx: Context
+                      ) -> tuple[float, float] | None:
+        """Item 12's depth window (m) about the first pass's shared depth, within the
+        region; None (off, too few tags, or a region no deeper than that window)."""
         y = self._median_depth(estimates)
         if y is None:
             return None
@@ -884,24 +932,59 @@ class DefaultLocalizer(HologramLocalizer):
         hi = max(min(reg[1, 1], y + self.shared_depth_m), lo)
         if lo <= reg[1, 0] and hi >= reg[1, 1]:
             return None  # the depth is held already (a known depth): nothing to search again
-        reg[1] = (lo, hi)
-        return replace(ctx, region_m=reg)
+        return lo, hi
+
+    def _windows(self, estimates: list[TagEstimate]) -> dict[str, tuple[float, float]]:
+        """Item 13's x bands of the tags with a candidate placement out of line with
+        their read centres ({} off)."""
+        return centre_windows(estimates, _candidate_xs) if self.centre_check else {}
+
+    def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
+        """The second pass's context, or None (nothing to place again): item 12's search
+        region with its depth held to the first pass's shared depth ± ``shared_depth_m``
+        (every tag placed again), and item 13's band of x for each tag out of line with
+        its read centre (only those tags placed again where item 12 is off)."""
+        depth = self._depth_window(estimates, ctx)
+        bands = self._windows(estimates)
+        if depth is None and not bands:
+            return None
+        out = ctx
+        if depth is not None:
+            reg = np.array(ctx.region_m, dtype=np.float64)
+            reg[1] = depth
+            out = replace(out, region_m=reg)
+        if bands:
+            out = replace(out, x_windows_m=bands, only_windowed=depth is None)
+        return out
 
     def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate]
                        ) -> list[TagEstimate]:
-        """Item 12: each tag's shared-depth estimate unless its short pairs' peak there is
-        lower than in the first pass by more than ``shared_depth_drop`` of it (or the
-        second pass did not place it); ``info["depth"]`` says which (``'shared'`` or
-        ``'own'``), ``info["shared_depth_m"]`` the window's centre. ``first`` itself
-        where ``second`` is ``first``."""
+        """Each tag's estimate from the two passes, ``first`` itself where ``second`` is
+        ``first``. A tag with an item 13 band takes its second placement
+        (``info["read_centre"]``: its band and its first x). Otherwise (item 12) its
+        shared-depth estimate unless its short pairs' peak there is lower than in the
+        first pass by more than ``shared_depth_drop`` of it (or the second pass did not
+        place it); ``info["depth"]`` says which (``'shared'`` or ``'own'``),
+        ``info["shared_depth_m"]`` the window's centre."""
         if second is first:
             return first
         y = self._median_depth(first)
+        bands = self._windows(first)
         by_epc = {e.epc: e for e in second}
         out = []
         for e in first:
             s = by_epc.get(e.epc)
             if s is e:
+                out.append(e)
+                continue
+            if s is not None and e.epc in bands:
+                for est in (s, s.info.get("pi_alt")):  # placed in the band both
+                    if est is not None:
+                        est.info["read_centre"] = {"window_m": list(bands[e.epc]),
+                                                   "first_x_m": e.x_m}
+                out.append(s)
+                continue
+            if y is None:
                 out.append(e)
                 continue
             if s is None or not self._fits_as_well(s, e):
@@ -1061,6 +1144,8 @@ class DefaultLocalizer(HologramLocalizer):
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
         est = self._locate_va(tag, ctx, va, prob, region)
+        if self.centre_check:
+            est.info["read_centre_x_m"] = read_centre_x(tag.reads)
         if self.pi_ambiguity is None and self.survey_pi:
             est.info["pi_source"] = "tag"
             if va.pi_stats is not None:

@@ -18,7 +18,8 @@ from tagorder.model import TagEstimate, TagReads
 
 def tag_region(tag: TagReads, ctx: Context, *, reach_m: float = 0.6) -> np.ndarray:
     """The survey's search region, cut along x to where this tag's antennas were (a tag is
-    only read within the beam, so it lies within ``reach_m`` of the antennas' x span)."""
+    only read within the beam, so it lies within ``reach_m`` of the antennas' x span), and
+    to the tag's band in ``ctx.x_windows_m`` where it has one that meets the rest."""
     reg = np.array(ctx.region_m, dtype=np.float64)
     xyz = tag.reads.antenna_xyz_m
     assert xyz is not None
@@ -26,6 +27,11 @@ def tag_region(tag: TagReads, ctx: Context, *, reach_m: float = 0.6) -> np.ndarr
     hi = min(reg[0, 1], float(xyz[:, 0].max()) + reach_m)
     if hi >= lo:
         reg[0] = (lo, hi)
+    band = (ctx.x_windows_m or {}).get(tag.epc)
+    if band is not None:
+        lo, hi = max(reg[0, 0], band[0]), min(reg[0, 1], band[1])
+        if hi > lo:
+            reg[0] = (lo, hi)
     return reg
 
 

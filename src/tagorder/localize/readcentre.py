@@ -1,0 +1,129 @@
+"""The read centre: where along the path a tag was heard loudest, as a check on its
+placement (``default``'s item 13).
+
+A reader hears a tag loudest about where it passes it (the antenna's beam and the range
+both peak there), so the RSSI-weighted mean of the antenna positions of a tag's reads,
+its *read centre*, follows its along-shelf position. Not closely: the beam is wide, a
+short aperture pulls the centres of the tags at its ends inwards (the AdaRF recordings'
+1 m of stops: slope about 0.5) and multipath moves it, so the centres of one survey's
+tags scatter by several cm about a line in their placements. A placement on a wrong lobe
+of a phase image, though, can lie tens of cm from where the tag was heard; this module
+finds such placements and the band of x the tag's read centre allows.
+
+Functions
+---------
+read_centre_x(reads)
+    One tag's read centre (m), or None.
+centre_windows(estimates, candidates)
+    Per tag with a placement too far from the survey's line: the x band its read centre
+    allows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.stats import theilslopes
+
+from tagorder.model import Reads, TagEstimate
+
+CENTRE_SIGMAS = 5.0
+"""A tag's read centre further than this many robust σ (1.4826 × the median absolute
+deviation) of the survey's residuals from the line through the survey's centres is out
+of line, at least :data:`CENTRE_FLOOR_M` (module docstring of
+:mod:`tagorder.localize.default`, item 13)."""
+
+CENTRE_FLOOR_M = 0.4
+"""The least distance (m, in read-centre terms) from the survey's line that puts a
+placement out of line. On the real recordings no candidate placement lies further than
+0.36 m out of line (D3 train; their centres lie up to 0.33 m from the true x); in the
+matched room a few centres are 0.35-0.45 m off (a reflector near a few neighbours), and
+a floor of 0.3 m moved 1-2 right tags in 100 dense surveys (0.4 m: one)."""
+
+CENTRE_MIN_TAGS = 5
+"""Fewer tags with a read centre and a placement: no check."""
+
+CENTRE_MIN_SLOPE = 0.2
+"""A survey whose centres follow its placements with a slope below this (the line's,
+by Theil and Sen) says nothing about x by its read centres: no check."""
+
+CENTRE_MAX_FIT = 400
+"""The line is fitted to at most this many tags (evenly spaced in x; the Theil-Sen
+estimate is quadratic in their number), its residuals taken for all."""
+
+
+def read_centre_x(reads: Reads) -> float | None:
+    """The RSSI-weighted (linear power) mean antenna x of ``reads`` (m), None where a
+    read has no finite RSSI or no antenna position, or there are no reads.
+
+    Parameters
+    ----------
+    reads : Reads
+        One tag's reads, antenna positions resolved (``antenna_xyz_m``, shape (n, 3), m).
+    """
+    xyz = reads.antenna_xyz_m
+    if xyz is None or len(reads) == 0:
+        return None
+    rssi = np.asarray(reads.rssi_dbm, dtype=np.float64)
+    x = np.asarray(xyz[:, 0], dtype=np.float64)
+    if not (np.all(np.isfinite(rssi)) and np.all(np.isfinite(x))):
+        return None
+    w = np.power(10.0, (rssi - rssi.max()) / 10.0)
+    return float(np.sum(w * x) / np.sum(w))
+
+
+def centre_windows(estimates: Sequence[TagEstimate],
+                   candidates: Callable[[TagEstimate], list[float]] | None = None, *,
+                   sigmas: float = CENTRE_SIGMAS, floor_m: float = CENTRE_FLOOR_M
+                   ) -> dict[str, tuple[float, float]]:
+    """The tags with a placement out of line with their read centre
+    (``info["read_centre_x_m"]``), each with the band of x its centre allows.
+
+    A line ``c = a + b x`` is fitted by Theil and Sen to the tags' read centres ``c``
+    against their placements ``x`` (the median of a tag's ``candidates``); a placement
+    whose residual lies further than ``t = max(sigmas × s, floor_m)`` from the
+    residuals' median ``m`` (``s``: 1.4826 × the tags' residuals' median absolute
+    deviation) is out of line, and a tag with any candidate out of line gets the band
+    ``(c − a − m) / b ± t / b``: the placements whose residual would be in line.
+
+    Parameters
+    ----------
+    candidates : callable, optional
+        A tag's candidate placements' x (m), finite ones counted; default its ``x_m``.
+
+    Returns
+    -------
+    dict
+        EPC -> (x_lo, x_hi), metres; empty where fewer than :data:`CENTRE_MIN_TAGS` tags
+        have both, or the slope is below :data:`CENTRE_MIN_SLOPE`.
+    """
+    pick = candidates if candidates is not None else (lambda e: [e.x_m])
+    have = []
+    for e in estimates:
+        c = e.info.get("read_centre_x_m")
+        xs = [float(v) for v in pick(e) if v is not None and math.isfinite(v)]
+        if c is not None and math.isfinite(c) and xs:
+            have.append((e.epc, float(np.median(xs)), float(c), xs))
+    if len(have) < CENTRE_MIN_TAGS:
+        return {}
+    have.sort(key=lambda t: t[1])
+    x = np.array([t[1] for t in have])
+    c = np.array([t[2] for t in have])
+    fit = np.unique(np.linspace(0, len(have) - 1, min(len(have), CENTRE_MAX_FIT)).round()
+                    .astype(int))
+    if np.ptp(x[fit]) <= 0:
+        return {}
+    slope, intercept = (float(v) for v in theilslopes(c[fit], x[fit])[:2])
+    if not slope >= CENTRE_MIN_SLOPE:
+        return {}
+    res = c - (intercept + slope * x)
+    med = float(np.median(res))
+    thr = max(sigmas * 1.4826 * float(np.median(np.abs(res - med))), floor_m)
+    out: dict[str, tuple[float, float]] = {}
+    for epc, _, ci, xs in have:
+        if any(abs(ci - intercept - slope * xc - med) > thr for xc in xs):
+            mid = (ci - intercept - med) / slope
+            out[epc] = (mid - thr / slope, mid + thr / slope)
+    return out

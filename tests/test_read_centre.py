@@ -11,7 +11,7 @@ import pytest
 from tagorder import sim
 from tagorder.localize import get_method
 from tagorder.localize.base import Localizer
-from tagorder.localize.default import DefaultLocalizer
+from tagorder.localize.default import DefaultLocalizer, widen_unbanded
 from tagorder.localize.holobase import tag_region
 from tagorder.localize.readcentre import (
     CENTRE_FLOOR_M,
@@ -55,10 +55,15 @@ def _line(n: int = 12, slope: float = 0.5, jitter_m: float = 0.02) -> list[TagEs
 
 def test_read_centre_is_the_power_weighted_mean_antenna_x():
     r = _reads([0.0, 1.0, 2.0], [-60.0, -50.0, -60.0])
-    assert read_centre_x(r) == pytest.approx(1.0)
+    assert read_centre_x(r, min_reads=3) == pytest.approx(1.0)
     r = _reads([0.0, 1.0], [-50.0, -60.0])  # 10 dB: a tenth of the power
-    assert read_centre_x(r) == pytest.approx(1.0 / 11.0)
-    assert read_centre_x(_reads([0.0, 1.0], [-50.0, float("nan")])) is None
+    assert read_centre_x(r, min_reads=2) == pytest.approx(1.0 / 11.0)
+    assert read_centre_x(r) is None  # fewer than CENTRE_MIN_READS reads
+    # reads without an RSSI are left out, not the tag
+    x = [0.0] * 8 + [5.0]
+    rssi = [-60.0] * 8 + [float("nan")]
+    assert read_centre_x(_reads(x, rssi)) == pytest.approx(0.0)
+    assert read_centre_x(_reads(x[:4] + [9.0] * 5, [-60.0] * 4 + [float("nan")] * 5)) is None
     assert read_centre_x(_reads([], [])) is None
 
 
@@ -86,9 +91,17 @@ def test_any_candidate_out_of_line_flags_the_tag():
 
 
 def test_the_floor_and_the_guards():
-    ests = _line(jitter_m=0.001)
-    ests[2].x_m += 0.5 * CENTRE_FLOOR_M  # off by less than the floor (in centre terms)
-    assert centre_windows(ests) == {}
+    # slope 0.5: a placement moved by d is 0.5 d out of line in centre terms
+    for frac, flagged in ((0.9, False), (1.1, True)):
+        ests = _line(jitter_m=0.001)
+        ests[2].x_m += frac * CENTRE_FLOOR_M / 0.5
+        assert (ests[2].epc in centre_windows(ests)) is flagged
+    # a band is clipped to the region's x bounds, and dropped where it misses them
+    ests = _line()
+    ests[3].x_m += 1.2
+    lo, hi = centre_windows(ests)[ests[3].epc]
+    assert centre_windows(ests, within_m=(lo + 0.1, 9.0))[ests[3].epc] == (lo + 0.1, hi)
+    assert centre_windows(ests, within_m=(hi + 0.1, 9.0)) == {}
     # too few tags, no slope, no centres: nothing
     few = _line(CENTRE_MIN_TAGS - 1)
     few[0].x_m += 2.0
@@ -121,12 +134,14 @@ def test_a_band_narrows_the_region_and_a_windowed_pass_places_only_its_tags():
     assert band[0] <= ests[0].x_m <= band[1]
 
 
-def test_off_and_validated():
-    bundle = sim.simulate("stpp-home", seed=1, n_tags=6, **SPARSE)
+def test_off_and_validated(pi_sparse):
+    bundle = pi_sparse[0]
     res = locate_bundle(bundle, "default", options={"centre_check": False})
     assert all("read_centre_x_m" not in t.info for t in res.tags)
     on = locate_bundle(bundle, "default")
-    assert all("read_centre_x_m" in t.info for t in on.tags)
+    # every tag, also those that took their doubled-phase alternative (survey_pi)
+    assert all(t.info["read_centre_x_m"] is not None for t in on.tags)
+    assert any(t.info.get("phase_mult") == 2 for t in on.tags)
     for bad in ("yes", 1, None):
         with pytest.raises(ValueError, match="centre_check"):
             DefaultLocalizer(centre_check=bad)
@@ -153,7 +168,7 @@ def test_sparse_pi_surveys_gain_and_the_replaced_tags_lie_in_their_bands(pi_spar
                 replaced += 1
                 lo, hi = rc["window_m"]
                 assert lo - 1e-9 <= t.x_m <= hi + 1e-9
-    # measured over 100 seeds: +0.19 ± 0.02 (bench/results/README.md, session 20)
+    # measured over 100 seeds: +0.165 ± 0.020 (bench/results/README.md, session 20)
     assert replaced > 0 and np.mean(gains) >= 0.05
 
 
@@ -178,3 +193,41 @@ def test_every_path_gives_the_same_second_pass(pi_sparse):
             assert lo - 1e-9 <= t.x_m <= hi + 1e-9
         else:
             assert t.info["depth"] in ("shared", "own")
+
+
+def test_a_tag_not_placed_in_its_band_keeps_its_first_marked_and_widened():
+    loc = DefaultLocalizer()
+    first = [_est(f"T{i}", 0.1 * i, 0.1 * i) for i in range(6)]
+    for e in first:
+        e.info["sigma_x_m"] = 0.02
+    second = [_est("T1", 0.15, 0.1), _est("T2", 0.9, 0.2)]  # T2 outside its band
+    bands = {"T1": (0.05, 0.25), "T2": (0.3, 0.5), "T3": (0.5, 0.7)}  # T3 not placed
+    ctx = replace(MemorySource(sim.simulate("stpp-home", seed=1, n_tags=6)).context(),
+                  x_windows_m=bands, only_windowed=True)
+    out = loc.combine_passes(first, second, ctx)
+    assert out[1] is second[0] and out[1].info["read_centre"]["placed"] is True
+    assert out[1].info["read_centre"]["first_x_m"] == pytest.approx(0.1)
+    for i in (2, 3):
+        assert out[i] is first[i] and out[i].info["read_centre"]["placed"] is False
+    assert all("read_centre" not in out[i].info for i in (0, 4, 5))
+    widen_unbanded(out)
+    widen_unbanded(out)  # once only
+    assert out[2].info["sigma_x_m"] == pytest.approx(np.hypot(0.02, 0.4 - 0.2))
+    assert out[3].info["sigma_x_m"] == pytest.approx(np.hypot(0.02, 0.6 - 0.3))
+    assert out[0].info["sigma_x_m"] == 0.02 and "sigma_x_m" not in out[1].info
+
+
+def test_a_windowed_pass_counts_its_tags_and_streams_alike(pi_sparse, tmp_path):
+    from tagorder.io import write_bundle
+    from tagorder.pipeline.sources import open_source
+
+    b = pi_sparse[0]
+    ticks: list[int] = []
+    res = locate(b, "default", progress=ticks.append)
+    banded = sum(1 for t in res.tags if "read_centre" in t.info)
+    assert banded > 0 and sum(ticks) == len(res.tags) + banded
+    write_bundle(b, tmp_path / "b")
+    streamed = locate(open_source(tmp_path / "b", stream=True), "default",
+                      executor=Processes(2))
+    assert [(t.epc, t.x_m, t.confidence) for t in streamed.tags] == \
+        [(t.epc, t.x_m, t.confidence) for t in res.tags]

@@ -80,10 +80,11 @@ class Localizer(ABC):  # noqa: B024  (hooks have default bodies)
         again with it and hands both passes to :meth:`combine_passes`."""
         return None
 
-    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate]
-                       ) -> list[TagEstimate]:
+    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate],
+                       ctx: Context | None = None) -> list[TagEstimate]:
         """Each tag's estimate from the two passes (default: the first's), in ``first``'s
-        order. Must return ``first`` unchanged when ``second`` is ``first``."""
+        order; ``ctx`` is the second pass's context. Must return ``first`` unchanged when
+        ``second`` is ``first``."""
         return first
 
     def locate(

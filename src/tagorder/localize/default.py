@@ -357,6 +357,10 @@ SHARED_DEPTH_DROP = 0.03
 """A tag keeps its first pass (its own depth) where its short pairs' peak in the shared
 window is lower than its own by more than this share (item 12)."""
 
+BAND_TOLERANCE_M = 1e-6
+"""How far outside its item 13 band (m) a second placement may lie and count as in it
+(the search's last step rounds)."""
+
 SHARED_DEPTH_MIN_TAGS = 5
 """Fewest tags placed in the first pass for a survey's median depth."""
 
@@ -905,8 +909,9 @@ class DefaultLocalizer(HologramLocalizer):
         the depths of the short pairs' placement (``y_m``), the long pairs' (``"long"``)
         and the coherent one (``"rows"``), each over the tags that have it; None where a
         second pass is off or fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a
-        finite short one. (A sparse survey's few short pairs pull its depths to the
-        region's bounds; the median of the three keeps the two that agree.)"""
+        finite short one (the mean of two where no tag has one of the others). A sparse
+        survey's few short pairs pull its depths to the region's bounds; the median of
+        three follows the two that agree."""
         if self.shared_depth_m == 0:
             return None
         meds = []
@@ -934,10 +939,14 @@ class DefaultLocalizer(HologramLocalizer):
             return None  # the depth is held already (a known depth): nothing to search again
         return lo, hi
 
-    def _windows(self, estimates: list[TagEstimate]) -> dict[str, tuple[float, float]]:
-        """Item 13's x bands of the tags with a candidate placement out of line with
-        their read centres ({} off)."""
-        return centre_windows(estimates, _candidate_xs) if self.centre_check else {}
+    def _windows(self, estimates: list[TagEstimate], ctx: Context
+                 ) -> dict[str, tuple[float, float]]:
+        """Item 13's x bands (within the region's x bounds) of the tags with a candidate
+        placement out of line with their read centres ({} off)."""
+        if not self.centre_check:
+            return {}
+        x_lo, x_hi = (float(v) for v in np.asarray(ctx.region_m, dtype=np.float64)[0])
+        return centre_windows(estimates, _candidate_xs, within_m=(x_lo, x_hi))
 
     def second_context(self, estimates: list[TagEstimate], ctx: Context) -> Context | None:
         """The second pass's context, or None (nothing to place again): item 12's search
@@ -945,7 +954,7 @@ class DefaultLocalizer(HologramLocalizer):
         (every tag placed again), and item 13's band of x for each tag out of line with
         its read centre (only those tags placed again where item 12 is off)."""
         depth = self._depth_window(estimates, ctx)
-        bands = self._windows(estimates)
+        bands = self._windows(estimates, ctx)
         if depth is None and not bands:
             return None
         out = ctx
@@ -957,19 +966,24 @@ class DefaultLocalizer(HologramLocalizer):
             out = replace(out, x_windows_m=bands, only_windowed=depth is None)
         return out
 
-    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate]
-                       ) -> list[TagEstimate]:
+    def combine_passes(self, first: list[TagEstimate], second: list[TagEstimate],
+                       ctx: Context | None = None) -> list[TagEstimate]:
         """Each tag's estimate from the two passes, ``first`` itself where ``second`` is
-        ``first``. A tag with an item 13 band takes its second placement
-        (``info["read_centre"]``: its band and its first x). Otherwise (item 12) its
-        shared-depth estimate unless its short pairs' peak there is lower than in the
-        first pass by more than ``shared_depth_drop`` of it (or the second pass did not
-        place it); ``info["depth"]`` says which (``'shared'`` or ``'own'``),
-        ``info["shared_depth_m"]`` the window's centre."""
+        ``first``; ``ctx`` the second pass's context (its item 13 bands).
+
+        A tag with a band takes its second placement where that lies in the band
+        (``info["read_centre"]``: the band, the first x, ``placed`` True); where the
+        second pass could not place it there it keeps its first, marked ``placed``
+        False (:func:`widen_unbanded` widens its σ after the whole-survey choices).
+        Otherwise
+        (item 12) its shared-depth estimate unless its short pairs' peak there is lower
+        than in the first pass by more than ``shared_depth_drop`` of it (or the second
+        pass did not place it); ``info["depth"]`` says which (``'shared'`` or
+        ``'own'``), ``info["shared_depth_m"]`` the window's centre."""
         if second is first:
             return first
         y = self._median_depth(first)
-        bands = self._windows(first)
+        bands = dict(ctx.x_windows_m or {}) if ctx is not None else {}
         by_epc = {e.epc: e for e in second}
         out = []
         for e in first:
@@ -977,12 +991,18 @@ class DefaultLocalizer(HologramLocalizer):
             if s is e:
                 out.append(e)
                 continue
-            if s is not None and e.epc in bands:
-                for est in (s, s.info.get("pi_alt")):  # placed in the band both
+            band = bands.get(e.epc)
+            if band is not None:
+                lo, hi = band
+                placed = s is not None and s.x_m is not None \
+                    and lo - BAND_TOLERANCE_M <= s.x_m <= hi + BAND_TOLERANCE_M
+                pick = s if placed else e
+                assert pick is not None
+                for est in (pick, pick.info.get("pi_alt")):  # the alternative alike
                     if est is not None:
-                        est.info["read_centre"] = {"window_m": list(bands[e.epc]),
-                                                   "first_x_m": e.x_m}
-                out.append(s)
+                        est.info["read_centre"] = {"window_m": [lo, hi],
+                                                   "first_x_m": e.x_m, "placed": placed}
+                out.append(pick)
                 continue
             if y is None:
                 out.append(e)
@@ -1022,7 +1042,7 @@ class DefaultLocalizer(HologramLocalizer):
         ctx2 = self.second_context(ests, ctx)
         if ctx2 is not None:
             again, _ = super()._locate_all(tags, ctx2, None)
-            ests = self.combine_passes(ests, again)
+            ests = self.combine_passes(ests, again, ctx2)
         if self.pi_ambiguity is None and self.survey_pi:
             survey_pi(ests)
         long_sigma(ests)
@@ -1033,6 +1053,7 @@ class DefaultLocalizer(HologramLocalizer):
                 take_long(e)
         if self.coherent:
             choose_coherent(ests, self.coherent_peak, self.coherent_rho)
+        widen_unbanded(ests)
         if self.sigma_pool:
             pool_sigma(ests)
         order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof)
@@ -1144,8 +1165,6 @@ class DefaultLocalizer(HologramLocalizer):
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
         est = self._locate_va(tag, ctx, va, prob, region)
-        if self.centre_check:
-            est.info["read_centre_x_m"] = read_centre_x(tag.reads)
         if self.pi_ambiguity is None and self.survey_pi:
             est.info["pi_source"] = "tag"
             if va.pi_stats is not None:
@@ -1162,6 +1181,11 @@ class DefaultLocalizer(HologramLocalizer):
                     alt = None
                 if alt is not None:
                     est.info["pi_alt"] = alt
+        if self.centre_check:
+            centre = read_centre_x(tag.reads)
+            for e in (est, est.info.get("pi_alt")):
+                if e is not None:
+                    e.info["read_centre_x_m"] = centre
         return est
 
     def _locate_va(self, tag: TagReads, ctx: Context, va: VirtualArray, prob: Problem,
@@ -1366,6 +1390,20 @@ def pool_sigma(ests: list[TagEstimate]) -> None:
         if fine:
             e.info["sigma_tag_x_m"] = float(v)
             e.info["sigma_x_m"] = float(max(v, math.sqrt(v * typical)))
+
+
+def widen_unbanded(ests: list[TagEstimate]) -> None:
+    """Item 13: a tag the second pass could not place in its band (``info["read_centre"]``
+    with ``placed`` False) keeps its first placement, which its read centre puts out of
+    line: its σ takes its distance from the band's middle in quadrature. Once per tag
+    (``"widened"`` is recorded)."""
+    for e in ests:
+        rc = e.info.get("read_centre")
+        if rc is None or rc.get("placed", True) or rc.get("widened") or e.x_m is None:
+            continue
+        mid = 0.5 * (rc["window_m"][0] + rc["window_m"][1])
+        e.info["sigma_x_m"] = math.hypot(e.info["sigma_x_m"], e.x_m - mid)
+        rc["widened"] = True
 
 
 def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,

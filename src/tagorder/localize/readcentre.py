@@ -42,6 +42,10 @@ placement out of line. On the real recordings no candidate placement lies furthe
 matched room a few centres are 0.35-0.45 m off (a reflector near a few neighbours), and
 a floor of 0.3 m moved 1-2 right tags in 100 dense surveys (0.4 m: one)."""
 
+CENTRE_MIN_READS = 8
+"""A tag with fewer reads that carry an RSSI has no read centre (``default``'s fewest
+reads to place a tag)."""
+
 CENTRE_MIN_TAGS = 5
 """Fewer tags with a read centre and a placement: no check."""
 
@@ -50,33 +54,39 @@ CENTRE_MIN_SLOPE = 0.2
 by Theil and Sen) says nothing about x by its read centres: no check."""
 
 CENTRE_MAX_FIT = 400
-"""The line is fitted to at most this many tags (evenly spaced in x; the Theil-Sen
-estimate is quadratic in their number), its residuals taken for all."""
+"""The line is fitted to at most this many tags (evenly spaced in their order along x;
+the Theil-Sen estimate is quadratic in their number), its residuals taken for all."""
 
 
-def read_centre_x(reads: Reads) -> float | None:
-    """The RSSI-weighted (linear power) mean antenna x of ``reads`` (m), None where a
-    read has no finite RSSI or no antenna position, or there are no reads.
+def read_centre_x(reads: Reads, min_reads: int = CENTRE_MIN_READS) -> float | None:
+    """The RSSI-weighted (linear power) mean antenna x of ``reads`` (m), over the reads
+    with a finite RSSI and antenna x; None where fewer than ``min_reads`` have both (no
+    RSSI reported, or no antenna positions resolved).
 
     Parameters
     ----------
     reads : Reads
         One tag's reads, antenna positions resolved (``antenna_xyz_m``, shape (n, 3), m).
+    min_reads : int
+        The fewest reads with an RSSI to take a centre from (:data:`CENTRE_MIN_READS`).
     """
     xyz = reads.antenna_xyz_m
     if xyz is None or len(reads) == 0:
         return None
     rssi = np.asarray(reads.rssi_dbm, dtype=np.float64)
     x = np.asarray(xyz[:, 0], dtype=np.float64)
-    if not (np.all(np.isfinite(rssi)) and np.all(np.isfinite(x))):
+    ok = np.isfinite(rssi) & np.isfinite(x)
+    if ok.sum() < max(min_reads, 1):
         return None
+    rssi, x = rssi[ok], x[ok]
     w = np.power(10.0, (rssi - rssi.max()) / 10.0)
     return float(np.sum(w * x) / np.sum(w))
 
 
 def centre_windows(estimates: Sequence[TagEstimate],
                    candidates: Callable[[TagEstimate], list[float]] | None = None, *,
-                   sigmas: float = CENTRE_SIGMAS, floor_m: float = CENTRE_FLOOR_M
+                   sigmas: float = CENTRE_SIGMAS, floor_m: float = CENTRE_FLOOR_M,
+                   within_m: tuple[float, float] | None = None
                    ) -> dict[str, tuple[float, float]]:
     """The tags with a placement out of line with their read centre
     (``info["read_centre_x_m"]``), each with the band of x its centre allows.
@@ -92,6 +102,9 @@ def centre_windows(estimates: Sequence[TagEstimate],
     ----------
     candidates : callable, optional
         A tag's candidate placements' x (m), finite ones counted; default its ``x_m``.
+    within_m : (float, float), optional
+        The search region's x bounds (m): each band is clipped to them, and a tag whose
+        band misses them gets none.
 
     Returns
     -------
@@ -108,7 +121,7 @@ def centre_windows(estimates: Sequence[TagEstimate],
             have.append((e.epc, float(np.median(xs)), float(c), xs))
     if len(have) < CENTRE_MIN_TAGS:
         return {}
-    have.sort(key=lambda t: t[1])
+    have.sort(key=lambda t: (t[1], t[0]))  # ties by EPC: the same fit in any order
     x = np.array([t[1] for t in have])
     c = np.array([t[2] for t in have])
     fit = np.unique(np.linspace(0, len(have) - 1, min(len(have), CENTRE_MAX_FIT)).round()
@@ -125,5 +138,9 @@ def centre_windows(estimates: Sequence[TagEstimate],
     for epc, _, ci, xs in have:
         if any(abs(ci - intercept - slope * xc - med) > thr for xc in xs):
             mid = (ci - intercept - med) / slope
-            out[epc] = (mid - thr / slope, mid + thr / slope)
+            lo, hi = mid - thr / slope, mid + thr / slope
+            if within_m is not None:
+                lo, hi = max(lo, within_m[0]), min(hi, within_m[1])
+            if hi > lo:
+                out[epc] = (lo, hi)
     return out

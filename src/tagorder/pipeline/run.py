@@ -76,7 +76,8 @@ def locate(
         Where the per-tag work runs (default: this process).
     progress : callable, optional
         Called with the number of tags just finished (a method's second per-tag pass,
-        :meth:`~tagorder.localize.base.Localizer.second_context`, counts its tags again).
+        :meth:`~tagorder.localize.base.Localizer.second_context`, counts the tags it
+        places again).
     misplaced_rate : float
         Prior probability that a book is misplaced, in (0, 1), for the catalogue diff
         (:mod:`tagorder.order.slots`; default 0.1).
@@ -108,14 +109,21 @@ def locate(
         ctx2 = loc.second_context(first, ctx)
         if ctx2 is not None:
             job2 = LocateJob(method, opts, ctx2)
-            ex.swap(job2)
             again = []
             with src.again():
-                for n, (ests, _) in ex.map(job2, src):
-                    again.extend(ests)
-                    if progress is not None:
-                        progress(n)  # the second pass's tags count again
-            first = loc.combine_passes(first, again)
+                if ctx2.only_windowed:  # a few tags: placed here, the workers kept
+                    for t in src.tags():
+                        if t.epc in (ctx2.x_windows_m or {}):
+                            again.extend(job2([t])[0])
+                            if progress is not None:
+                                progress(1)
+                else:
+                    ex.swap(job2)
+                    for n, (ests, _) in ex.map(job2, src):
+                        again.extend(ests)
+                        if progress is not None:
+                            progress(n)
+            first = loc.combine_passes(first, again, ctx2)
         return finish(loc, first, ctx, mapper=ex.mapper)
 
     outputs, estimates = run_job(src, job, executor, progress=progress, after=second)

@@ -77,3 +77,13 @@ def test_cluster_map_keeps_order_and_takes_no_items():
         m = cluster_map(client, chunk=2)
         assert m(abs, []) == []
         assert m(abs, [-1, -2, 3, -4, 5]) == [1, 2, 3, 4, 5]
+
+
+def test_a_read_centre_pass_on_the_cluster_equals_locate_bundle(tmp_path):
+    # default's item 13 places a few tags of this sparse, pi-flipped survey again
+    b = simulate("stpp-home-pi", seed=0, speed_m_s=0.3, read_miss_prob=0.7)
+    root = write_bundle(b, tmp_path / "b", reads_format="parquet")
+    ref = locate_bundle(load_bundle(root))
+    assert any("read_centre" in t.info for t in ref.tags)
+    got = locate_distributed(root, workers=2, processes=False, tasks_per_worker=2)
+    assert got.to_json() == ref.to_json()

@@ -14,6 +14,8 @@ from tagorder.localize.base import Localizer
 from tagorder.localize.default import DefaultLocalizer, widen_unbanded
 from tagorder.localize.holobase import tag_region
 from tagorder.localize.readcentre import (
+    AGREE_M,
+    BAND_FLOOR_M,
     CENTRE_FLOOR_M,
     CENTRE_MIN_TAGS,
     centre_windows,
@@ -77,7 +79,7 @@ def test_a_placement_out_of_line_gets_the_band_its_centre_allows():
     lo, hi = bands[far.epc]
     true_x = float(np.linspace(0.2, 1.8, 12)[3])
     assert lo < true_x < hi
-    assert hi - lo == pytest.approx(2 * CENTRE_FLOOR_M / 0.5, rel=0.1)  # the floor / slope
+    assert hi - lo == pytest.approx(2 * BAND_FLOOR_M / 0.5, rel=0.05)  # floor / slope
     assert not lo < far.x_m < hi
 
 
@@ -88,6 +90,20 @@ def test_any_candidate_out_of_line_flags_the_tag():
     assert set(centre_windows(ests, lambda e: [e.x_m] + [
         e.info[k]["x_m"] for k in ("long", "rows") if k in e.info])) == {ests[5].epc}
     assert centre_windows(ests) == {}  # its own placement alone is in line
+
+
+def test_candidates_that_agree_out_of_line_are_left():
+    # every candidate 1.2 m out and within AGREE_M of each other: the centre is the outlier
+    ests = _line()
+    x = ests[5].x_m + 1.2
+    c5 = ests[5].info["read_centre_x_m"]
+    cands = lambda e: [e.x_m] + [e.info[k]["x_m"] for k in ("long", "rows") if k in e.info]  # noqa: E731
+    ests[5] = _est(ests[5].epc, x, c5, long=x + 0.5 * AGREE_M, rows=x - 0.4 * AGREE_M)
+    assert centre_windows(ests, cands) == {}
+    ests[5] = _est(ests[5].epc, x, c5, long=x + 0.5 * AGREE_M, rows=x - 0.6 * AGREE_M)
+    assert set(centre_windows(ests, cands)) == {ests[5].epc}  # they disagree: a lobe
+    ests[5] = _est(ests[5].epc, x, c5)
+    assert set(centre_windows(ests, cands)) == {ests[5].epc}  # one candidate: no agreement
 
 
 def test_the_floor_and_the_guards():

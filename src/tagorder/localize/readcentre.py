@@ -42,6 +42,23 @@ placement out of line. On the real recordings no candidate placement lies furthe
 matched room a few centres are 0.35-0.45 m off (a reflector near a few neighbours), and
 a floor of 0.3 m moved 1-2 right tags in 100 dense surveys (0.4 m: one)."""
 
+BAND_SIGMAS = 3.0
+"""A tag out of line is placed again within this many robust σ of the survey's residuals
+of where its read centre puts it, at least :data:`BAND_FLOOR_M`: held closer than the
+test that found it (dev, paired: ``stpp-home-pi`` with a sparse cart 0.770 → 0.828
+against a band as wide as the test, the matched room at 0.4 m 0.341 → 0.355)."""
+
+BAND_FLOOR_M = 0.15
+"""The least half-width (m, in read-centre terms) of the band a tag out of line is
+placed again in."""
+
+AGREE_M = 0.05
+"""A tag whose candidate placements all lie out of line but within this distance (m) of
+each other is left: the phase data agree with themselves, and a far lobe shows as
+candidates that disagree, so its read centre is the likelier outlier (in the matched
+room a reflector pulls a few neighbours' centres 0.35-0.45 m; dev: 3 right tags of 300
+dense surveys were moved without this, 1 with it)."""
+
 CENTRE_MIN_READS = 8
 """A tag with fewer reads that carry an RSSI has no read centre (``default``'s fewest
 reads to place a tag)."""
@@ -86,7 +103,8 @@ def read_centre_x(reads: Reads, min_reads: int = CENTRE_MIN_READS) -> float | No
 def centre_windows(estimates: Sequence[TagEstimate],
                    candidates: Callable[[TagEstimate], list[float]] | None = None, *,
                    sigmas: float = CENTRE_SIGMAS, floor_m: float = CENTRE_FLOOR_M,
-                   within_m: tuple[float, float] | None = None
+                   band_sigmas: float = BAND_SIGMAS, band_floor_m: float = BAND_FLOOR_M,
+                   agree_m: float = AGREE_M, within_m: tuple[float, float] | None = None
                    ) -> dict[str, tuple[float, float]]:
     """The tags with a placement out of line with their read centre
     (``info["read_centre_x_m"]``), each with the band of x its centre allows.
@@ -95,8 +113,10 @@ def centre_windows(estimates: Sequence[TagEstimate],
     against their placements ``x`` (the median of a tag's ``candidates``); a placement
     whose residual lies further than ``t = max(sigmas × s, floor_m)`` from the
     residuals' median ``m`` (``s``: 1.4826 × the tags' residuals' median absolute
-    deviation) is out of line, and a tag with any candidate out of line gets the band
-    ``(c − a − m) / b ± t / b``: the placements whose residual would be in line.
+    deviation) is out of line. A tag with any candidate out of line gets the band
+    ``(c − a − m) / b ± h / b``, ``h = max(band_sigmas × s, band_floor_m)``: where its
+    centre puts it, unless it has two or more candidates, every one out of line, all
+    within ``agree_m`` of each other (:data:`AGREE_M`).
 
     Parameters
     ----------
@@ -133,14 +153,19 @@ def centre_windows(estimates: Sequence[TagEstimate],
         return {}
     res = c - (intercept + slope * x)
     med = float(np.median(res))
-    thr = max(sigmas * 1.4826 * float(np.median(np.abs(res - med))), floor_m)
+    s = 1.4826 * float(np.median(np.abs(res - med)))
+    thr = max(sigmas * s, floor_m)
+    half = max(band_sigmas * s, band_floor_m)
     out: dict[str, tuple[float, float]] = {}
     for epc, _, ci, xs in have:
-        if any(abs(ci - intercept - slope * xc - med) > thr for xc in xs):
-            mid = (ci - intercept - med) / slope
-            lo, hi = mid - thr / slope, mid + thr / slope
-            if within_m is not None:
-                lo, hi = max(lo, within_m[0]), min(hi, within_m[1])
-            if hi > lo:
-                out[epc] = (lo, hi)
+        out_of_line = [abs(ci - intercept - slope * xc - med) > thr for xc in xs]
+        if not any(out_of_line) or (len(xs) > 1 and all(out_of_line)
+                                    and max(xs) - min(xs) <= agree_m):
+            continue
+        mid = (ci - intercept - med) / slope
+        lo, hi = mid - half / slope, mid + half / slope
+        if within_m is not None:
+            lo, hi = max(lo, within_m[0]), min(hi, within_m[1])
+        if hi > lo:
+            out[epc] = (lo, hi)
     return out

@@ -193,14 +193,16 @@ order. So:
     any of whose candidate placements (short, long, coherent, and its doubled-phase
     alternative's) lies more than 5 robust σ of the residuals, and at least
     :data:`~tagorder.localize.readcentre.CENTRE_FLOOR_M` (0.4 m), out of line is placed
-    again in the band of x its centre allows, and takes that placement
-    (:meth:`combine_passes`; ``info["read_centre"]``). Reads without RSSI, surveys of
-    fewer than 5 such tags, or centres that do not follow the placements (slope < 0.2):
-    no check. Development data, paired against no check (exact order, seeds 0-99 or
-    dev 100-199): ``stpp-home`` with a sparse cart 0.973 → 0.994, with 30 % π flips
-    0.608 → 0.773; the matched room at 0.4 m 0.292 → 0.349, a tenth of the read rate
-    0.309 → 0.324; one tag of one survey in 100 moved wrongly at 1 m, at 4 channels and
-    with misplaced books at 3-6 cm (−0.001); every real set unchanged (no tag is out of
+    again within 3 robust σ, at least 0.15 m, of where its centre puts it, and takes that
+    placement (:meth:`combine_passes`; ``info["read_centre"]``), unless its candidates
+    all lie out of line within 5 cm of each other (the phase data agree with themselves:
+    the centre is the likelier outlier). Reads without RSSI, surveys of fewer than 5
+    such tags, or centres that do not follow the placements (slope < 0.2): no check.
+    Development data, paired against no check (exact order, seeds 0-99 or dev 100-199):
+    ``stpp-home`` with a sparse cart 0.973 → 0.996, with 30 % π flips 0.608 → 0.828;
+    the matched room at 0.4 m 0.292 → 0.355, a tenth of the read rate 0.309 → 0.334;
+    one right tag of one survey in 100 moved at 1 m, at 4 channels and with misplaced
+    books at 3-6 cm (−0.001 to −0.003); every real set unchanged (no tag is out of
     line); see ``bench/results/README.md``, "Session 20".
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and

@@ -776,7 +776,7 @@ class DefaultLocalizer(HologramLocalizer):
         session 19.
     centre_check : bool
         A tag placed far out of line with where it was heard loudest is placed again
-        within the band its read centre allows (module docstring, item 13;
+        near where its read centre puts it (module docstring, item 13;
         :mod:`tagorder.localize.readcentre`); False leaves every first placement, as
         before session 20.
     shared_depth_drop : float
@@ -977,10 +977,9 @@ class DefaultLocalizer(HologramLocalizer):
         (``info["read_centre"]``: the band, the first x, ``placed`` True); where the
         second pass could not place it there it keeps its first, marked ``placed``
         False (:func:`widen_unbanded` widens its σ after the whole-survey choices).
-        Otherwise
-        (item 12) its shared-depth estimate unless its short pairs' peak there is lower
-        than in the first pass by more than ``shared_depth_drop`` of it (or the second
-        pass did not place it); ``info["depth"]`` says which (``'shared'`` or
+        Otherwise (item 12) its shared-depth estimate unless its short pairs' peak there
+        is lower than in the first pass by more than ``shared_depth_drop`` of it (or the
+        second pass did not place it); ``info["depth"]`` says which (``'shared'`` or
         ``'own'``), ``info["shared_depth_m"]`` the window's centre."""
         if second is first:
             return first

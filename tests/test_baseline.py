@@ -66,9 +66,12 @@ def test_white_noise_surveys_take_the_long_pairs_and_order_better():
 
 def test_stop_and_go_tag_pattern_room_keeps_the_short_pairs():
     """The room matched to the real recordings at their geometry (stop-and-go, 8
-    channels): the survey keeps the short pairs, so its result is ``baseline='short'``'s."""
-    adaptive = _errors("adarf-d2", range(4), None, environment="matched")
-    short = _errors("adarf-d2", range(4), {"baseline": "short"}, environment="matched")
+    channels): the survey keeps the short pairs, so its result is ``baseline='short'``'s.
+    One pass (``shared_depth_m=0``): item 12's shared depth is a median over the short,
+    long and coherent depths, so with the long pairs never made it can differ."""
+    one = {"shared_depth_m": 0}
+    adaptive = _errors("adarf-d2", range(4), one, environment="matched")
+    short = _errors("adarf-d2", range(4), dict(one, baseline="short"), environment="matched")
     for (_, ra, _), (_, rs, _) in zip(adaptive, short, strict=True):
         assert all(t.info["baseline"] == "short" for t in ra.tags)
         assert [(t.epc, t.x_m, t.confidence) for t in ra.tags] == \
@@ -108,8 +111,11 @@ def test_forced_long_baseline_and_take_long_once():
     from tagorder.sim import simulate
 
     b = simulate("adarf-d2", seed=2, environment="matched")
-    short = {t.epc: t for t in locate_bundle(b, "default", options={"baseline": "short"}).tags}
-    long = locate_bundle(b, "default", options={"baseline": "long"}).tags
+    # one pass: item 12's shared depth depends on which placements the tags have
+    one = {"shared_depth_m": 0}
+    short = {t.epc: t for t in locate_bundle(b, "default",
+                                             options=dict(one, baseline="short")).tags}
+    long = locate_bundle(b, "default", options=dict(one, baseline="long")).tags
     assert long and all(t.info["baseline"] == "long" for t in long)
     for t in long:
         assert t.info["short"]["x_m"] == short[t.epc].x_m

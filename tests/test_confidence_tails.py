@@ -142,11 +142,13 @@ def test_order_confidence_passes_the_span_and_default_its_law():
                           span_m=float(x[-1] - x[0]))
     assert ests[6].confidence == pytest.approx(p[5] * p[6], rel=1e-12)
     assert ests[0].confidence == pytest.approx(p[0], rel=1e-12)
-    # default: its confidences are order_confidence's with its error law
+    # default: its confidences are order_confidence's with its error law (one pass: with
+    # item 12's shared depth they average two depth models, tests/test_shared_depth.py)
     bundle = sim.simulate("mobitagbot-prevalent", seed=4, n_tags=12)
     conf = {}
     for dof in (ERROR_DOF, None):
-        got = locate_bundle(bundle, "default", options={"error_dof": dof}).tags
+        got = locate_bundle(bundle, "default",
+                            options={"error_dof": dof, "shared_depth_m": 0}).tags
         again = [TagEstimate(epc=e.epc, x_m=e.x_m, y_m=e.y_m, z_m=e.z_m,
                              order_key=e.order_key, confidence=0.0, info=dict(e.info))
                  for e in got]

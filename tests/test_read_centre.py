@@ -239,9 +239,13 @@ def test_a_windowed_pass_counts_its_tags_and_streams_alike(pi_sparse, tmp_path):
 
     b = pi_sparse[0]
     ticks: list[int] = []
+    one = locate(b, "default", options={"shared_depth_m": 0}, progress=ticks.append)
+    banded = sum(1 for t in one.tags if "read_centre" in t.info)
+    assert banded > 0 and sum(ticks) == len(one.tags) + banded
+    # with item 12's shared depth every tag is placed again, the banded ones in their bands
+    ticks = []
     res = locate(b, "default", progress=ticks.append)
-    banded = sum(1 for t in res.tags if "read_centre" in t.info)
-    assert banded > 0 and sum(ticks) == len(res.tags) + banded
+    assert sum(ticks) == 2 * len(res.tags) and any("read_centre" in t.info for t in res.tags)
     write_bundle(b, tmp_path / "b")
     streamed = locate(open_source(tmp_path / "b", stream=True), "default",
                       executor=Processes(2))

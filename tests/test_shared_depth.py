@@ -10,13 +10,18 @@ import pytest
 
 from tagorder import sim
 from tagorder.localize import Context, get_method
-from tagorder.localize.default import SHARED_DEPTH_DROP, SHARED_DEPTH_M, DefaultLocalizer
+from tagorder.localize.default import (
+    OWN_DEPTH_KEY,
+    SHARED_DEPTH_DROP,
+    SHARED_DEPTH_M,
+    DefaultLocalizer,
+)
 from tagorder.model import TagEstimate
 from tagorder.pipeline import locate, locate_bundle
 from tagorder.pipeline.core import prepare
 from tagorder.pipeline.sources import MemorySource, open_source
 
-ON = 0.03  # the measured half-width (off by default: SHARED_DEPTH_M)
+ON = 0.03  # the adopted half-width (SHARED_DEPTH_M, on since session 21)
 OPTS = {"shared_depth_m": ON}
 
 
@@ -34,11 +39,16 @@ def scene():
     return sim.simulate("mobitagbot-prevalent", seed=7, environment="matched", n_tags=10)
 
 
-def test_off_by_default(scene):
-    assert SHARED_DEPTH_M == 0 and DefaultLocalizer().shared_depth_m == 0
+def test_on_by_default_and_off_with_zero(scene):
+    assert SHARED_DEPTH_M == ON and DefaultLocalizer().shared_depth_m == ON
     ests = [_est(str(i), 1.0, 0.9) for i in range(8)]
-    assert DefaultLocalizer().second_context(ests, _ctx(scene)) is None
-    assert all("depth" not in t.info for t in locate_bundle(scene, "default").tags)
+    assert DefaultLocalizer(shared_depth_m=0).second_context(ests, _ctx(scene)) is None
+    off = locate_bundle(scene, "default", options={"shared_depth_m": 0}).tags
+    assert all("depth" not in t.info for t in off)
+    on = locate_bundle(scene, "default").tags
+    assert {t.info["depth"] for t in on} <= {"shared", "own"} and len(on) == len(off)
+    # the own-depth copies handed to the whole-survey phase never reach the result
+    assert all(not any(k.startswith("_own") for k in t.info) for t in on)
 
 
 def test_second_context_holds_the_depth_about_the_median(scene):
@@ -141,7 +151,7 @@ def test_progress_counts_the_second_pass(scene):
     ticks: list[int] = []
     locate(scene, "default", options=OPTS, progress=ticks.append)
     once: list[int] = []
-    locate(scene, "default", progress=once.append)
+    locate(scene, "default", options={"shared_depth_m": 0}, progress=once.append)
     assert sum(once) == len(scene.truth.epc) and sum(ticks) == 2 * sum(once)
 
 
@@ -180,3 +190,61 @@ def test_combine_keeps_the_first_pass_coherent_and_tests_the_doubled_phase_one()
     assert out[0].info["pi_alt"].info["depth"] == "own"
     assert out[1].info["pi_alt"] is second[1].info["pi_alt"]
     assert out[1].info["pi_alt"].info["depth"] == "shared"
+
+
+def test_combine_hands_on_each_tags_own_depth_estimate():
+    # item 12's confidence: every tag of a shared-depth survey carries a copy of its
+    # first-pass estimate, made before either pass's labels, for the own-depth model
+    loc = DefaultLocalizer(shared_depth_m=ON)
+    first = [_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)]
+    second = [_est(str(i), 1.0, 0.80 if i else 0.5) for i in range(6)]
+    for i, e in enumerate(second):
+        e.x_m = e.order_key = 0.2 + i
+    out = loc.combine_passes(first, second)
+    assert out[0] is first[0] and all(o is s for o, s in zip(out[1:], second[1:], strict=True))
+    for o, f in zip(out, first, strict=True):
+        own = o.info[OWN_DEPTH_KEY]
+        assert own is not f and own.x_m == 0.1 and own.y_m == f.y_m
+        assert "depth" not in own.info and OWN_DEPTH_KEY not in own.info
+    # the whole-survey phase takes them out again (the pipeline hands back the estimates
+    # it was given: a second call leaves each tag's first copy)
+    again = loc.combine_passes(out, list(out))
+    assert all(o.info[OWN_DEPTH_KEY].x_m == 0.1 for o in again)
+
+
+def _ranked(xs, sigma=0.02):
+    return [TagEstimate(epc=f"e{i}", x_m=x, y_m=1.0, z_m=0.4, order_key=x, confidence=0.0,
+                        info={"sigma_x_m": sigma}) for i, x in enumerate(xs)]
+
+
+def test_the_confidence_averages_the_two_depth_models():
+    from tagorder.localize.grouped import order_confidence
+    from tagorder.order.confidence import order_probability
+
+    xs = [0.0, 0.03, 0.06, 0.09, 0.12, 0.15]
+    plain, same, other = _ranked(xs), _ranked(xs), _ranked(xs)
+    order_confidence(plain, spacing_prior=True, error_dof=4)
+    # an alternative model that agrees changes nothing
+    order_confidence(same, spacing_prior=True, error_dof=4,
+                     alternative={e.epc: e for e in _ranked(xs)})
+    assert [e.confidence for e in same] == pytest.approx([e.confidence for e in plain])
+    # one that puts tags 2 and 3 the other way round: their gap's probability is the
+    # mean of this order's and of the other model's probability of it, below 0.5
+    alt = _ranked([0.0, 0.03, 0.08, 0.07, 0.12, 0.15])
+    order_confidence(other, spacing_prior=True, error_dof=4,
+                     alternative={e.epc: e for e in alt})
+    assert other[2].confidence < plain[2].confidence and other[3].confidence < plain[3].confidence
+    assert other[0].confidence == pytest.approx(plain[0].confidence, rel=0.05)
+    # with the flat prior the gap factors are the t law's, so the mean can be checked
+    flat, flat_alt = _ranked(xs), _ranked(xs)
+    order_confidence(flat, error_dof=4)
+    order_confidence(flat_alt, error_dof=4, alternative={e.epc: e for e in alt})
+    sd = np.array([np.hypot(0.02, 0.02)])
+    p_here = float(order_probability(np.array([0.03]), sd, None, 4)[0])
+    p_there = 1.0 - float(order_probability(np.array([0.01]), sd, None, 4)[0])
+    p_left = 0.5 * (p_here + float(order_probability(np.array([0.05]), sd, None, 4)[0]))
+    assert flat_alt[2].confidence == pytest.approx(p_left * 0.5 * (p_here + p_there))
+    # an alternative missing a tag is not used
+    part, part_alt = _ranked(xs), {e.epc: e for e in alt[:-1]}
+    order_confidence(part, spacing_prior=True, error_dof=4, alternative=part_alt)
+    assert [e.confidence for e in part] == pytest.approx([e.confidence for e in plain])

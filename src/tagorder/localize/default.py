@@ -153,11 +153,11 @@ order. So:
     0.72, [0.8, 0.95) 0.89 / 0.96 -> 0.90 / 0.96; the bench's simulated settings, pooled,
     [0, 0.5) 0.38 / 0.42 -> 0.40 / 0.34, [0.5, 0.8) 0.62 / 0.69 -> 0.64 / 0.62.
 
-12. **A shared depth** (session 19; built, **off by default**: ``shared_depth_m=0.03`` turns
-    it on). The items of one shelf stand at about one distance from the reader's path, but
+12. **A shared depth** (session 19; on since session 21, ``shared_depth_m=0`` turns it
+    off). The items of one shelf stand at about one distance from the reader's path, but
     one antenna along one line leaves each tag's depth poorly determined (the first pass's
     depths scatter by a median absolute deviation of ~12 cm on the real sets and in the
-    matched room), and a wrong depth moves x or picks a wrong lobe. With it on, every tag
+    matched room), and a wrong depth moves x or picks a wrong lobe. So every tag
     is placed a second time with the search's depth held to the first pass's shared depth
     ± ``shared_depth_m`` (:meth:`second_context`, a second per-tag pass of
     :func:`tagorder.pipeline.locate`; surveys of at least :data:`SHARED_DEPTH_MIN_TAGS`
@@ -173,10 +173,19 @@ order. So:
     seeds 100-399), 3-6 cm +2.1 ± 0.7, stop-and-go +4.1, the 1 m baseline +4.4, no
     setting measured worse; ``stpp-home-pi`` with a sparse cart +0.5 ± 0.7 (100 seeds;
     −3.6 ± 1.4 with the short pairs' median alone); real D3 train 73.0 → 74.0 % (96
-    runs). Not adopted: with it the real reliability moves out of 0.1 (D3 train's
-    [0, 0.5) bin 0.39 stated, 0.27 observed, a run-block bootstrap's 90 % interval of the
-    difference −0.20 to −0.04; 0.38 / 0.39 with one pass) (``bench/results/README.md``,
-    "Session 19" and "Session 20").
+    runs). **The confidence averages the two depth models** (session 21): which depth a
+    tag has is not known, and the shared one is taken because it orders better on
+    average, not because the own one is ruled out. So each tag's first-pass estimate is
+    handed on (:data:`OWN_DEPTH_KEY`), the whole-survey phase runs for that own-depth
+    model too, and each gap's order probability is the mean of the two models'
+    probabilities of the order taken (:func:`~tagorder.localize.grouped.order_confidence`,
+    ``alternative``; below 0.5 from a model that orders the pair the other way); no
+    placement changes. Without it, item 12 left the real D3 set's low bin too sure
+    (D3 train's [0, 0.5) 0.39 stated, 0.27 observed, a run-block bootstrap's 90 %
+    interval of the difference −0.20 to −0.04; 0.38 / 0.39 with one pass), which kept it
+    off in sessions 19-20; with it 0.38 / 0.29, and the real sets pooled within 0.09 in
+    every bin (``bench/results/README.md``, "Session 21"). It costs a second search of
+    every tag (about twice the per-tag time).
 
 13. **The read centre** (session 20; ``centre_check``, on). A reader hears a tag
     loudest about where it passes it, so the RSSI-weighted mean antenna x of a tag's
@@ -213,6 +222,7 @@ only for the surveys of items 9 and 10.
 
 from __future__ import annotations
 
+import copy
 import math
 import numbers
 from dataclasses import replace
@@ -350,10 +360,9 @@ antenna's weight divided by 1 + g·u² about the tag's first placement (module d
 item 8)."""
 
 
-SHARED_DEPTH_M = 0.0
+SHARED_DEPTH_M = 0.03
 """Half-width of the second pass's depth window about the survey's median depth, metres
-(module docstring, item 12); 0, the default, turns the second pass off. 0.03 is the
-measured setting (item 12), not adopted: it lost on STPP's sparse π-flipped cart."""
+(module docstring, item 12; on since session 21); 0 turns the second pass off."""
 
 SHARED_DEPTH_DROP = 0.03
 """A tag keeps its first pass (its own depth) where its short pairs' peak in the shared
@@ -365,6 +374,11 @@ BAND_TOLERANCE_M = 1e-6
 
 SHARED_DEPTH_MIN_TAGS = 5
 """Fewest tags placed in the first pass for a survey's median depth."""
+
+OWN_DEPTH_KEY = "_own_depth"
+"""``info`` key under which :meth:`DefaultLocalizer.combine_passes` hands each tag's
+own-depth estimate (a copy of its first-pass one) to the whole-survey phase, which takes
+it out (item 12's confidence)."""
 
 
 def _unit_number(name: str, value: Any) -> float:
@@ -772,8 +786,8 @@ class DefaultLocalizer(HologramLocalizer):
         session 19.
     shared_depth_m : float
         Half-width (m) of the second pass's depth window about the survey's median
-        depth (:data:`SHARED_DEPTH_M`; module docstring, item 12); 0 one pass, as before
-        session 19.
+        depth (:data:`SHARED_DEPTH_M`; module docstring, item 12); 0 one pass (no other
+        second pass than item 13's), as before session 21.
     centre_check : bool
         A tag placed far out of line with where it was heard loudest is placed again
         near where its read centre puts it (module docstring, item 13;
@@ -992,6 +1006,10 @@ class DefaultLocalizer(HologramLocalizer):
             if s is e:
                 out.append(e)
                 continue
+            if y is not None:
+                # the own-depth model's estimate, before either is labelled (item 12)
+                own = copy.deepcopy(e)
+                own.info.pop(OWN_DEPTH_KEY, None)
             band = bands.get(e.epc)
             if band is not None:
                 lo, hi = band
@@ -1003,6 +1021,8 @@ class DefaultLocalizer(HologramLocalizer):
                     if est is not None:
                         est.info["read_centre"] = {"window_m": [lo, hi],
                                                    "first_x_m": e.x_m, "placed": placed}
+                if y is not None:  # the band holds in either depth model
+                    pick.info[OWN_DEPTH_KEY] = copy.deepcopy(pick)
                 out.append(pick)
                 continue
             if y is None:
@@ -1028,6 +1048,7 @@ class DefaultLocalizer(HologramLocalizer):
                 if est is not None:
                     est.info["depth"] = label
                     est.info["shared_depth_m"] = y
+            pick.info[OWN_DEPTH_KEY] = own
             out.append(pick)
         return out
 
@@ -1044,6 +1065,22 @@ class DefaultLocalizer(HologramLocalizer):
         if ctx2 is not None:
             again, _ = super()._locate_all(tags, ctx2, None)
             ests = self.combine_passes(ests, again, ctx2)
+        owns = [e.info.pop(OWN_DEPTH_KEY, None) for e in ests]
+        self._survey_choices(ests)
+        alternative = None
+        if ests and all(o is not None for o in owns):
+            # item 12: the same whole-survey choices for the own-depth model, whose
+            # order the confidence averages with the shared one's
+            self._survey_choices(owns)
+            alternative = {o.epc: o for o in owns}
+        order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof,
+                         alternative=alternative)
+        return ests, unplaced
+
+    def _survey_choices(self, ests: list[TagEstimate]) -> None:
+        """The whole-survey phase before the confidence, in place: the survey's π
+        verdict, the long placements' σ, the baseline, the coherent regime, the
+        unplaced bands' σ and the σ pooling."""
         if self.pi_ambiguity is None and self.survey_pi:
             survey_pi(ests)
         long_sigma(ests)
@@ -1057,8 +1094,6 @@ class DefaultLocalizer(HologramLocalizer):
         widen_unbanded(ests)
         if self.sigma_pool:
             pool_sigma(ests)
-        order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof)
-        return ests, unplaced
 
     def _search_near(self, prob: Problem, region: np.ndarray, near_m: np.ndarray,
                      scale: float = 1.0):

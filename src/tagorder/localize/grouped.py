@@ -83,7 +83,8 @@ def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
 
 
 def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
-                     error_dof: int | None = None) -> None:
+                     error_dof: int | None = None,
+                     alternative: dict[str, TagEstimate] | None = None) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
     both its neighbours along x (errors of sd the tags' ``sigma_x_m``: Gaussian, or with
     ``error_dof`` = ν Student's t of ν degrees of freedom, :mod:`tagorder.order.confidence`,
@@ -95,7 +96,15 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     one given the tags' σ's (:func:`~tagorder.order.slots.gap_variance`, shapes 1-100;
     a tag whose σ is not finite and positive is a position the walk does not observe),
     or the lag-variance slope where fewer than
-    :data:`~tagorder.order.confidence.MIN_TAGS` tags have one."""
+    :data:`~tagorder.order.confidence.MIN_TAGS` tags have one.
+
+    ``alternative``: the same tags' estimates under a second model of the survey (by
+    EPC; ``default``'s own-depth placements where it takes the shared depth, its item
+    12). Each gap's probability is then the mean of the two models' probabilities of
+    the order measured (``ests``'): under the second, that the pair stands in that
+    order given its own positions and σ's, below 0.5 where they say the opposite
+    order; both under the prior above. An equal-weight model average: the placement
+    takes one model, the confidence does not pretend the other was ruled out."""
     error_dof = confidence.check_dof(error_dof)
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
@@ -115,15 +124,38 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
         prior = shelf_spacing(x, np.where(known, s, np.inf), min_shape=1.0)
     else:
         prior = confidence.spacing_prior(x)
+    span = float(x[-1] - x[0])
     p_gap = np.full(len(gap), 0.5)
     if ok.any():
         p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior, error_dof,
-                                                 span_m=float(x[-1] - x[0]))
+                                                 span_m=span)
+    if alternative is not None and all(e.epc in alternative for e in ranked):
+        p_gap = 0.5 * (p_gap + _alternative_order(ranked, alternative, prior, error_dof,
+                                                  span))
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap
     for e, v in zip(ranked, np.clip(p, 0.0, 1.0), strict=True):
         e.confidence = float(v)
+
+
+def _alternative_order(ranked: list[TagEstimate], alternative: dict[str, TagEstimate],
+                       prior: tuple[float, float] | None, error_dof: int | None,
+                       span_m: float) -> np.ndarray:
+    """P(each adjacent pair of ``ranked`` stands in that order) under ``alternative``'s
+    positions and σ's (0.5 where a gap's σ is unknown), shape (len(ranked) − 1,)."""
+    x = np.array([alternative[e.epc].order_key for e in ranked], dtype=np.float64)
+    s = np.array([alternative[e.epc].info.get("sigma_x_m", np.inf) for e in ranked],
+                 dtype=np.float64)
+    gap = np.diff(x)
+    sd = np.hypot(s[:-1], s[1:])
+    ok = np.isfinite(sd) & (sd > 0) & np.isfinite(gap)
+    p = np.full(len(gap), 0.5)
+    if ok.any():
+        q = confidence.order_probability(np.abs(gap[ok]), sd[ok], prior, error_dof,
+                                         span_m=span_m)
+        p[ok] = np.where(gap[ok] >= 0, q, 1.0 - q)
+    return p
 
 
 def cauchy(r: np.ndarray, scale: float) -> np.ndarray:

@@ -217,34 +217,51 @@ def _ranked(xs, sigma=0.02):
                         info={"sigma_x_m": sigma}) for i, x in enumerate(xs)]
 
 
-def test_the_confidence_averages_the_two_depth_models():
+def test_the_own_depth_model_judges_the_order():
     from tagorder.localize.grouped import order_confidence
     from tagorder.order.confidence import order_probability
 
     xs = [0.0, 0.03, 0.06, 0.09, 0.12, 0.15]
     plain, same, other = _ranked(xs), _ranked(xs), _ranked(xs)
     order_confidence(plain, spacing_prior=True, error_dof=4)
-    # an alternative model that agrees changes nothing
+    # a judging model that agrees changes nothing
     order_confidence(same, spacing_prior=True, error_dof=4,
-                     alternative={e.epc: e for e in _ranked(xs)})
+                     judge_by={e.epc: e for e in _ranked(xs)})
     assert [e.confidence for e in same] == pytest.approx([e.confidence for e in plain])
-    # one that puts tags 2 and 3 the other way round: their gap's probability is the
-    # mean of this order's and of the other model's probability of it, below 0.5
+    # one that puts tags 2 and 3 the other way round: their gap is below 0.5
     alt = _ranked([0.0, 0.03, 0.08, 0.07, 0.12, 0.15])
     order_confidence(other, spacing_prior=True, error_dof=4,
-                     alternative={e.epc: e for e in alt})
-    assert other[2].confidence < plain[2].confidence and other[3].confidence < plain[3].confidence
+                     judge_by={e.epc: e for e in alt})
+    assert other[2].confidence < 0.5 and other[3].confidence < 0.5
     assert other[0].confidence == pytest.approx(plain[0].confidence, rel=0.05)
-    # with the flat prior the gap factors are the t law's, so the mean can be checked
-    flat, flat_alt = _ranked(xs), _ranked(xs)
-    order_confidence(flat, error_dof=4)
-    order_confidence(flat_alt, error_dof=4, alternative={e.epc: e for e in alt})
+    # with the flat prior the gap factors are the t law's: check them
+    flat = _ranked(xs)
+    order_confidence(flat, error_dof=4, judge_by={e.epc: e for e in alt})
     sd = np.array([np.hypot(0.02, 0.02)])
-    p_here = float(order_probability(np.array([0.03]), sd, None, 4)[0])
-    p_there = 1.0 - float(order_probability(np.array([0.01]), sd, None, 4)[0])
-    p_left = 0.5 * (p_here + float(order_probability(np.array([0.05]), sd, None, 4)[0]))
-    assert flat_alt[2].confidence == pytest.approx(p_left * 0.5 * (p_here + p_there))
-    # an alternative missing a tag is not used
-    part, part_alt = _ranked(xs), {e.epc: e for e in alt[:-1]}
-    order_confidence(part, spacing_prior=True, error_dof=4, alternative=part_alt)
+
+    def p(g):
+        return float(order_probability(np.array([g]), sd, None, 4)[0])
+
+    assert flat[2].confidence == pytest.approx(p(0.05) * (1.0 - p(0.01)))
+    assert flat[4].confidence == pytest.approx(p(0.05) * p(0.03))
+    # a judging model missing a tag is not used
+    part = _ranked(xs)
+    order_confidence(part, spacing_prior=True, error_dof=4,
+                     judge_by={e.epc: e for e in alt[:-1]})
     assert [e.confidence for e in part] == pytest.approx([e.confidence for e in plain])
+
+
+def test_default_confidence_is_the_own_depth_models(scene):
+    # the pipeline's confidences are order_confidence's of the shared order judged by
+    # the one-pass estimates put through the same whole-survey phase (here: the
+    # one-pass run itself, whose whole-survey phase is the same)
+    from tagorder.localize.grouped import order_confidence
+
+    both = locate_bundle(scene, "default").tags
+    one = {t.epc: t for t in locate_bundle(scene, "default",
+                                           options={"shared_depth_m": 0}).tags}
+    again = [TagEstimate(epc=e.epc, x_m=e.x_m, y_m=e.y_m, z_m=e.z_m, order_key=e.order_key,
+                         confidence=0.0, info=dict(e.info)) for e in both]
+    order_confidence(again, spacing_prior=True, error_dof=4, judge_by=one)
+    assert [e.confidence for e in both] == pytest.approx([e.confidence for e in again],
+                                                         rel=1e-9)

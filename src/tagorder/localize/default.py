@@ -173,19 +173,21 @@ order. So:
     seeds 100-399), 3-6 cm +2.1 ± 0.7, stop-and-go +4.1, the 1 m baseline +4.4, no
     setting measured worse; ``stpp-home-pi`` with a sparse cart +0.5 ± 0.7 (100 seeds;
     −3.6 ± 1.4 with the short pairs' median alone); real D3 train 73.0 → 74.0 % (96
-    runs). **The confidence averages the two depth models** (session 21): which depth a
-    tag has is not known, and the shared one is taken because it orders better on
-    average, not because the own one is ruled out. So each tag's first-pass estimate is
-    handed on (:data:`OWN_DEPTH_KEY`), the whole-survey phase runs for that own-depth
-    model too, and each gap's order probability is the mean of the two models'
-    probabilities of the order taken (:func:`~tagorder.localize.grouped.order_confidence`,
-    ``alternative``; below 0.5 from a model that orders the pair the other way); no
-    placement changes. Without it, item 12 left the real D3 set's low bin too sure
-    (D3 train's [0, 0.5) 0.39 stated, 0.27 observed, a run-block bootstrap's 90 %
-    interval of the difference −0.20 to −0.04; 0.38 / 0.39 with one pass), which kept it
-    off in sessions 19-20; with it 0.38 / 0.29, and the real sets pooled within 0.09 in
-    every bin (``bench/results/README.md``, "Session 21"). It costs a second search of
-    every tag (about twice the per-tag time).
+    runs). **The own-depth model judges the order** (session 21): the depth is held to
+    choose a placement, but it is not known, and the σ's of placements made with it
+    held do not count its freedom. So each tag's first-pass estimate is handed on
+    (:data:`OWN_DEPTH_KEY`), the whole-survey phase runs for that own-depth model too,
+    and each gap's order probability is that model's probability of the order the
+    shared depth gives (:func:`~tagorder.localize.grouped.order_confidence`,
+    ``judge_by``; below 0.5 where it orders the pair the other way); no placement
+    changes. With the shared model's own probabilities the real D3 set's low bin was
+    too sure (D3 train, all 96 runs: [0, 0.5) 0.39 stated, 0.27 observed, a run-block
+    bootstrap's 90 % interval of the difference −0.20 to −0.04; 0.38 / 0.39 with one
+    pass), which kept item 12 off in sessions 19-20; the mean of the two models' 0.38 /
+    0.29; the own-depth model's 0.36 / 0.36, [0.5, 0.8) 0.65 / 0.67, [0.8, 0.95)
+    0.88 / 0.91 (chosen among these and the smaller of the two on the real development
+    sets; ``bench/results/README.md``, "Session 21"). It costs a second search of every
+    tag.
 
 13. **The read centre** (session 20; ``centre_check``, on). A reader hears a tag
     loudest about where it passes it, so the RSSI-weighted mean antenna x of a tag's
@@ -1067,14 +1069,14 @@ class DefaultLocalizer(HologramLocalizer):
             ests = self.combine_passes(ests, again, ctx2)
         owns = [e.info.pop(OWN_DEPTH_KEY, None) for e in ests]
         self._survey_choices(ests)
-        alternative = None
+        judge_by = None
         if ests and all(o is not None for o in owns):
-            # item 12: the same whole-survey choices for the own-depth model, whose
-            # order the confidence averages with the shared one's
+            # item 12: the same whole-survey choices for the own-depth model, which
+            # judges the order the shared depth gives
             self._survey_choices(owns)
-            alternative = {o.epc: o for o in owns}
+            judge_by = {o.epc: o for o in owns}
         order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof,
-                         alternative=alternative)
+                         judge_by=judge_by)
         return ests, unplaced
 
     def _survey_choices(self, ests: list[TagEstimate]) -> None:

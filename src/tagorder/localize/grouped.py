@@ -84,7 +84,7 @@ def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
 
 def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
                      error_dof: int | None = None,
-                     alternative: dict[str, TagEstimate] | None = None) -> None:
+                     judge_by: dict[str, TagEstimate] | None = None) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
     both its neighbours along x (errors of sd the tags' ``sigma_x_m``: Gaussian, or with
     ``error_dof`` = ν Student's t of ν degrees of freedom, :mod:`tagorder.order.confidence`,
@@ -98,13 +98,11 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     or the lag-variance slope where fewer than
     :data:`~tagorder.order.confidence.MIN_TAGS` tags have one.
 
-    ``alternative``: the same tags' estimates under a second model of the survey (by
-    EPC; ``default``'s own-depth placements where it takes the shared depth, its item
-    12). Each gap's probability is then the mean of the two models' probabilities of
-    the order measured (``ests``'): under the second, that the pair stands in that
-    order given its own positions and σ's, below 0.5 where they say the opposite
-    order; both under the prior above. An equal-weight model average: the placement
-    takes one model, the confidence does not pretend the other was ruled out."""
+    ``judge_by``: the same tags' estimates under a second model of the survey (by EPC;
+    ``default``'s own-depth placements where it takes the shared depth, its item 12).
+    The order is ``ests``', but each gap's probability is that model's: that the pair
+    stands in that order given its positions and σ's (below 0.5 where they say the
+    opposite order), under the prior above. Where it lacks a tag it is not used."""
     error_dof = confidence.check_dof(error_dof)
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
@@ -129,9 +127,8 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     if ok.any():
         p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior, error_dof,
                                                  span_m=span)
-    if alternative is not None and all(e.epc in alternative for e in ranked):
-        p_gap = 0.5 * (p_gap + _alternative_order(ranked, alternative, prior, error_dof,
-                                                  span))
+    if judge_by is not None and all(e.epc in judge_by for e in ranked):
+        p_gap = _order_under(ranked, judge_by, prior, error_dof, span)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap
@@ -139,13 +136,13 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
         e.confidence = float(v)
 
 
-def _alternative_order(ranked: list[TagEstimate], alternative: dict[str, TagEstimate],
-                       prior: tuple[float, float] | None, error_dof: int | None,
-                       span_m: float) -> np.ndarray:
-    """P(each adjacent pair of ``ranked`` stands in that order) under ``alternative``'s
+def _order_under(ranked: list[TagEstimate], model: dict[str, TagEstimate],
+                 prior: tuple[float, float] | None, error_dof: int | None,
+                 span_m: float) -> np.ndarray:
+    """P(each adjacent pair of ``ranked`` stands in that order) under ``model``'s
     positions and σ's (0.5 where a gap's σ is unknown), shape (len(ranked) − 1,)."""
-    x = np.array([alternative[e.epc].order_key for e in ranked], dtype=np.float64)
-    s = np.array([alternative[e.epc].info.get("sigma_x_m", np.inf) for e in ranked],
+    x = np.array([model[e.epc].order_key for e in ranked], dtype=np.float64)
+    s = np.array([model[e.epc].info.get("sigma_x_m", np.inf) for e in ranked],
                  dtype=np.float64)
     gap = np.diff(x)
     sd = np.hypot(s[:-1], s[1:])

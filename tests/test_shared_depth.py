@@ -14,6 +14,7 @@ from tagorder.localize.default import (
     OWN_DEPTH_KEY,
     SHARED_DEPTH_DROP,
     SHARED_DEPTH_M,
+    SHARED_DEPTH_MAX_TAGS,
     DefaultLocalizer,
 )
 from tagorder.model import TagEstimate
@@ -65,9 +66,12 @@ def test_second_context_holds_the_depth_about_the_median(scene):
     edge = [_est(str(i), lo, 0.9) for i in range(6)]
     w = loc.second_context(edge, ctx).region_m[1]
     assert w[0] == lo and w[1] == pytest.approx(lo + ON)
-    # off, or too few tags with a depth: one pass
+    # off, too few tags with a depth, or more than a shelf's worth: one pass
     assert DefaultLocalizer(shared_depth_m=0).second_context(ests, ctx) is None
     assert loc.second_context(ests[:4], ctx) is None
+    many = [_est(str(i), 1.0, 0.9) for i in range(SHARED_DEPTH_MAX_TAGS + 1)]
+    assert loc.second_context(many, ctx) is None
+    assert loc.second_context(many[:SHARED_DEPTH_MAX_TAGS], ctx) is not None
     assert loc.second_context(ests[:4] + [_est("x", float("nan"), 0.9)], ctx) is None
     # a known depth (a region no deeper than the window): no second pass
     known = replace(ctx, region_m=np.array(ctx.region_m, dtype=float))

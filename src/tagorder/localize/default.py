@@ -174,20 +174,20 @@ order. So:
     setting measured worse; ``stpp-home-pi`` with a sparse cart +0.5 ± 0.7 (100 seeds;
     −3.6 ± 1.4 with the short pairs' median alone); real D3 train 73.0 → 74.0 % (96
     runs). **The own-depth model judges the order** (session 21): the depth is held to
-    choose a placement, but it is not known, and the σ's of placements made with it
-    held do not count its freedom. So each tag's first-pass estimate is handed on
-    (:data:`OWN_DEPTH_KEY`), the whole-survey phase runs for that own-depth model too,
-    and each gap's order probability is that model's probability of the order the
-    shared depth gives (:func:`~tagorder.localize.grouped.order_confidence`,
-    ``judge_by``; below 0.5 where it orders the pair the other way); no placement
-    changes. With the shared model's own probabilities the real D3 set's low bin was
-    too sure (D3 train, all 96 runs: [0, 0.5) 0.39 stated, 0.27 observed, a run-block
-    bootstrap's 90 % interval of the difference −0.20 to −0.04; 0.38 / 0.39 with one
-    pass), which kept item 12 off in sessions 19-20; the mean of the two models' 0.38 /
-    0.29; the own-depth model's 0.36 / 0.36, [0.5, 0.8) 0.65 / 0.67, [0.8, 0.95)
-    0.88 / 0.91 (chosen among these and the smaller of the two on the real development
-    sets; ``bench/results/README.md``, "Session 21"). It costs a second search of every
-    tag.
+    choose a placement, but it is not known, and the σ's of placements made with it held do
+    not count its freedom. So each tag's first-pass estimate is handed on
+    (:data:`OWN_DEPTH_KEY`), the whole-survey phase runs for that own-depth model too, and
+    each gap's order probability is that model's probability of the order the shared depth
+    gives (:func:`~tagorder.localize.grouped.order_confidence`, ``judge_by``; below 0.5
+    where it orders the pair the other way); no placement changes. Surveys of more than
+    :data:`SHARED_DEPTH_MAX_TAGS` tags (an aisle rather than a shelf) keep one pass. With
+    the shared model's own probabilities the real D3 set's low bin was too sure (D3 train,
+    all 96 runs: [0, 0.5) 0.39 stated, 0.27 observed, a run-block bootstrap's 90 % interval
+    of the difference −0.20 to −0.04; 0.38 / 0.39 with one pass), which kept item 12 off in
+    sessions 19-20; the mean of the two models' 0.38 / 0.29; the own-depth model's 0.36 /
+    0.36, [0.5, 0.8) 0.65 / 0.67, [0.8, 0.95) 0.88 / 0.91 (chosen among these and the
+    smaller of the two on the real development sets; ``bench/results/README.md``, "Session
+    21"). It costs a second search of every tag.
 
 13. **The read centre** (session 20; ``centre_check``, on). A reader hears a tag
     loudest about where it passes it, so the RSSI-weighted mean antenna x of a tag's
@@ -376,6 +376,14 @@ BAND_TOLERANCE_M = 1e-6
 
 SHARED_DEPTH_MIN_TAGS = 5
 """Fewest tags placed in the first pass for a survey's median depth."""
+
+SHARED_DEPTH_MAX_TAGS = 256
+"""Most tags of a survey given one shared depth (item 12): a shelf's worth (a 5 m
+bookcase row of books 2 cm apart). One depth for a longer survey, a whole aisle along
+tens of metres where the path drifts from the shelves, is not a model of it (a depth
+that follows the survey along x would be; not built), and there the second pass doubles
+the per-tag time for nothing measured (the speed bench's 300-tag aisle: the same exact
+order, 1.6 times the time)."""
 
 OWN_DEPTH_KEY = "_own_depth"
 """``info`` key under which :meth:`DefaultLocalizer.combine_passes` hands each tag's
@@ -926,11 +934,12 @@ class DefaultLocalizer(HologramLocalizer):
         """The first pass's shared depth: the median of three medians over the tags, of
         the depths of the short pairs' placement (``y_m``), the long pairs' (``"long"``)
         and the coherent one (``"rows"``), each over the tags that have it; None where a
-        second pass is off or fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a
-        finite short one (the mean of two where no tag has one of the others). A sparse
-        survey's few short pairs pull its depths to the region's bounds; the median of
-        three follows the two that agree."""
-        if self.shared_depth_m == 0:
+        second pass is off, fewer than :data:`SHARED_DEPTH_MIN_TAGS` tags have a
+        finite short one or more than :data:`SHARED_DEPTH_MAX_TAGS` are placed (the mean
+        of two where no tag has one of the others). A sparse survey's few short pairs
+        pull its depths to the region's bounds; the median of three follows the two that
+        agree."""
+        if self.shared_depth_m == 0 or len(estimates) > SHARED_DEPTH_MAX_TAGS:
             return None
         meds = []
         for key in (None, "long", "rows"):

@@ -269,3 +269,24 @@ def test_default_confidence_is_the_own_depth_models(scene):
     order_confidence(again, spacing_prior=True, error_dof=4, judge_by=one)
     assert [e.confidence for e in both] == pytest.approx([e.confidence for e in again],
                                                          rel=1e-9)
+
+
+def test_the_shared_pass_keeps_the_first_coherent_candidates(scene):
+    # item 12's pass does not search the coherent placement again for a tag without a
+    # band (combine_passes keeps the first pass's); the first pass makes it
+    work, _ = prepare(scene)
+    src = MemorySource(work)
+    ctx = src.context()
+    loc = DefaultLocalizer()
+    tags = list(src.tags())
+    first = [loc._locate_tag(t, ctx) for t in tags]
+    assert all("rows" in e.info for e in first)
+    ctx2 = loc.second_context(first, ctx)
+    assert ctx2.reuse_survey_candidates and not ctx.reuse_survey_candidates
+    second = [loc._locate_tag(t, ctx2) for t in tags[:3]]
+    assert all("rows" not in e.info for e in second)
+    out = loc.combine_passes(first[:3], second, ctx2)
+    assert all(o.info["rows"] is f.info["rows"] for o, f in zip(out, first[:3], strict=True))
+    # a banded tag is searched in its band, its coherent candidate with it
+    banded = replace(ctx2, x_windows_m={tags[0].epc: (0.0, 5.0)})
+    assert "rows" in loc._locate_tag(tags[0], banded).info

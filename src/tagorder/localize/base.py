@@ -44,6 +44,10 @@ class Context:
         it meets the region; a method's second pass, :meth:`Localizer.second_context`).
     only_windowed : bool
         Place only the tags of ``x_windows_m`` (the others are left out, not unplaced).
+    reuse_survey_candidates : bool
+        A second pass whose :meth:`Localizer.combine_passes` keeps the first pass's
+        survey-level candidates of the tags without an x band (``default``'s coherent
+        placement): those are not made again.
     """
 
     survey: Survey
@@ -52,6 +56,7 @@ class Context:
     n_tags: int | None = None
     x_windows_m: Mapping[str, tuple[float, float]] | None = None
     only_windowed: bool = False
+    reuse_survey_candidates: bool = False
 
     @property
     def frequencies_hz(self) -> np.ndarray | None:

@@ -187,7 +187,9 @@ order. So:
     sessions 19-20; the mean of the two models' 0.38 / 0.29; the own-depth model's 0.36 /
     0.36, [0.5, 0.8) 0.65 / 0.67, [0.8, 0.95) 0.88 / 0.91 (chosen among these and the
     smaller of the two on the real development sets; ``bench/results/README.md``, "Session
-    21"). It costs a second search of every tag.
+    21"). It costs a second search of every tag, less its coherent one (item 9: the first
+    pass's candidate is kept, ``Context.reuse_survey_candidates``): the 20-tag
+    ``mobitagbot-prevalent`` preset 0.137 → 0.197 s in process.
 
 13. **The read centre** (session 20; ``centre_check``, on). A reader hears a tag
     loudest about where it passes it, so the RSSI-weighted mean antenna x of a tag's
@@ -988,7 +990,9 @@ class DefaultLocalizer(HologramLocalizer):
         if depth is not None:
             reg = np.array(ctx.region_m, dtype=np.float64)
             reg[1] = depth
-            out = replace(out, region_m=reg)
+            # combine_passes keeps the first pass's coherent candidates (but a banded
+            # tag's, searched in its band)
+            out = replace(out, region_m=reg, reuse_survey_candidates=True)
         if bands:
             out = replace(out, x_windows_m=bands, only_windowed=depth is None)
         return out
@@ -1211,7 +1215,10 @@ class DefaultLocalizer(HologramLocalizer):
 
     def _locate_tag(self, tag: TagReads, ctx: Context) -> TagEstimate:
         va, prob, region = self._prepare(tag, ctx)
-        est = self._locate_va(tag, ctx, va, prob, region)
+        # item 12's pass keeps the first pass's coherent candidate of a tag without a
+        # band (combine_passes), so it is not searched again; the doubled-phase one is
+        reuse = ctx.reuse_survey_candidates and tag.epc not in (ctx.x_windows_m or {})
+        est = self._locate_va(tag, ctx, va, prob, region, coherent=not reuse)
         if self.pi_ambiguity is None and self.survey_pi:
             est.info["pi_source"] = "tag"
             if va.pi_stats is not None:
@@ -1236,9 +1243,10 @@ class DefaultLocalizer(HologramLocalizer):
         return est
 
     def _locate_va(self, tag: TagReads, ctx: Context, va: VirtualArray, prob: Problem,
-                   region: np.ndarray) -> TagEstimate:
+                   region: np.ndarray, *, coherent: bool = True) -> TagEstimate:
         """One tag placed from its virtual antennas ``va`` (short pairs' problem ``prob``,
-        search region ``region``): :meth:`_locate_tag` without the π fallback."""
+        search region ``region``): :meth:`_locate_tag` without the π fallback.
+        ``coherent`` False: no coherent candidate (item 9) is made."""
         near = None
         if self.angle_taper > 0:  # again with the weights tapered about the first peak,
             near = self._search(prob, region).xyz_m  # whose σ is not needed
@@ -1269,7 +1277,7 @@ class DefaultLocalizer(HologramLocalizer):
             alt["sigma_x_m"] = alt["sigma_own_x_m"] = max(alt["sigma_x_m"],
                                                           place["sigma_x_m"])
             info["long"] = alt
-        if self.coherent and ctx.n_tags is not None \
+        if coherent and self.coherent and ctx.n_tags is not None \
                 and MIN_SHIFT_TAGS <= ctx.n_tags <= COHERENT_MAX_TAGS:
             self._coherent(va, info, place, near, region)
         info.update(place)

@@ -143,7 +143,7 @@ def test_order_confidence_passes_the_span_and_default_its_law():
     assert ests[6].confidence == pytest.approx(p[5] * p[6], rel=1e-12)
     assert ests[0].confidence == pytest.approx(p[0], rel=1e-12)
     # default: its confidences are order_confidence's with its error law (one pass: with
-    # item 12's shared depth they average two depth models, tests/test_shared_depth.py)
+    # item 12's shared depth the own-depth model judges the order, test_shared_depth.py)
     bundle = sim.simulate("mobitagbot-prevalent", seed=4, n_tags=12)
     conf = {}
     for dof in (ERROR_DOF, None):

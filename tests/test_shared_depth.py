@@ -290,3 +290,25 @@ def test_the_shared_pass_keeps_the_first_coherent_candidates(scene):
     # a banded tag is searched in its band, its coherent candidate with it
     banded = replace(ctx2, x_windows_m={tags[0].epc: (0.0, 5.0)})
     assert "rows" in loc._locate_tag(tags[0], banded).info
+
+
+def test_bands_alone_make_no_depth_models(scene):
+    # item 13's bands without item 12's pass (a known depth: second_context held no
+    # depth): the unbanded tags keep their first estimates, unlabelled, and no tag
+    # carries an own-depth copy (nothing for a second whole-survey phase to do)
+    loc = DefaultLocalizer()
+    first = [_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)]
+    banded = _est("0", 1.0, 0.80)
+    banded.x_m = banded.order_key = 0.3
+    ctx = replace(_ctx(scene), x_windows_m={"0": (0.2, 0.4)}, only_windowed=True)
+    out = loc.combine_passes(first, [banded], ctx)
+    assert out[0] is banded and out[0].info["read_centre"]["placed"]
+    assert all(o is f for o, f in zip(out[1:], first[1:], strict=True))
+    assert all("depth" not in o.info and OWN_DEPTH_KEY not in o.info for o in out)
+    # with the depth held as well, every tag carries one, the banded tag its band's
+    held = replace(ctx, only_windowed=False, reuse_survey_candidates=True)
+    second = [_est(str(i), 1.0, 0.80) for i in range(1, 6)]
+    out = loc.combine_passes([_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)],
+                             [banded] + second, held)
+    assert all(OWN_DEPTH_KEY in o.info for o in out)
+    assert out[0].info[OWN_DEPTH_KEY].x_m == 0.3

@@ -180,7 +180,9 @@ order. So:
     each gap's order probability is that model's probability of the order the shared depth
     gives (:func:`~tagorder.localize.grouped.order_confidence`, ``judge_by``; below 0.5
     where it orders the pair the other way); no placement changes. Surveys of more than
-    :data:`SHARED_DEPTH_MAX_TAGS` tags (an aisle rather than a shelf) keep one pass. With
+    :data:`SHARED_DEPTH_MAX_TAGS` tags (an aisle rather than a shelf) have no
+    shared-depth pass. A tag with an item 13 band has one placement, in its band, for
+    both models (with the depth held where item 12 runs). With
     the shared model's own probabilities the real D3 set's low bin was too sure (D3 train,
     all 96 runs: [0, 0.5) 0.39 stated, 0.27 observed, a run-block bootstrap's 90 % interval
     of the difference −0.20 to −0.04; 0.38 / 0.39 with one pass), which kept item 12 off in
@@ -366,7 +368,8 @@ item 8)."""
 
 SHARED_DEPTH_M = 0.03
 """Half-width of the second pass's depth window about the survey's median depth, metres
-(module docstring, item 12; on since session 21); 0 turns the second pass off."""
+(module docstring, item 12; on since session 21); 0 turns item 12's pass off (item 13's
+re-placement of a few tags still runs)."""
 
 SHARED_DEPTH_DROP = 0.03
 """A tag keeps its first pass (its own depth) where its short pairs' peak in the shared
@@ -1006,13 +1009,20 @@ class DefaultLocalizer(HologramLocalizer):
         (``info["read_centre"]``: the band, the first x, ``placed`` True); where the
         second pass could not place it there it keeps its first, marked ``placed``
         False (:func:`widen_unbanded` widens its σ after the whole-survey choices).
-        Otherwise (item 12) its shared-depth estimate unless its short pairs' peak there
-        is lower than in the first pass by more than ``shared_depth_drop`` of it (or the
-        second pass did not place it); ``info["depth"]`` says which (``'shared'`` or
-        ``'own'``), ``info["shared_depth_m"]`` the window's centre."""
+        Otherwise (item 12, where ``ctx`` held the depth, or ``ctx`` is None) its
+        shared-depth estimate unless its short pairs' peak there is lower than in the
+        first pass by more than ``shared_depth_drop`` of it (or the second pass did not
+        place it); ``info["depth"]`` says which (``'shared'`` or ``'own'``),
+        ``info["shared_depth_m"]`` the window's centre. With item 12 every estimate
+        returned carries its own-depth model's estimate under :data:`OWN_DEPTH_KEY` (a
+        copy of its first-pass one; a banded tag's band placement, which both models
+        share), which :meth:`_locate_all` takes out for the confidence."""
         if second is first:
             return first
-        y = self._median_depth(first)
+        # item 12 ran only where second_context held the depth (not for a known depth,
+        # whose region is no deeper than the window, with item 13's bands alone)
+        held = ctx is None or ctx.reuse_survey_candidates
+        y = self._median_depth(first) if held else None
         bands = dict(ctx.x_windows_m or {}) if ctx is not None else {}
         by_epc = {e.epc: e for e in second}
         out = []
@@ -1021,10 +1031,6 @@ class DefaultLocalizer(HologramLocalizer):
             if s is e:
                 out.append(e)
                 continue
-            if y is not None:
-                # the own-depth model's estimate, before either is labelled (item 12)
-                own = copy.deepcopy(e)
-                own.info.pop(OWN_DEPTH_KEY, None)
             band = bands.get(e.epc)
             if band is not None:
                 lo, hi = band
@@ -1036,13 +1042,16 @@ class DefaultLocalizer(HologramLocalizer):
                     if est is not None:
                         est.info["read_centre"] = {"window_m": [lo, hi],
                                                    "first_x_m": e.x_m, "placed": placed}
-                if y is not None:  # the band holds in either depth model
+                if y is not None:  # one placement, in its band, for either depth model
                     pick.info[OWN_DEPTH_KEY] = copy.deepcopy(pick)
                 out.append(pick)
                 continue
             if y is None:
                 out.append(e)
                 continue
+            # the own-depth model's estimate, before either is labelled (item 12)
+            own = copy.deepcopy(e)
+            own.info.pop(OWN_DEPTH_KEY, None)
             if s is None or not self._fits_as_well(s, e):
                 pick, labels = e, [(e, "own"), (e.info.get("pi_alt"), "own")]
             else:

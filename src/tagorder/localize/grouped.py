@@ -109,10 +109,6 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
         return
     x = np.array([e.order_key for e in ranked], dtype=np.float64)
     s = np.array([e.info.get("sigma_x_m", np.inf) for e in ranked], dtype=np.float64)
-    # one factor per gap between ranked neighbours, shared by the two tags beside it
-    sd = np.hypot(s[:-1], s[1:])
-    ok = np.isfinite(sd) & (sd > 0)
-    gap = np.abs(np.diff(x))
     if not spacing_prior:
         prior = None
     elif np.count_nonzero(known := np.isfinite(s) & (s > 0)) >= confidence.MIN_TAGS:
@@ -123,12 +119,14 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     else:
         prior = confidence.spacing_prior(x)
     span = float(x[-1] - x[0])
-    p_gap = np.full(len(gap), 0.5)
-    if ok.any():
-        p_gap[ok] = confidence.order_probability(gap[ok], sd[ok], prior, error_dof,
-                                                 span_m=span)
     if judge_by is not None and all(e.epc in judge_by for e in ranked):
-        p_gap = _order_under(ranked, judge_by, prior, error_dof, span)
+        x_j = np.array([judge_by[e.epc].order_key for e in ranked], dtype=np.float64)
+        s_j = np.array([judge_by[e.epc].info.get("sigma_x_m", np.inf) for e in ranked],
+                       dtype=np.float64)
+    else:
+        x_j, s_j = x, s
+    # one factor per gap between ranked neighbours, shared by the two tags beside it
+    p_gap = _order_under(x_j, s_j, prior, error_dof, span)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap
@@ -136,16 +134,14 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
         e.confidence = float(v)
 
 
-def _order_under(ranked: list[TagEstimate], model: dict[str, TagEstimate],
-                 prior: tuple[float, float] | None, error_dof: int | None,
-                 span_m: float) -> np.ndarray:
-    """P(each adjacent pair of ``ranked`` stands in that order) under ``model``'s
-    positions and σ's (0.5 where a gap's σ is unknown), shape (len(ranked) − 1,)."""
-    x = np.array([model[e.epc].order_key for e in ranked], dtype=np.float64)
-    s = np.array([model[e.epc].info.get("sigma_x_m", np.inf) for e in ranked],
-                 dtype=np.float64)
-    gap = np.diff(x)
-    sd = np.hypot(s[:-1], s[1:])
+def _order_under(x_m: np.ndarray, sigma_m: np.ndarray, prior: tuple[float, float] | None,
+                 error_dof: int | None, span_m: float) -> np.ndarray:
+    """P(each adjacent pair of a ranked survey stands in that order) given positions
+    ``x_m`` and σ's ``sigma_m`` (m, shape (n,), in the ranked order; a pair the
+    positions put the other way round gets below 0.5, one without a finite σ 0.5),
+    shape (n − 1,)."""
+    gap = np.diff(x_m)
+    sd = np.hypot(sigma_m[:-1], sigma_m[1:])
     ok = np.isfinite(sd) & (sd > 0) & np.isfinite(gap)
     p = np.full(len(gap), 0.5)
     if ok.any():

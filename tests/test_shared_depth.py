@@ -312,3 +312,9 @@ def test_bands_alone_make_no_depth_models(scene):
                              [banded] + second, held)
     assert all(OWN_DEPTH_KEY in o.info for o in out)
     assert out[0].info[OWN_DEPTH_KEY].x_m == 0.3
+    # the pipeline's whole-survey phase calls combine_passes again on these; should its
+    # second_context then hold no depth (bands alone), each tag keeps its copy
+    copies = [o.info[OWN_DEPTH_KEY] for o in out]
+    again = loc.combine_passes(out, [out[0]], ctx)
+    assert [a.info[OWN_DEPTH_KEY] for a in again] == copies
+    assert all(a is o for a, o in zip(again, out, strict=True))

@@ -195,7 +195,12 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
     per_set = md[md.index("## `default`'s confidence reliability per set"):]
     rel = res["sets"]["D2-test"]["default"]["reliability"]
     assert sum(r["n"] for r in rel) == 16
-    assert all(f"| D2-test | {r['bin']} | {r['n']} |" in per_set for r in rel)
+    assert all(f"| D2-test | {r['bin']} | {r['n']} | {r['clusters']} |" in per_set
+               for r in rel)
+    # two runs of the same 8 physical tags: at most 8 clusters in any bin, and no bin
+    # counts more effective trials than tags
+    assert all(1 <= r["clusters"] <= 8 and r["n_eff"] <= r["n"] for r in rel)
+    assert max(r["clusters"] for r in rel) < sum(r["n"] for r in rel)
     # --merge reruns one method and keeps the other's rows
     before = res["sets"]["D2-test"]["adarf-l1"]
     r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),

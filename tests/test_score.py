@@ -79,3 +79,50 @@ def test_pooled_reliability_tables_equal_the_table_of_the_pooled_tags():
         assert a["n"] == b["n"]
         assert a["stated"] == pytest.approx(b["stated"])
         assert a["observed"] == pytest.approx(b["observed"])
+
+
+def test_reliability_intervals_count_a_repeated_tag_once():
+    """The same 240 outcomes as 240 independent tags or as 8 tags seen 30 times each (a
+    tag right in every run or wrong in every run): the table's counts and rates are the
+    same, but the clustered one has an ICC of 1, eight effective trials and a much wider
+    interval."""
+    from tagorder.score import reliability, wilson_interval
+
+    rng = np.random.default_rng(7)
+    per_tag = np.array([True, True, False, True, True, True, False, True])
+    conf = rng.uniform(0.6, 0.8, 240)
+    pairs = [(float(c), bool(ok)) for c, ok in zip(conf, np.repeat(per_tag, 30))]
+    alone = reliability(pairs, clusters=list(range(240)))[0]
+    grouped = reliability(pairs, clusters=[f"t{i}" for i in np.repeat(np.arange(8), 30)])[0]
+    plain = reliability(pairs)[0]
+    assert alone["n"] == grouped["n"] == plain["n"] == 240
+    assert alone["observed"] == grouped["observed"] == plain["observed"] == 0.75
+    assert "observed_90" not in plain
+    assert alone["clusters"] == 240 and grouped["clusters"] == 8
+    assert alone["icc"] == 0.0 and alone["n_eff"] == pytest.approx(240)
+    assert grouped["icc"] > 0.9 and grouped["n_eff"] == pytest.approx(8, rel=0.1)
+    width = [r["observed_90"][1] - r["observed_90"][0] for r in (alone, grouped)]
+    # binomial on 240: 2·1.645·√(0.75·0.25/240) ≈ 0.09; on about 8 trials ≈ 0.45
+    assert 0.07 < width[0] < 0.11 and width[1] > 4 * width[0]
+    lo, hi = wilson_interval(0.75, grouped["n_eff"])
+    assert grouped["observed_90"] == [lo, hi]
+    assert grouped["excess_90"] == pytest.approx([lo - grouped["stated"], hi - grouped["stated"]])
+    with pytest.raises(ValueError, match="cluster labels"):
+        reliability(pairs, clusters=[0, 1])
+
+
+def test_wilson_interval_is_not_empty_when_every_trial_succeeds():
+    """Six tags all right at a stated 0.88 is what calibration gives 46 % of the time: the
+    interval must say so (a percentile bootstrap would give [1, 1])."""
+    from tagorder.score import cluster_icc, wilson_interval
+
+    lo, hi = wilson_interval(1.0, 6)
+    assert hi == 1.0 and 0.6 < lo < 0.75 and lo < 0.88
+    lo, hi = wilson_interval(0.5, 100)
+    assert lo == pytest.approx(1 - hi) and 0.41 < lo < 0.42  # ≈ 0.5 ± 1.645·0.05
+    assert wilson_interval(0.5, 0) == (0.0, 1.0)
+    # ICC: none between singletons, none for one cluster, never below 0
+    r = np.array([0.3, -0.7, 0.3, 0.3])
+    assert cluster_icc(r, np.arange(4)) == 0.0
+    assert cluster_icc(r, np.zeros(4, dtype=int)) == 0.0
+    assert cluster_icc(np.array([1.0, -1.0, 1.0, -1.0]), np.array([0, 0, 1, 1])) == 0.0

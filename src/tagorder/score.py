@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -90,20 +91,106 @@ def tag_correct(result: dict[str, Any], truth: Truth) -> dict[str, tuple[float |
 
 CONFIDENCE_BINS = (0.0, 0.5, 0.8, 0.95, 0.99, 1.0)
 
+Z_90 = 1.6448536269514722
+"""The standard normal's 95th percentile: a reliability row's intervals are 90 %."""
+
+
+def cluster_icc(residual: np.ndarray, label: np.ndarray) -> float:
+    """The intra-cluster correlation of ``residual`` (one-way ANOVA estimator, clipped to
+    [0, 1]): 0 where there is one cluster, or every cluster has one member.
+
+    Parameters
+    ----------
+    residual : ndarray, shape (n,)
+    label : ndarray of int, shape (n,)
+        Cluster index 0 … k − 1 of each value.
+    """
+    r = np.asarray(residual, dtype=np.float64)
+    n_total = len(r)
+    sizes = np.bincount(label)
+    sizes_k = sizes[sizes > 0]
+    k = len(sizes_k)
+    if k < 2 or n_total <= k:
+        return 0.0
+    mean_k = np.bincount(label, r)[sizes > 0] / sizes_k
+    msb = float(np.sum(sizes_k * (mean_k - r.mean()) ** 2)) / (k - 1)
+    msw = float(np.sum((r - (np.bincount(label, r) / np.maximum(sizes, 1))[label]) ** 2)
+                ) / (n_total - k)
+    n0 = (n_total - float(np.sum(sizes_k ** 2)) / n_total) / (k - 1)
+    denom = msb + (n0 - 1.0) * msw
+    if not denom > 0:
+        return 0.0
+    return float(np.clip((msb - msw) / denom, 0.0, 1.0))
+
+
+def wilson_interval(p_hat: float, n: float, z: float = Z_90) -> tuple[float, float]:
+    """Wilson's score interval for a rate ``p_hat`` observed on ``n`` (possibly
+    fractional, an effective count) trials; it stays inside [0, 1] and is not empty
+    where every trial succeeded."""
+    if not n > 0:
+        return 0.0, 1.0
+    z2 = z * z / n
+    mid = (p_hat + z2 / 2.0) / (1.0 + z2)
+    half = z * math.sqrt(p_hat * (1.0 - p_hat) / n + z2 / (4.0 * n)) / (1.0 + z2)
+    return max(0.0, mid - half), min(1.0, mid + half)
+
 
 def reliability(pairs: list[tuple[float | None, bool]],
-                bins: tuple[float, ...] = CONFIDENCE_BINS) -> list[dict[str, Any]]:
+                bins: tuple[float, ...] = CONFIDENCE_BINS, *,
+                clusters: list[Any] | None = None) -> list[dict[str, Any]]:
     """A reliability table: tags grouped by stated confidence (the last bin closed), with
-    their count, mean stated confidence and observed rate of correct placement."""
-    c = np.array([p[0] for p in pairs if p[0] is not None], dtype=float)
-    ok = np.array([p[1] for p in pairs if p[0] is not None], dtype=bool)
+    their count, mean stated confidence and observed rate of correct placement.
+
+    Parameters
+    ----------
+    pairs : list of (confidence or None, correct)
+        One per tag; a tag without a confidence is left out.
+    bins : tuple of float
+        Bin edges, ascending.
+    clusters : list, optional
+        One label per pair (hashable) naming the unit whose outcomes are shared: a real
+        recording's physical tag, whose placement error repeats run after run (its
+        phase pattern is its own), so that 24 runs of the same 8 tags are not 192
+        independent trials. Each row then also has
+
+        - ``clusters``: the distinct labels in the bin;
+        - ``icc``: the intra-cluster correlation of the table's residuals (correct −
+          stated; :func:`cluster_icc`, over every bin);
+        - ``n_eff``: the bin's effective number of trials, n / (1 + (m − 1)·icc), m its
+          tags per cluster (the design effect of a cluster sample; between its number of
+          clusters and n where the clusters are alike in size);
+        - ``observed_90`` / ``excess_90``: Wilson's 90 % interval of the observed rate
+          on ``n_eff`` trials (:func:`wilson_interval`), and that interval less the
+          bin's stated mean.
+    """
+    keep = [i for i, p in enumerate(pairs) if p[0] is not None]
+    c = np.array([pairs[i][0] for i in keep], dtype=float)
+    ok = np.array([pairs[i][1] for i in keep], dtype=bool)
+    if clusters is not None and len(clusters) != len(pairs):
+        raise ValueError(f"{len(clusters)} cluster labels for {len(pairs)} tags")
+    label = None
+    icc = 0.0
+    if clusters is not None:
+        names = {k: j for j, k in enumerate(dict.fromkeys(clusters[i] for i in keep))}
+        label = np.array([names[clusters[i]] for i in keep], dtype=np.int64)
+        if len(label):
+            icc = cluster_icc(ok.astype(float) - c, label)
     rows = []
     for i, (lo, hi) in enumerate(zip(bins[:-1], bins[1:], strict=True)):
         last = i == len(bins) - 2
         m = (c >= lo) & ((c <= hi) if last else (c < hi))
-        if m.any():
-            rows.append({"bin": f"[{lo:g}, {hi:g}{']' if last else ')'}", "n": int(m.sum()),
-                         "stated": float(c[m].mean()), "observed": float(ok[m].mean())})
+        if not m.any():
+            continue
+        row: dict[str, Any] = {"bin": f"[{lo:g}, {hi:g}{']' if last else ')'}",
+                               "n": int(m.sum()), "stated": float(c[m].mean()),
+                               "observed": float(ok[m].mean())}
+        if label is not None:
+            k = int(np.unique(label[m]).size)
+            n_eff = row["n"] / (1.0 + (row["n"] / k - 1.0) * icc)
+            lo_p, hi_p = wilson_interval(row["observed"], n_eff)
+            row.update(clusters=k, icc=icc, n_eff=float(n_eff), observed_90=[lo_p, hi_p],
+                       excess_90=[lo_p - row["stated"], hi_p - row["stated"]])
+        rows.append(row)
     return rows
 
 

@@ -67,11 +67,12 @@ def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, A
             continue
         js = res.to_json()
         sc = score_result(js, b.truth)
+        correct = tag_correct(js, b.truth)
         out["methods"][m] = {
             "exact": sc.exact, "within1": sc.within1, "x_errors_m": sc.x_errors_m,
             "all_exact": bool(sc.exact == 1.0),
             "false_alarms": len(js.get("misplaced", [])),
-            "conf": list(tag_correct(js, b.truth).values()),
+            "conf": list(correct.values()), "conf_epcs": list(correct),
             "seconds": time.perf_counter() - t0,
         }
     return out
@@ -85,6 +86,7 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
         xe: list[float] = []
         fa = runs = runs_exact = 0
         conf: list = []
+        tags: list[str] = []
         errors = []
         secs = 0.0
         for r in rows:
@@ -103,6 +105,7 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
             runs += 1
             runs_exact += d["all_exact"]
             conf += d["conf"]
+            tags += [f"{Path(r['path']).parent.name}/{e}" for e in d["conf_epcs"]]
             secs += d["seconds"]
         out[m] = {
             "runs": runs, "tags": int(n),
@@ -111,7 +114,8 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
             "x_err_median_m": float(np.median(xe)) if xe else None,
             "x_err_p90_m": float(np.percentile(xe, 90)) if xe else None,
             "false_alarms_per_run": fa / runs if runs else None,
-            "reliability": reliability(conf),
+            # a physical tag's error repeats run after run: its runs are one cluster
+            "reliability": reliability(conf, clusters=tags),
             "seconds_per_run": secs / runs if runs else None,
             "errors": errors[:3], "n_errors": len(errors),
         }
@@ -157,6 +161,26 @@ def _fmt(v: float | None, pct: bool = False, cm: bool = False) -> str:
     return f"{v:.2f}"
 
 
+def _reliability_cells(r: dict[str, Any]) -> str:
+    """A reliability row's cells after its label (– where a row from before session 22
+    has no cluster intervals)."""
+    def span(key: str, signed: bool = False) -> str:
+        if key not in r:
+            return "–"
+        f = "{:+.3f}" if signed else "{:.3f}"
+        return f"{f.format(r[key][0])} … {f.format(r[key][1])}"
+
+    n_eff = f"{r['n_eff']:.1f}" if "n_eff" in r else "–"
+    return (f"{r['bin']} | {r['n']} | {r.get('clusters', '–')} | {n_eff} | {r['stated']:.3f} | "
+            f"{r['observed']:.3f} | {span('observed_90')} | {span('excess_90', True)}")
+
+
+def _icc_line(tables: dict[str, list[dict[str, Any]]]) -> str:
+    """The tables' intra-cluster correlations, one per label that has one."""
+    have = [f"{k} {rel[0]['icc']:.2f}" for k, rel in tables.items() if rel and "icc" in rel[0]]
+    return "ICC (correct − stated within a physical tag): " + (", ".join(have) or "–")
+
+
 def write_markdown(path: Path, res: dict[str, Any]) -> None:
     lines = ["# Real recordings (AdaRF, development sets)", "",
              f"Command: `{res['command']}`  ", f"Machine: {res['machine']}; "
@@ -182,23 +206,33 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
                          f"{_fmt(a['seconds_per_run'])} |")
         lines.append("")
     lines += ["## Confidence reliability (all sets pooled)", "",
-              "Tags grouped by stated confidence; observed = share placed exactly right.", "",
-              "| method | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+              "Tags grouped by stated confidence; observed = share placed exactly right. "
+              "A set is a few physical tags recorded run after run, and a tag's error "
+              "repeats from run to run, so the runs of one physical tag are not "
+              "independent trials: *physical* counts the distinct (set, EPC) tags in the "
+              "bin, *n eff* is the bin's effective number of trials given the table's "
+              "intra-cluster correlation of correct − stated (the ICC line below the "
+              "table), and the 90 % intervals are Wilson's on n eff "
+              "(`tagorder.score.reliability`). A bin whose interval for observed − "
+              "stated holds 0 shows no miscalibration; one whose interval lies inside "
+              "±0.1 shows it within the target.", "",
+              "| method | bin | tags | physical | n eff | stated | observed | observed 90 % | "
+              "observed − stated 90 % |", "|---|---|---|---|---|---|---|---|---|"]
     for m, rel in res["reliability"].items():
-        for r in rel:
-            lines.append(f"| {m} | {r['bin']} | {r['n']} | {r['stated']:.3f} | "
-                         f"{r['observed']:.3f} |")
+        lines += [f"| {m} | {_reliability_cells(r)} |" for r in rel]
+    lines += ["", _icc_line(res["reliability"])]
     per_set = [(name, agg["default"]["reliability"]) for name, agg in res["sets"].items()
                if "default" in agg and agg["default"].get("reliability")]
     if per_set:
         lines += ["", "## `default`'s confidence reliability per set", "",
                   "The pooled table's tags by set (the train sets have one channel, the "
                   "test sets eight; small bins are noisy).", "",
-                  "| set | bin | tags | stated | observed |", "|---|---|---|---|---|"]
+                  "| set | bin | tags | physical | n eff | stated | observed | "
+                  "observed 90 % | observed − stated 90 % |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for name, rel in per_set:
-            for r in rel:
-                lines.append(f"| {name} | {r['bin']} | {r['n']} | {r['stated']:.3f} | "
-                             f"{r['observed']:.3f} |")
+            lines += [f"| {name} | {_reliability_cells(r)} |" for r in rel]
+        lines += ["", _icc_line(dict(per_set))]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -283,6 +283,7 @@ def test_the_shared_pass_keeps_the_first_coherent_candidates(scene):
     assert all("rows" in e.info for e in first)
     ctx2 = loc.second_context(first, ctx)
     assert ctx2.reuse_survey_candidates and not ctx.reuse_survey_candidates
+    assert ctx2.depth_held and not ctx.depth_held
     second = [loc._locate_tag(t, ctx2) for t in tags[:3]]
     assert all("rows" not in e.info for e in second)
     out = loc.combine_passes(first[:3], second, ctx2)
@@ -306,7 +307,7 @@ def test_bands_alone_make_no_depth_models(scene):
     assert all(o is f for o, f in zip(out[1:], first[1:], strict=True))
     assert all("depth" not in o.info and OWN_DEPTH_KEY not in o.info for o in out)
     # with the depth held as well, every tag carries one, the banded tag its band's
-    held = replace(ctx, only_windowed=False, reuse_survey_candidates=True)
+    held = replace(ctx, only_windowed=False, reuse_survey_candidates=True, depth_held=True)
     second = [_est(str(i), 1.0, 0.80) for i in range(1, 6)]
     out = loc.combine_passes([_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)],
                              [banded] + second, held)
@@ -318,3 +319,11 @@ def test_bands_alone_make_no_depth_models(scene):
     again = loc.combine_passes(out, [out[0]], ctx)
     assert [a.info[OWN_DEPTH_KEY] for a in again] == copies
     assert all(a is o for a, o in zip(again, out, strict=True))
+    # it is the depth flag, not the candidates' reuse, that makes the depth models
+    reuse_only = replace(held, depth_held=False)
+    fresh = _est("0", 1.0, 0.80)
+    fresh.x_m = fresh.order_key = 0.3
+    out = loc.combine_passes([_est(str(i), 1.0 + 0.01 * i, 0.80) for i in range(6)],
+                             [fresh] + [_est(str(i), 1.0, 0.80) for i in range(1, 6)],
+                             reuse_only)
+    assert all(OWN_DEPTH_KEY not in o.info and "depth" not in o.info for o in out)

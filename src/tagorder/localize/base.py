@@ -48,6 +48,10 @@ class Context:
         A second pass whose :meth:`Localizer.combine_passes` keeps the first pass's
         survey-level candidates of the tags without an x band (``default``'s coherent
         placement): those are not made again.
+    depth_held : bool
+        A second pass whose region holds the depth to the first pass's shared depth
+        (``default``'s item 12): :meth:`Localizer.combine_passes` chooses between each
+        tag's two depths.
     """
 
     survey: Survey
@@ -57,6 +61,7 @@ class Context:
     x_windows_m: Mapping[str, tuple[float, float]] | None = None
     only_windowed: bool = False
     reuse_survey_candidates: bool = False
+    depth_held: bool = False
 
     @property
     def frequencies_hz(self) -> np.ndarray | None:

@@ -995,7 +995,7 @@ class DefaultLocalizer(HologramLocalizer):
             reg[1] = depth
             # combine_passes keeps the first pass's coherent candidates (but a banded
             # tag's, searched in its band)
-            out = replace(out, region_m=reg, reuse_survey_candidates=True)
+            out = replace(out, region_m=reg, reuse_survey_candidates=True, depth_held=True)
         if bands:
             out = replace(out, x_windows_m=bands, only_windowed=depth is None)
         return out
@@ -1021,7 +1021,7 @@ class DefaultLocalizer(HologramLocalizer):
             return first
         # item 12 ran only where second_context held the depth (not for a known depth,
         # whose region is no deeper than the window, with item 13's bands alone)
-        held = ctx is None or ctx.reuse_survey_candidates
+        held = ctx is None or ctx.depth_held
         y = self._median_depth(first) if held else None
         bands = dict(ctx.x_windows_m or {}) if ctx is not None else {}
         by_epc = {e.epc: e for e in second}

@@ -91,7 +91,7 @@ def test_reliability_intervals_count_a_repeated_tag_once():
     rng = np.random.default_rng(7)
     per_tag = np.array([True, True, False, True, True, True, False, True])
     conf = rng.uniform(0.6, 0.8, 240)
-    pairs = [(float(c), bool(ok)) for c, ok in zip(conf, np.repeat(per_tag, 30))]
+    pairs = [(float(c), bool(ok)) for c, ok in zip(conf, np.repeat(per_tag, 30), strict=True)]
     alone = reliability(pairs, clusters=list(range(240)))[0]
     grouped = reliability(pairs, clusters=[f"t{i}" for i in np.repeat(np.arange(8), 30)])[0]
     plain = reliability(pairs)[0]

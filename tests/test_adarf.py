@@ -191,6 +191,11 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
         assert a["false_alarms_per_run"] == 0
     md = (res_dir / "real.md").read_text()
     assert "| default |" in md
+    # the paired comparison with default, over the 8 physical tags (both exact on all)
+    vs = res["sets"]["D2-test"]["adarf-l1"]["vs_default"]
+    assert vs["tags"] == 8 and vs["diff"] == 0.0 and vs["interval_90"] == [0.0, 0.0]
+    assert "vs_default" not in res["sets"]["D2-test"]["default"]
+    assert "+0.0 (+0.0 … +0.0), 8 tags |" in md
     # default's reliability per set, from the same tags as the pooled table
     per_set = md[md.index("## `default`'s confidence reliability per set"):]
     rel = res["sets"]["D2-test"]["default"]["reliability"]
@@ -247,3 +252,29 @@ def test_differential_default_resists_a_smooth_tag_specific_error(checkout, tmp_
             err[m] += score_result(locate_bundle(b, m).to_json(), b.truth).x_errors_m
     med = {m: float(np.median(v)) for m, v in err.items()}
     assert med["default"] < 0.85 * med["tagorder-grouped"], med
+
+
+def test_paired_against_default_counts_physical_tags():
+    """Each method's exact share less default's, paired by physical tag: the mean of the
+    tags' differences with Student's t interval over the tags; a method or a default
+    without per-tag counts (a row from before session 22) gets none."""
+    from scipy.stats import t as student
+
+    from tagorder.bench.real import paired_against
+
+    agg = {"default": {"tag_exact": {"S/a": [4, 4], "S/b": [2, 4], "S/c": [3, 3]}},
+           "other": {"tag_exact": {"S/a": [2, 4], "S/b": [2, 4], "S/c": [0, 3],
+                                   "S/stray": [1, 1]}},
+           "old": {"exact": 0.5}, "alone": {"tag_exact": {"T/x": [1, 1]}}}
+    paired_against(agg)
+    vs = agg["other"]["vs_default"]
+    d = np.array([-0.5, 0.0, -1.0])  # a, b, c; the stray tag is not default's
+    assert vs["tags"] == 3 and vs["diff"] == pytest.approx(d.mean())
+    half = student.ppf(0.95, 2) * d.std(ddof=1) / np.sqrt(3)
+    assert vs["interval_90"] == pytest.approx([d.mean() - half, d.mean() + half])
+    assert "vs_default" not in agg["default"] and "vs_default" not in agg["old"]
+    assert "vs_default" not in agg["alone"]  # no tag in common
+    # one tag in common: a difference, no interval
+    agg = {"default": {"tag_exact": {"S/a": [1, 2]}}, "m": {"tag_exact": {"S/a": [2, 2]}}}
+    paired_against(agg)
+    assert agg["m"]["vs_default"] == {"diff": 0.5, "tags": 1}

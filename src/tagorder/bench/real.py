@@ -15,6 +15,7 @@ output, is committed; ``real.md`` / ``real.json`` hold the aggregate numbers onl
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -87,6 +88,7 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
         fa = runs = runs_exact = 0
         conf: list = []
         tags: list[str] = []
+        per_tag: dict[str, list[int]] = {}
         errors = []
         secs = 0.0
         for r in rows:
@@ -105,7 +107,12 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
             runs += 1
             runs_exact += d["all_exact"]
             conf += d["conf"]
-            tags += [f"{Path(r['path']).parent.name}/{e}" for e in d["conf_epcs"]]
+            keys = [f"{Path(r['path']).parent.name}/{e}" for e in d["conf_epcs"]]
+            tags += keys
+            for key, (_, ok) in zip(keys, d["conf"], strict=True):
+                acc = per_tag.setdefault(key, [0, 0])
+                acc[0] += bool(ok)
+                acc[1] += 1
             secs += d["seconds"]
         out[m] = {
             "runs": runs, "tags": int(n),
@@ -116,10 +123,39 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
             "false_alarms_per_run": fa / runs if runs else None,
             # a physical tag's error repeats run after run: its runs are one cluster
             "reliability": reliability(conf, clusters=tags),
+            # exact placements and runs per physical tag, for the paired comparison
+            "tag_exact": per_tag,
             "seconds_per_run": secs / runs if runs else None,
             "errors": errors[:3], "n_errors": len(errors),
         }
     return out
+
+
+def paired_against(agg: dict[str, Any], base: str = "default") -> None:
+    """Each method's exact-order difference from ``base`` on one set, paired by physical
+    tag, in place (``agg[m]["vs_default"]``; none where either lacks per-tag counts).
+
+    A tag's error repeats run after run, so the set's tags, not its tag-runs, are the
+    independent trials: per tag present for both, d = (its exact share under the method)
+    − (under ``base``); the difference is the mean of d, its 90 % interval Student's t on
+    the tags' d's (k − 1 degrees of freedom; none for one tag)."""
+    from scipy.stats import t as student
+
+    ref = agg.get(base, {}).get("tag_exact")
+    for m, a in agg.items():
+        a.pop("vs_default", None)
+        mine = a.get("tag_exact")
+        if m == base or not ref or not mine:
+            continue
+        keys = sorted(set(ref) & set(mine))
+        if not keys:
+            continue
+        d = np.array([mine[k][0] / mine[k][1] - ref[k][0] / ref[k][1] for k in keys])
+        out: dict[str, Any] = {"diff": float(d.mean()), "tags": len(keys)}
+        if len(keys) > 1:
+            half = float(student.ppf(0.95, len(keys) - 1) * d.std(ddof=1) / math.sqrt(len(keys)))
+            out["interval_90"] = [out["diff"] - half, out["diff"] + half]
+        a["vs_default"] = out
 
 
 def _merge_base(path: Path, runs: dict[str, int]) -> dict[str, Any]:
@@ -141,6 +177,7 @@ def merged(path: Path, new: dict[str, Any], methods: list[str]) -> dict[str, Any
     for name, agg in new["sets"].items():
         for m in methods:
             old["sets"][name][m] = agg[m]
+        paired_against(old["sets"][name])
     for m in methods:
         old["reliability"][m] = new["reliability"][m]
     cmd = new["command"] + "".join(f" --method {m}" for m in methods) + " --merge"
@@ -175,6 +212,18 @@ def _reliability_cells(r: dict[str, Any]) -> str:
             f"{r['observed']:.3f} | {span('observed_90')} | {span('excess_90', True)}")
 
 
+def _paired_cell(a: dict[str, Any]) -> str:
+    """A set's row's difference from ``default`` (points, with its interval), or –."""
+    v = a.get("vs_default")
+    if v is None:
+        return "–"
+    cell = f"{100 * v['diff']:+.1f}"
+    if "interval_90" in v:
+        lo, hi = v["interval_90"]
+        cell += f" ({100 * lo:+.1f} … {100 * hi:+.1f})"
+    return cell + f", {v['tags']} tags"
+
+
 def _icc_line(tables: dict[str, list[dict[str, Any]]]) -> str:
     """The tables' intra-cluster correlations, one per label that has one."""
     have = [f"{k} {rel[0]['icc']:.2f}" for k, rel in tables.items() if rel and "icc" in rel[0]]
@@ -190,11 +239,16 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
              "Pooled over each set's tags: exact / ±1 order accuracy (%), runs ordered "
              "entirely right (%), along-shelf error median / p90 (cm), misplaced items "
              "reported per run (every one a false alarm: the shelves are in catalogue "
-             "order).", ""]
+             "order). The last column is the method's exact order less `default`'s, in "
+             "points, paired by physical tag: a set is a few tags recorded run after run, "
+             "each with an error that repeats, so its tags are the independent trials "
+             "(the mean over tags of each tag's difference in exact share, Student's t "
+             "90 % interval over them; `tagorder.bench.real.paired_against`).", ""]
     for name, agg in res["sets"].items():
         lines += [f"## {name} ({res['runs'][name]} runs)", "",
                   "| method | exact | ±1 | runs exact | median | p90 | false alarms/run | "
-                  "s/run |", "|---|---|---|---|---|---|---|---|"]
+                  "s/run | exact − default's (90 %, paired by tag) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for m, a in agg.items():
             err = f" ({a['n_errors']} errors: {a['errors'][0]})" if a["n_errors"] else ""
             lines.append(f"| {m}{err} | {_fmt(a['exact'], pct=True)} | "
@@ -203,7 +257,7 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
                          f"{_fmt(a['x_err_median_m'], cm=True)} | "
                          f"{_fmt(a['x_err_p90_m'], cm=True)} | "
                          f"{_fmt(a['false_alarms_per_run'])} | "
-                         f"{_fmt(a['seconds_per_run'])} |")
+                         f"{_fmt(a['seconds_per_run'])} | {_paired_cell(a)} |")
         lines.append("")
     lines += ["## Confidence reliability (all sets pooled)", "",
               "Tags grouped by stated confidence; observed = share placed exactly right. "
@@ -294,6 +348,7 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
     for name in found:
         sub = [r for r in rows if Path(r["path"]).parent.name == name]
         res["sets"][name] = aggregate(sub, methods)
+        paired_against(res["sets"][name])
     pooled = aggregate(rows, methods)
     res["reliability"] = {m: pooled[m]["reliability"] for m in methods}
     res["seconds"] = time.time() - t0

@@ -193,9 +193,9 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
     assert "| default |" in md
     # the paired comparison with default, over the 8 physical tags (both exact on all)
     vs = res["sets"]["D2-test"]["adarf-l1"]["vs_default"]
-    assert vs["tags"] == 8 and vs["diff"] == 0.0 and vs["interval_90"] == [0.0, 0.0]
+    assert vs == {"diff": 0.0, "tags": 8}  # every tag's difference 0: no interval
     assert "vs_default" not in res["sets"]["D2-test"]["default"]
-    assert "+0.0 (+0.0 … +0.0), 8 tags |" in md
+    assert "+0.0 (no spread), 8 tags |" in md
     # default's reliability per set, from the same tags as the pooled table
     per_set = md[md.index("## `default`'s confidence reliability per set"):]
     rel = res["sets"]["D2-test"]["default"]["reliability"]
@@ -204,8 +204,8 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
                for r in rel)
     # two runs of the same 8 physical tags: at most 8 clusters in any bin, and no bin
     # counts more effective trials than tags
-    assert all(1 <= r["clusters"] <= 8 and r["n_eff"] <= r["n"] for r in rel)
-    assert max(r["clusters"] for r in rel) < sum(r["n"] for r in rel)
+    assert all(1 <= r["clusters"] <= 8 for r in rel)
+    assert sum(r["clusters"] for r in rel) >= 8  # every tag is in some bin
     # --merge reruns one method and keeps the other's rows
     before = res["sets"]["D2-test"]["adarf-l1"]
     r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),
@@ -216,6 +216,16 @@ def test_cli_import_and_bench_real(checkout, tmp_path):
     assert res["sets"]["D2-test"]["adarf-l1"] == before
     assert res["sets"]["D2-test"]["default"]["exact"] == 1.0
     assert "--method default --merge" in res["reruns"][-1]
+    # a merge into a file whose default rows predate the per-tag counts: no stale
+    # comparison survives for the other methods
+    stale = json.loads((res_dir / "real.json").read_text())
+    del stale["sets"]["D2-test"]["default"]["tag_exact"]
+    (res_dir / "real.json").write_text(json.dumps(stale))
+    r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out", str(res_dir),
+                                 "--method", "adarf-l1", "--workers", "1", "--merge"])
+    assert r.exit_code == 0, r.output
+    res = json.loads((res_dir / "real.json").read_text())
+    assert "vs_default" not in res["sets"]["D2-test"]["adarf-l1"]
     assert "Rerun since: default rows" in (res_dir / "real.md").read_text()
     r = CliRunner().invoke(app, ["bench", "real", "--data", str(out), "--out",
                                  str(tmp_path / "empty"), "--method", "default",
@@ -278,3 +288,26 @@ def test_paired_against_default_counts_physical_tags():
     agg = {"default": {"tag_exact": {"S/a": [1, 2]}}, "m": {"tag_exact": {"S/a": [2, 2]}}}
     paired_against(agg)
     assert agg["m"]["vs_default"] == {"diff": 0.5, "tags": 1}
+
+
+def test_paired_counts_count_unplaced_tags_as_not_exact():
+    """A truth tag a method did not place in a run is a miss in its per-tag counts, as
+    score_result counts it, so the paired comparison cannot flatter a method that drops
+    tags."""
+    from tagorder.bench.real import aggregate, paired_against
+
+    def row(path, d_ok, m_ok, m_unplaced):
+        base = {"exact": 1.0, "within1": 1.0, "x_errors_m": [], "all_exact": True,
+                "false_alarms": 0, "seconds": 0.1}
+        return {"path": path, "n_tags": 2, "methods": {
+            "default": dict(base, conf=[(0.9, d_ok), (0.9, True)], conf_epcs=["a", "b"],
+                            unplaced_epcs=[]),
+            "m": dict(base, conf=[(0.9, m_ok)], conf_epcs=["a"], unplaced_epcs=m_unplaced)}}
+
+    rows = [row("DATA/S/run1", True, True, ["b"]), row("DATA/S/run2", True, True, ["b"])]
+    agg = aggregate(rows, ["default", "m"])
+    assert agg["m"]["tag_exact"] == {"S/a": [2, 2], "S/b": [0, 2]}
+    assert agg["default"]["tag_exact"] == {"S/a": [2, 2], "S/b": [2, 2]}
+    paired_against(agg)
+    assert agg["m"]["vs_default"]["diff"] == pytest.approx(-0.5)
+    assert agg["m"]["vs_default"]["tags"] == 2

@@ -121,8 +121,27 @@ def test_wilson_interval_is_not_empty_when_every_trial_succeeds():
     lo, hi = wilson_interval(0.5, 100)
     assert lo == pytest.approx(1 - hi) and 0.41 < lo < 0.42  # ≈ 0.5 ± 1.645·0.05
     assert wilson_interval(0.5, 0) == (0.0, 1.0)
-    # ICC: none between singletons, none for one cluster, never below 0
+    # ICC: none between singletons, not estimable for one cluster, never below 0
     r = np.array([0.3, -0.7, 0.3, 0.3])
     assert cluster_icc(r, np.arange(4)) == 0.0
-    assert cluster_icc(r, np.zeros(4, dtype=int)) == 0.0
+    assert np.isnan(cluster_icc(r, np.zeros(4, dtype=int)))
     assert cluster_icc(np.array([1.0, -1.0, 1.0, -1.0]), np.array([0, 0, 1, 1])) == 0.0
+    # unequal clusters, by hand: (1, 3) and (4, 6, 5): MSB 10.8, MSW 4/3, n0 = 2.4,
+    # ICC = (10.8 − 4/3) / (10.8 + 1.4·4/3)
+    icc = cluster_icc(np.array([1.0, 3.0, 4.0, 6.0, 5.0]), np.array([0, 0, 1, 1, 1]))
+    assert icc == pytest.approx((10.8 - 4 / 3) / (10.8 + 1.4 * 4 / 3))
+
+
+def test_reliability_effective_trials_weigh_unequal_clusters():
+    """Kish's design effect: nine tag-runs of one physical tag and one of another, the two
+    perfectly correlated within, are 10 / 8.2 effective trials (Σ nᵢ² / n = 8.2), fewer
+    than two; a table of one physical tag counts it once."""
+    from tagorder.score import reliability
+
+    pairs = [(0.7, False)] * 9 + [(0.7, True)]
+    row = reliability(pairs, clusters=["a"] * 9 + ["b"])[0]
+    assert row["icc"] == 1.0 and row["clusters"] == 2
+    assert row["n_eff"] == pytest.approx(10 / 8.2)
+    one = reliability([(0.9, True)] * 24, clusters=["a"] * 24)[0]
+    assert one["icc"] == 1.0 and one["n_eff"] == pytest.approx(1.0)
+    assert one["observed_90"][0] < 0.3  # one trial, all right: hardly any evidence

@@ -321,8 +321,9 @@ def bench_real(
                                         "runs), keeping the others'.")] = False,
 ) -> None:
     """Every method on every converted real recording: exact/±1 order, x error, false
-    alarms and confidence reliability (each bin's physical tags and 90 % intervals, a
-    tag's runs counted as one cluster); writes real.md and real.json."""
+    alarms, each method's exact order less default's paired by physical tag, and
+    confidence reliability (each bin's physical tags and 90 % intervals, a tag's runs
+    counted as one cluster); writes real.md and real.json."""
     from tagorder.bench.real import run
 
     try:

@@ -97,7 +97,8 @@ Z_90 = 1.6448536269514722
 
 def cluster_icc(residual: np.ndarray, label: np.ndarray) -> float:
     """The intra-cluster correlation of ``residual`` (one-way ANOVA estimator, clipped to
-    [0, 1]): 0 where there is one cluster, or every cluster has one member.
+    [0, 1]): 0 where every cluster has one member; NaN where there is one cluster (the
+    correlation is then not estimable).
 
     Parameters
     ----------
@@ -108,15 +109,17 @@ def cluster_icc(residual: np.ndarray, label: np.ndarray) -> float:
     r = np.asarray(residual, dtype=np.float64)
     n_total = len(r)
     sizes = np.bincount(label)
-    sizes_k = sizes[sizes > 0]
-    k = len(sizes_k)
-    if k < 2 or n_total <= k:
+    used = sizes > 0
+    k = int(np.count_nonzero(used))
+    if k < 2:
+        return float("nan")
+    if n_total <= k:
         return 0.0
-    mean_k = np.bincount(label, r)[sizes > 0] / sizes_k
-    msb = float(np.sum(sizes_k * (mean_k - r.mean()) ** 2)) / (k - 1)
-    msw = float(np.sum((r - (np.bincount(label, r) / np.maximum(sizes, 1))[label]) ** 2)
-                ) / (n_total - k)
-    n0 = (n_total - float(np.sum(sizes_k ** 2)) / n_total) / (k - 1)
+    sums = np.bincount(label, r)
+    mean_k = sums / np.maximum(sizes, 1)
+    msb = float(np.sum(sizes[used] * (mean_k[used] - r.mean()) ** 2)) / (k - 1)
+    msw = float(np.sum((r - mean_k[label]) ** 2)) / (n_total - k)
+    n0 = (n_total - float(np.sum(sizes[used] ** 2)) / n_total) / (k - 1)
     denom = msb + (n0 - 1.0) * msw
     if not denom > 0:
         return 0.0
@@ -155,10 +158,11 @@ def reliability(pairs: list[tuple[float | None, bool]],
 
         - ``clusters``: the distinct labels in the bin;
         - ``icc``: the intra-cluster correlation of the table's residuals (correct −
-          stated; :func:`cluster_icc`, over every bin);
-        - ``n_eff``: the bin's effective number of trials, n / (1 + (m − 1)·icc), m its
-          tags per cluster (the design effect of a cluster sample; between its number of
-          clusters and n where the clusters are alike in size);
+          stated; :func:`cluster_icc`, over every bin; 1, the cautious value, where the
+          table has a single cluster);
+        - ``n_eff``: the bin's effective number of trials, n / (1 + (m − 1)·icc), m =
+          Σ nᵢ² / n over its clusters' counts nᵢ (Kish's design effect of a cluster
+          sample: unequal clusters count as fewer trials than equal ones);
         - ``observed_90`` / ``excess_90``: Wilson's 90 % interval of the observed rate
           on ``n_eff`` trials (:func:`wilson_interval`), and that interval less the
           bin's stated mean.
@@ -175,6 +179,8 @@ def reliability(pairs: list[tuple[float | None, bool]],
         label = np.array([names[clusters[i]] for i in keep], dtype=np.int64)
         if len(label):
             icc = cluster_icc(ok.astype(float) - c, label)
+            if not math.isfinite(icc):
+                icc = 1.0
     rows = []
     for i, (lo, hi) in enumerate(zip(bins[:-1], bins[1:], strict=True)):
         last = i == len(bins) - 2
@@ -185,8 +191,11 @@ def reliability(pairs: list[tuple[float | None, bool]],
                                "n": int(m.sum()), "stated": float(c[m].mean()),
                                "observed": float(ok[m].mean())}
         if label is not None:
-            k = int(np.unique(label[m]).size)
-            n_eff = row["n"] / (1.0 + (row["n"] / k - 1.0) * icc)
+            counts = np.bincount(label[m])
+            counts = counts[counts > 0]
+            k = len(counts)
+            size = float(np.sum(counts ** 2)) / row["n"]
+            n_eff = row["n"] / (1.0 + (size - 1.0) * icc)
             lo_p, hi_p = wilson_interval(row["observed"], n_eff)
             row.update(clusters=k, icc=icc, n_eff=float(n_eff), observed_90=[lo_p, hi_p],
                        excess_90=[lo_p - row["stated"], hi_p - row["stated"]])

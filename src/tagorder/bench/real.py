@@ -74,9 +74,16 @@ def _one(job: tuple[str, list[str], dict[str, dict]], _seed: int) -> dict[str, A
             "all_exact": bool(sc.exact == 1.0),
             "false_alarms": len(js.get("misplaced", [])),
             "conf": list(correct.values()), "conf_epcs": list(correct),
+            # truth tags the method did not place: not exact (as score_result counts them)
+            "unplaced_epcs": [e for e in truth_rank if e not in correct],
             "seconds": time.perf_counter() - t0,
         }
     return out
+
+
+def _set_name(row: dict[str, Any]) -> str:
+    """The set a bundle's row belongs to (its folder's parent under DATA)."""
+    return Path(row["path"]).parent.name
 
 
 def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
@@ -107,11 +114,15 @@ def aggregate(rows: list[dict[str, Any]], methods: list[str]) -> dict[str, Any]:
             runs += 1
             runs_exact += d["all_exact"]
             conf += d["conf"]
-            keys = [f"{Path(r['path']).parent.name}/{e}" for e in d["conf_epcs"]]
+            keys = [f"{_set_name(r)}/{e}" for e in d["conf_epcs"]]
             tags += keys
-            for key, (_, ok) in zip(keys, d["conf"], strict=True):
+            outcomes = [bool(ok) for _, ok in d["conf"]]
+            for e in d.get("unplaced_epcs", []):
+                keys.append(f"{_set_name(r)}/{e}")
+                outcomes.append(False)
+            for key, ok in zip(keys, outcomes, strict=True):
                 acc = per_tag.setdefault(key, [0, 0])
-                acc[0] += bool(ok)
+                acc[0] += ok
                 acc[1] += 1
             secs += d["seconds"]
         out[m] = {
@@ -138,7 +149,9 @@ def paired_against(agg: dict[str, Any], base: str = "default") -> None:
     A tag's error repeats run after run, so the set's tags, not its tag-runs, are the
     independent trials: per tag present for both, d = (its exact share under the method)
     − (under ``base``); the difference is the mean of d, its 90 % interval Student's t on
-    the tags' d's (k − 1 degrees of freedom; none for one tag)."""
+    the tags' d's (k − 1 degrees of freedom; none for one tag, or where every tag's d is
+    the same: no spread to scale it by, which the table says). A truth tag the method
+    did not place counts as not exact in that run."""
     from scipy.stats import t as student
 
     ref = agg.get(base, {}).get("tag_exact")
@@ -152,7 +165,7 @@ def paired_against(agg: dict[str, Any], base: str = "default") -> None:
             continue
         d = np.array([mine[k][0] / mine[k][1] - ref[k][0] / ref[k][1] for k in keys])
         out: dict[str, Any] = {"diff": float(d.mean()), "tags": len(keys)}
-        if len(keys) > 1:
+        if len(keys) > 1 and d.std(ddof=1) > 0:
             half = float(student.ppf(0.95, len(keys) - 1) * d.std(ddof=1) / math.sqrt(len(keys)))
             out["interval_90"] = [out["diff"] - half, out["diff"] + half]
         a["vs_default"] = out
@@ -198,6 +211,11 @@ def _fmt(v: float | None, pct: bool = False, cm: bool = False) -> str:
     return f"{v:.2f}"
 
 
+RELIABILITY_HEADER = ("| bin | tags | physical | n eff | stated | observed | observed 90 % "
+                      "| observed − stated 90 % |")
+RELIABILITY_RULE = "|---|---|---|---|---|---|---|---|---|"
+
+
 def _reliability_cells(r: dict[str, Any]) -> str:
     """A reliability row's cells after its label (– where a row from before session 22
     has no cluster intervals)."""
@@ -221,6 +239,8 @@ def _paired_cell(a: dict[str, Any]) -> str:
     if "interval_90" in v:
         lo, hi = v["interval_90"]
         cell += f" ({100 * lo:+.1f} … {100 * hi:+.1f})"
+    elif v["tags"] > 1:
+        cell += " (no spread)"
     return cell + f", {v['tags']} tags"
 
 
@@ -270,8 +290,7 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
               "(`tagorder.score.reliability`). A bin whose interval for observed − "
               "stated holds 0 shows no miscalibration; one whose interval lies inside "
               "±0.1 shows it within the target.", "",
-              "| method | bin | tags | physical | n eff | stated | observed | observed 90 % | "
-              "observed − stated 90 % |", "|---|---|---|---|---|---|---|---|---|"]
+              "| method " + RELIABILITY_HEADER, RELIABILITY_RULE]
     for m, rel in res["reliability"].items():
         lines += [f"| {m} | {_reliability_cells(r)} |" for r in rel]
     lines += ["", _icc_line(res["reliability"])]
@@ -281,9 +300,7 @@ def write_markdown(path: Path, res: dict[str, Any]) -> None:
         lines += ["", "## `default`'s confidence reliability per set", "",
                   "The pooled table's tags by set (the train sets have one channel, the "
                   "test sets eight; small bins are noisy).", "",
-                  "| set | bin | tags | physical | n eff | stated | observed | "
-                  "observed 90 % | observed − stated 90 % |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| set " + RELIABILITY_HEADER, RELIABILITY_RULE]
         for name, rel in per_set:
             lines += [f"| {name} | {_reliability_cells(r)} |" for r in rel]
         lines += ["", _icc_line(dict(per_set))]
@@ -346,7 +363,7 @@ def run(out: Path, data: Path, *, methods: list[str] | None = None,
         "workers": workers,
     }
     for name in found:
-        sub = [r for r in rows if Path(r["path"]).parent.name == name]
+        sub = [r for r in rows if _set_name(r) == name]
         res["sets"][name] = aggregate(sub, methods)
         paired_against(res["sets"][name])
     pooled = aggregate(rows, methods)

@@ -10,7 +10,14 @@ import pytest
 from typer.testing import CliRunner
 
 from tagorder import sim
-from tagorder.bench.shifts import apparent_shifts, independent_shift_exact, relative, summarise
+from tagorder.bench.shifts import (
+    apparent_shifts,
+    cross_set_correlation,
+    independent_shift_exact,
+    relative,
+    summarise,
+    tag_persistence,
+)
 from tagorder.cli import app
 from tagorder.io import write_bundle
 
@@ -85,6 +92,40 @@ def test_relative_and_summary_statistics():
     assert s["exact_method"] == 0.5 and s["error_rms_cm"] > s["free"]["rms_cm"]
 
 
+def _run(tags, free, known=None):
+    return {"tags": tags, "shift_free_m": free,
+            "shift_known_m": free if known is None else known}
+
+
+def test_tag_persistence_separates_a_tag_s_own_shift_from_run_noise():
+    """Four tags, each with a shift of its own (sd 3 cm) plus run-to-run noise (sd 1 cm)
+    over 30 runs: the intra-tag correlation is near 0.9; with the tags' labels shuffled
+    from run to run (no shift stays with a tag) near 0; a NaN shift is left out."""
+    rng = np.random.default_rng(3)
+    own = rng.normal(0, 0.03, 4)
+    tags = ["A", "B", "C", "D"]
+    runs = [_run(tags, (own + rng.normal(0, 0.01, 4)).tolist()) for _ in range(300)]
+    p = tag_persistence(runs)
+    assert 0.8 < p["free"]["icc"] <= 1.0 and p["free"]["tags"] == 4
+    shuffled = [_run(list(rng.permutation(tags)), r["shift_free_m"]) for r in runs]
+    assert tag_persistence(shuffled)["free"]["icc"] < 0.1
+    runs[0]["shift_known_m"] = [float("nan"), 0.0, 0.0, 0.0]
+    assert tag_persistence(runs)["known"]["values"] == 4 * 300 - 1
+
+
+def test_cross_set_correlation_pairs_tags_by_epc_across_sets():
+    """Two sets holding the same three tags in other orders, and a third sharing two:
+    one pair, correlated by tag (not by position in the row); too few in common, none."""
+    a = [_run(["T1", "T2", "T3"], [0.02, 0.0, -0.02]), _run(["T1", "T2", "T3"], [0.03, 0.0, -0.01])]
+    b = [_run(["T3", "T1", "T2"], [-0.02, 0.025, 0.001])]
+    c = [_run(["T1", "T2", "T9"], [0.0, 0.01, 0.02])]
+    rows = cross_set_correlation({"A": a, "B": b, "C": c})
+    assert [r["sets"] for r in rows] == [["A", "B"]] and rows[0]["tags"] == 3
+    assert rows[0]["free"] > 0.99
+    flipped = cross_set_correlation({"A": a, "B": [_run(["T3", "T1", "T2"], [0.02, -0.025, 0.0])]})
+    assert flipped[0]["free"] < -0.9
+
+
 def test_bench_shifts_command(tmp_path, free_bundle):
     """The command on a converted-set folder (two simulated runs standing in for a real
     set), with one scene per simulated room and setting: both files, every group."""
@@ -93,7 +134,8 @@ def test_bench_shifts_command(tmp_path, free_bundle):
         write_bundle(free_bundle, data / "SET-A" / f"run{i}")
     out = tmp_path / "res"
     r = CliRunner().invoke(app, ["bench", "shifts", "--data", str(data), "--sim-seeds", "1",
-                                 "--robot-seeds", "1", "--out", str(out), "--workers", "1"])
+                                 "--robot-seeds", "1", "--set-seeds", "1", "--out", str(out),
+                                 "--workers", "1"])
     assert r.exit_code == 0, r.output
     rep = json.loads((out / "shifts.json").read_text())
     assert set(rep["real"]) == {"SET-A"} and rep["real"]["SET-A"]["runs"] == 2
@@ -103,6 +145,11 @@ def test_bench_shifts_command(tmp_path, free_bundle):
     assert "matched 1-3 cm" in rep["robot"]
     md = (out / "shifts.md").read_text()
     assert "tagorder bench shifts --data DATA" in md and "| SET-A | 2 | free |" in md
+    # one set of the same tags twice: the set and each simulated room get a persistence row
+    assert set(rep["persistence"]) == {"SET-A", "sim matched", "sim prevalent", "sim cluttered"}
+    assert rep["persistence"]["sim matched"]["free"]["tags"] >= 4  # the seed's row, keyed by seed
+    assert "## Is the shift the tag's own?" in md and "| sim matched |" in md
+    assert rep["cross_set"] == []  # one real set: nothing to pair
 
 
 def test_bench_shifts_command_refuses_a_missing_set(tmp_path):

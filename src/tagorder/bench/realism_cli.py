@@ -113,17 +113,22 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
                                                     "geometry.")] = 12,
         robot_seeds: Annotated[int, typer.Option(help="Scenes per simulated robot "
                                                       "setting.")] = 20,
+        set_seeds: Annotated[int, typer.Option(help="Simulated sets per room (one seed at "
+                                                    "4 distances) for the share of the "
+                                                    "shift that is the tag's own; 0: "
+                                                    "none.")] = 6,
         out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
         workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     ) -> None:
         """Each tag's apparent shift (the part of its phase error at the true position that
         looks like a shift of the tag), how much of default's error it explains and the
-        order it leaves, on real and simulated tags; writes shifts.md and shifts.json."""
+        order it leaves, on real and simulated tags; how much of it stays with the physical
+        tag from run to run and from set to set; writes shifts.md and shifts.json."""
         from tagorder.bench.shifts import run
 
         try:
             rep = run(out, data, sets=set_, max_runs=max_runs, sim_seeds=sim_seeds,
-                      robot_seeds=robot_seeds, workers=workers)
+                      robot_seeds=robot_seeds, set_seeds=set_seeds, workers=workers)
         except (ValueError, OSError) as exc:
             fail(exc)
             return
@@ -134,4 +139,10 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
                               f"{r['known']['rms_cm']:5.2f})  independent shifts: "
                               + "  ".join(f"{k} {v:.3f}" for k, v in q["independent"].items())
                               + f"  default {r['exact_method']:.3f}")
+        for name, p in rep["persistence"].items():
+            console.print(f"{name:18s} the tag's own share of its shift (ICC): free "
+                          f"{p['free']['icc']}, known {p['known']['icc']}")
+        for row in rep["cross_set"]:
+            console.print(f"{' / '.join(row['sets']):18s} {row['tags']} tags re-placed: "
+                          f"their shifts correlate {row['free']} (depth known {row['known']})")
         console.print(f"written: {out / 'shifts.md'}, {out / 'shifts.json'}")

@@ -70,6 +70,14 @@ ROBOT_SETTINGS = ("matched 1-3 cm", "matched 3-6 cm", "prevalent 1-3 cm", "clutt
 ROOMS = ("matched", "prevalent", "cluttered")
 """Simulated rooms at the D2 geometry (preset ``adarf-d2``), beside the real sets."""
 
+SET_DISTANCES_M = (0.5, 0.6, 0.7, 0.8)
+"""Distances of a simulated *set*: one seed (one row of tags, their phase patterns, the
+shelf's reflectors) recorded again at each, as a real set is one row of physical tags
+recorded run after run at 0.45–0.8 m (:func:`tag_persistence`)."""
+
+MIN_COMMON_TAGS = 3
+"""Fewest physical tags two real sets share for the correlation of their shifts."""
+
 
 def apparent_shifts(bundle: Bundle, *, depth: str = "free") -> np.ndarray:
     """Apparent along-shelf displacement of each truth tag (module docstring), metres.
@@ -168,7 +176,8 @@ def bundle_stats(bundle: Bundle, method: str = "default") -> dict[str, Any]:
     res = locate_bundle(bundle, method)
     est = {t.epc.upper(): t.x_m for t in res.tags if t.x_m is not None}
     x_m = np.array([est.get(e, np.nan) for e in epcs], dtype=float)
-    return {"shift_free_m": relative(free).tolist(), "shift_known_m": relative(known).tolist(),
+    return {"tags": epcs,
+            "shift_free_m": relative(free).tolist(), "shift_known_m": relative(known).tolist(),
             "error_m": relative(x_m - x_true).tolist(),
             "exact_shifted_free": _exact_of(x_true, x_true + free),
             "exact_shifted_known": _exact_of(x_true, x_true + known),
@@ -219,6 +228,66 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """How much of the shift is the physical tag's own, over the runs of one set.
+
+    A set's runs hold the same physical tags (by ``tags``: EPCs for a real set, seed and
+    EPC for a simulated one). Per depth: the shifts' intra-tag correlation (one-way ANOVA,
+    :func:`tagorder.score.cluster_icc`: the share of their variance that stays with the
+    tag from run to run), their sd and the tags counted. An ICC near 1 is a shift no
+    repeated pass at another distance averages out.
+    """
+    from tagorder.score import cluster_icc
+
+    out: dict[str, Any] = {}
+    for d in ("free", "known"):
+        keys, vals = [], []
+        for r in runs:
+            for k, v in zip(r["tags"], r[f"shift_{d}_m"], strict=True):
+                if v is not None and math.isfinite(v):
+                    keys.append(k)
+                    vals.append(v)
+        names, label = np.unique(np.asarray(keys, dtype=object).astype(str),
+                                 return_inverse=True)
+        icc = cluster_icc(np.asarray(vals, dtype=float), label) if vals else float("nan")
+        out[d] = {"icc": None if not math.isfinite(icc) else round(icc, 3),
+                  "sd_cm": round(100 * float(np.std(vals)), 2) if vals else None,
+                  "tags": int(len(names)), "values": len(vals)}
+    return out
+
+
+def cross_set_correlation(per_set: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """For each pair of real sets sharing at least :data:`MIN_COMMON_TAGS` physical tags
+    (EPCs; the recordings re-placed the same tags on other days, at other positions and
+    spacings): the correlation, over those tags, of each tag's mean shift in one set with
+    its mean shift in the other, per depth. A tag's shift that follows it from placement to
+    placement is the tag's own (its phase response), not the placement's."""
+    means: dict[str, dict[str, dict[str, float]]] = {}
+    for name, runs in per_set.items():
+        means[name] = {}
+        for d in ("free", "known"):
+            acc: dict[str, list[float]] = {}
+            for r in runs:
+                for k, v in zip(r["tags"], r[f"shift_{d}_m"], strict=True):
+                    if v is not None and math.isfinite(v):
+                        acc.setdefault(str(k), []).append(v)
+            means[name][d] = {k: float(np.mean(v)) for k, v in acc.items()}
+    out = []
+    names = sorted(per_set)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            common = sorted(set(means[a]["free"]) & set(means[b]["free"]))
+            if len(common) < MIN_COMMON_TAGS:
+                continue
+            row: dict[str, Any] = {"sets": [a, b], "tags": len(common)}
+            for d in ("free", "known"):
+                ca = [k for k in common if k in means[a][d] and k in means[b][d]]
+                row[d] = _corr(np.array([means[a][d][k] for k in ca]),
+                               np.array([means[b][d][k] for k in ca]))
+            out.append(row)
+    return out
+
+
 def _real_job(path: str, _seed: int) -> dict[str, Any]:
     from tagorder.io import load_bundle
 
@@ -235,9 +304,20 @@ def _sim_job(job: tuple[str, str, dict[str, Any]], seed: int) -> dict[str, Any]:
     return bundle_stats(sim.simulate(preset, seed=seed, **ov))
 
 
+def _sim_set_job(job: tuple[str, float], seed: int) -> dict[str, Any]:
+    """One run of a simulated set: the seed's row at one distance, its tags keyed by seed."""
+    from tagorder import sim
+
+    room, distance_m = job
+    r = bundle_stats(sim.simulate("adarf-d2", seed=seed, environment=room,
+                                  shelf_distance_m=distance_m))
+    r["tags"] = [f"{seed}:{e}" for e in r["tags"]]
+    return r
+
+
 def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
         max_runs: int | None = None, sim_seeds: int = 12, robot_seeds: int = 20,
-        seed0: int = 1000, workers: int = 2) -> dict[str, Any]:
+        set_seeds: int = 6, seed0: int = 1000, workers: int = 2) -> dict[str, Any]:
     """Apparent shifts and the orders they leave on the real sets, the simulated rooms at
     the D2 geometry and the simulated robot settings; writes ``shifts.md`` and
     ``shifts.json``.
@@ -252,6 +332,9 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
         At most this many runs per real set (evenly spaced).
     sim_seeds, robot_seeds : int
         Scenes per simulated room (D2 geometry) and per robot setting.
+    set_seeds : int
+        Simulated *sets* per room (:data:`SET_DISTANCES_M`, :func:`tag_persistence`);
+        0: none.
     seed0 : int
         First seed of the simulated scenes (the bench's own seeds, not ``bench
         accuracy``'s 0–19).
@@ -260,8 +343,12 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
     from tagorder.bench.accuracy import settings
     from tagorder.bench.real import evenly_spaced, experiments
 
+    if set_seeds < 0:
+        raise ValueError(f"set_seeds must be at least 0, got {set_seeds}")
     t0 = time.perf_counter()
-    rep: dict[str, Any] = {"real": {}, "rooms": {}, "robot": {}}
+    rep: dict[str, Any] = {"real": {}, "rooms": {}, "robot": {}, "persistence": {},
+                           "cross_set": []}
+    per_set: dict[str, list[dict[str, Any]]] = {}
     if data is not None:
         found = experiments(Path(data))
         unknown = sorted(set(sets or []) - set(found))
@@ -270,13 +357,20 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
                              f"have {sorted(found)}")
         for s in sets or sorted(found):
             runs = evenly_spaced(found[s], max_runs)
-            rep["real"][s] = summarise(run_scenes(_real_job, [(str(p), 0) for p in runs],
-                                                  workers=workers))
+            per_set[s] = run_scenes(_real_job, [(str(p), 0) for p in runs], workers=workers)
+            rep["real"][s] = summarise(per_set[s])
+            rep["persistence"][s] = tag_persistence(per_set[s])
+        rep["cross_set"] = cross_set_correlation(per_set)
     seeds = range(seed0, seed0 + sim_seeds)
     for room in ROOMS:
         job = ("adarf-d2", room, {"environment": room})
         rep["rooms"][room] = summarise(run_scenes(_sim_job, [(job, s) for s in seeds],
                                                   workers=workers))
+    for room in ROOMS if set_seeds > 0 else ():
+        jobs = [((room, d), s) for s in range(seed0, seed0 + set_seeds)
+                for d in SET_DISTANCES_M]
+        rep["persistence"][f"sim {room}"] = tag_persistence(
+            run_scenes(_sim_set_job, jobs, workers=workers))
     by_name = {s.name: s for s in settings()}
     for name in ROBOT_SETTINGS:
         st = by_name[name]
@@ -286,7 +380,8 @@ def run(out: Path, data: Path | None, *, sets: list[str] | None = None,
     rep["command"] = ("tagorder bench shifts" + (" --data DATA" if data is not None else "")
                       + "".join(f" --set {s}" for s in sets or [])
                       + (f" --max-runs {max_runs}" if max_runs else "")
-                      + f" --sim-seeds {sim_seeds} --robot-seeds {robot_seeds}")
+                      + f" --sim-seeds {sim_seeds} --robot-seeds {robot_seeds}"
+                      + f" --set-seeds {set_seeds}")
     rep["wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -341,4 +436,27 @@ def markdown(rep: dict[str, Any]) -> str:
                     f"{_f(q['corr_with_error'], 2)} | {_f(q['exact_shifted'])} | "
                     + " | ".join(_f(q["independent"].get(s)) for s in spac)
                     + f" | {_f(r['exact_method'])} | {_f(r['error_rms_cm'], 2)} |")
+    if rep.get("persistence"):
+        d_list = ", ".join(f"{d:g}" for d in SET_DISTANCES_M)
+        lines += ["\n## Is the shift the tag's own?\n",
+                  "Over the runs of one set (one row of physical tags recorded again at "
+                  "several distances), the share of the shifts' variance that stays with "
+                  "the tag: their intra-tag correlation (one-way ANOVA, "
+                  "`tag_persistence`), and their sd (cm). A simulated set is one seed "
+                  f"(`adarf-d2`) at {d_list} m.\n",
+                  "| set | tags | shifts | ICC free | ICC known | sd free | sd known |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, p in rep["persistence"].items():
+            lines.append(f"| {name} | {p['free']['tags']} | {p['free']['values']} | "
+                         f"{_f(p['free']['icc'], 2)} | {_f(p['known']['icc'], 2)} | "
+                         f"{_f(p['free']['sd_cm'], 2)} | {_f(p['known']['sd_cm'], 2)} |")
+    if rep.get("cross_set"):
+        lines += ["\nThe same physical tags (EPCs) re-placed in other real sets (other days, "
+                  "other positions in the row, other spacings): the correlation over them of "
+                  "each tag's mean shift in one set with its mean shift in the other "
+                  "(`cross_set_correlation`).\n",
+                  "| sets | common tags | corr free | corr known |", "|---|---|---|---|"]
+        for row in rep["cross_set"]:
+            lines.append(f"| {row['sets'][0]} / {row['sets'][1]} | {row['tags']} | "
+                         f"{_f(row['free'], 2)} | {_f(row['known'], 2)} |")
     return "\n".join(lines) + "\n"

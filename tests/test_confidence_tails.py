@@ -142,8 +142,9 @@ def test_order_confidence_passes_the_span_and_default_its_law():
                           span_m=float(x[-1] - x[0]))
     assert ests[6].confidence == pytest.approx(p[5] * p[6], rel=1e-12)
     assert ests[0].confidence == pytest.approx(p[0], rel=1e-12)
-    # default: its confidences are order_confidence's with its error law (one pass: with
-    # item 12's shared depth the own-depth model judges the order, test_shared_depth.py)
+    # default: its confidences are order_confidence's with its error law and its
+    # neighbour correlation (one pass: with item 12's shared depth the own-depth model
+    # judges the order, test_shared_depth.py)
     bundle = sim.simulate("mobitagbot-prevalent", seed=4, n_tags=12)
     conf = {}
     for dof in (ERROR_DOF, None):
@@ -152,7 +153,11 @@ def test_order_confidence_passes_the_span_and_default_its_law():
         again = [TagEstimate(epc=e.epc, x_m=e.x_m, y_m=e.y_m, z_m=e.z_m,
                              order_key=e.order_key, confidence=0.0, info=dict(e.info))
                  for e in got]
-        order_confidence(again, spacing_prior=True, error_dof=dof)
+        # item 14: the survey's neighbour correlation where it passes the test (this
+        # prevalent-room shelf's does)
+        rho = got[0].info.get("gap_rho", 0.0)
+        assert rho > 0
+        order_confidence(again, spacing_prior=True, error_dof=dof, rho=rho)
         assert [e.confidence for e in got] == pytest.approx([e.confidence for e in again],
                                                             rel=1e-12)
         conf[dof] = [e.confidence for e in got]

@@ -220,6 +220,25 @@ order. So:
     books at 3-6 cm (−0.001 to −0.003); every real set unchanged (no tag is out of
     line); see ``bench/results/README.md``, "Session 20".
 
+14. **Neighbours' errors counted as correlated** (session 23; ``neighbour_gaps``, on).
+    Items 11-12 treat two neighbours' errors as independent, the gap's sd
+    √(σ₁² + σ₂²). Where a survey passes item 10's test (its adjacent tags' coherent
+    residuals correlate at least :data:`COHERENT_RHO`, 0.75, over enough pairs:
+    :func:`neighbours_agree`) the error is mostly common to neighbours, and a gap's sd is
+    √(σ₁² + σ₂² − 2ρσ₁σ₂) with ρ that correlation, at most :data:`GAP_RHO_MAX`
+    (:func:`gap_rho`; ``info["gap_rho"]``; :func:`~tagorder.localize.grouped.
+    order_confidence`, ``rho``). Only the confidence changes; no placement, σ or
+    misplaced test. Those surveys were far too unsure: dev seeds 100-105, the
+    ``prevalent-1m`` group's worst reliability bin 0.107 → 0.019 ([0.8, 0.95): 67 tags
+    stated 0.89, all right), the ``baseline`` group's 0.303 → 0.279; every other
+    group unchanged (no survey passes), and so is every real run (their correlations
+    reach 0.64 at most: D3 train, 24 runs; ``bench/results/README.md``, "Session 23").
+    With every survey's correlation counted, ungated, the real pooled table's
+    [0.5, 0.8) went 0.116 → 0.07 under-confident, but only because D3 train's became
+    0.08 too sure, and the simulated hard rooms grew surer than they are (pooled
+    [0.5, 0.8) 0.654 / 0.656 → 0.657 / 0.607): the real neighbours' residuals
+    correlate 0.1-0.3 where their errors do not (``bench/results/shifts.md``, *adj.*).
+
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
 only 0.15–0.4; it is kept for the surveys of item 10); its per-row coherent model is kept
@@ -350,6 +369,13 @@ COHERENT_MAX_TAGS = 256
 as a survey of one) or of an unknown number are never placed coherently: the search costs
 about as much as the rest of ``default`` together (a 2 000-tag white-noise aisle, where
 every tag would take it, 518 -> ~270 tags/s, against the aisle's target of 500)."""
+
+GAP_RHO_MAX = 0.8
+"""Most correlation item 14 gives two neighbours' errors: a gap between two tags of equal
+σ keeps an sd of at least 0.63 σ (√(2·(1 − 0.8))). Where surveys of the bench's rooms
+pass item 10's test their residual correlations are 0.75-0.98 and their adjacent tags'
+placement errors correlate 0.77-0.94 (median per setting, dev seeds 100-105): the cap
+keeps the confidence's correlation at or below the errors'."""
 
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
@@ -808,6 +834,11 @@ class DefaultLocalizer(HologramLocalizer):
         near where its read centre puts it (module docstring, item 13;
         :mod:`tagorder.localize.readcentre`); False leaves every first placement, as
         before session 20.
+    neighbour_gaps : bool
+        Where item 10's test finds the survey's neighbours' residuals correlated, the
+        confidence counts their errors as correlated as well (module docstring, item 14;
+        :func:`gap_rho`); False counts every pair's errors as independent, as before
+        session 23.
     shared_depth_drop : float
         A tag keeps its own depth where its short peak in the shared window is lower by
         more than this share (:data:`SHARED_DEPTH_DROP`).
@@ -846,7 +877,7 @@ class DefaultLocalizer(HologramLocalizer):
                  error_dof: int | None = ERROR_DOF,
                  shared_depth_m: float = SHARED_DEPTH_M,
                  shared_depth_drop: float = SHARED_DEPTH_DROP,
-                 centre_check: bool = True,
+                 centre_check: bool = True, neighbour_gaps: bool = True,
                  **options: Any) -> None:
         options.setdefault("coarse_step_m", COARSE_STEP_M)
         super().__init__(**options)
@@ -893,6 +924,7 @@ class DefaultLocalizer(HologramLocalizer):
         self.shared_depth_m = _finite_at_least_0("shared_depth_m", shared_depth_m)
         self.shared_depth_drop = _unit_number("shared_depth_drop", shared_depth_drop)
         self.centre_check = _flag("centre_check", centre_check)
+        self.neighbour_gaps = _flag("neighbour_gaps", neighbour_gaps)
         self.coherent_peak = _unit_number("coherent_peak", coherent_peak)
         self.coherent_rho = _unit_number("coherent_rho", coherent_rho)
 
@@ -1097,8 +1129,12 @@ class DefaultLocalizer(HologramLocalizer):
             # judges the order the shared depth gives
             self._survey_choices(owns)
             judge_by = {o.epc: o for o in owns}
+        rho = gap_rho(ests, self.coherent_rho) if self.neighbour_gaps else 0.0
+        if rho > 0.0:
+            for e in ests:
+                e.info["gap_rho"] = rho
         order_confidence(ests, spacing_prior=self.spacing_prior, error_dof=self.error_dof,
-                         judge_by=judge_by)
+                         judge_by=judge_by, rho=rho)
         return ests, unplaced
 
     def _survey_choices(self, ests: list[TagEstimate]) -> None:
@@ -1470,6 +1506,32 @@ def widen_unbanded(ests: list[TagEstimate]) -> None:
         rc["widened"] = True
 
 
+def neighbours_agree(rho: float, n_rho: int, n_rows: int, min_rho: float = COHERENT_RHO
+                     ) -> bool:
+    """Item 10's test: the median correlation ``rho`` of adjacent tags' coherent residuals
+    (:func:`neighbour_rho`, over ``n_rho`` adjacent pairs of a survey of ``n_rows`` tags
+    with a coherent placement) reaches ``min_rho`` (< 1), from at least
+    ``MIN_SHIFT_TAGS - 1`` pairs and at least half the survey's gaps."""
+    return (min_rho < 1 and n_rho >= max(MIN_SHIFT_TAGS - 1, (n_rows - 1) / 2)
+            and rho >= min_rho)
+
+
+def gap_rho(ests: list[TagEstimate], min_rho: float = COHERENT_RHO) -> float:
+    """The correlation the confidence gives two neighbours' errors (module docstring,
+    item 14): the survey's ``neighbour_test`` correlation (:func:`choose_coherent`) where
+    it passes item 10's test (:func:`neighbours_agree`), at most :data:`GAP_RHO_MAX`;
+    else 0 (independent errors)."""
+    test = next((e.info["neighbour_test"] for e in ests
+                 if e.info.get("neighbour_test") is not None), None)
+    if test is None:
+        return 0.0
+    rho, n_rho = float(test[0]), int(test[1])
+    n_rows = sum(1 for e in ests if e.info.get("rows") is not None)
+    if not (math.isfinite(rho) and neighbours_agree(rho, n_rho, n_rows, min_rho)):
+        return 0.0
+    return min(rho, GAP_RHO_MAX)
+
+
 def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
                     min_rho: float = COHERENT_RHO) -> None:
     """The survey's model (:data:`COHERENT_PEAK`, :data:`COHERENT_RHO`): every tag takes
@@ -1521,8 +1583,7 @@ def choose_coherent(ests: list[TagEstimate], min_fit: float = COHERENT_PEAK,
             e.info["neighbour_test"] = (rho, n_rho)
     todo = [e for e in rows if e.info.get("baseline") != "rows"]
     by_fit = min_fit < 1 and med >= min_fit
-    by_rho = min_rho < 1 and n_rho >= max(MIN_SHIFT_TAGS - 1, (len(rows) - 1) / 2) \
-        and rho >= min_rho
+    by_rho = neighbours_agree(rho, n_rho, len(rows), min_rho)
     if not todo or not (by_fit or by_rho):
         return
     shift = float(np.median([e.info["rows"]["x_m"] - e.x_m for e in todo]))

@@ -84,7 +84,8 @@ def along_shelf_sigma(va: VirtualArray, prob: Problem, xyz_m: np.ndarray,
 
 def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
                      error_dof: int | None = None,
-                     judge_by: dict[str, TagEstimate] | None = None) -> None:
+                     judge_by: dict[str, TagEstimate] | None = None,
+                     rho: float = 0.0) -> None:
     """Set each estimate's confidence to the probability that it lies on the right side of
     both its neighbours along x (errors of sd the tags' ``sigma_x_m``: Gaussian, or with
     ``error_dof`` = ν Student's t of ν degrees of freedom, :mod:`tagorder.order.confidence`,
@@ -102,8 +103,14 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     ``default``'s own-depth placements where it takes the shared depth, its item 12).
     The order is ``ests``', but each gap's probability is that model's: that the pair
     stands in that order given its positions and σ's (below 0.5 where they say the
-    opposite order), under the prior above. Where it lacks a tag it is not used."""
+    opposite order), under the prior above. Where it lacks a tag it is not used.
+
+    ``rho``: the correlation, in [0, 1), of two neighbours' along-shelf errors (0: the
+    errors are independent). A gap's sd is then √(σ₁² + σ₂² − 2ρσ₁σ₂): an error common to
+    both moves them together and not past each other (``default``'s item 14)."""
     error_dof = confidence.check_dof(error_dof)
+    if not 0.0 <= rho < 1.0:
+        raise ValueError(f"rho must be in [0, 1), got {rho!r}")
     ranked = sorted(ests, key=lambda e: e.order_key)
     if not ranked:
         return
@@ -126,7 +133,7 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
     else:
         x_j, s_j = x, s
     # one factor per gap between ranked neighbours, shared by the two tags beside it
-    p_gap = _order_under(x_j, s_j, prior, error_dof, span)
+    p_gap = _order_under(x_j, s_j, prior, error_dof, span, rho)
     p = np.ones(len(ranked))
     p[1:] *= p_gap
     p[:-1] *= p_gap
@@ -135,13 +142,19 @@ def order_confidence(ests: list[TagEstimate], *, spacing_prior: bool = False,
 
 
 def _order_under(x_m: np.ndarray, sigma_m: np.ndarray, prior: tuple[float, float] | None,
-                 error_dof: int | None, span_m: float) -> np.ndarray:
+                 error_dof: int | None, span_m: float, rho: float = 0.0) -> np.ndarray:
     """P(each adjacent pair of a ranked survey stands in that order) given positions
     ``x_m`` and σ's ``sigma_m`` (m, shape (n,), in the ranked order; a pair the
-    positions put the other way round gets below 0.5, one without a finite σ 0.5),
-    shape (n − 1,)."""
+    positions put the other way round gets below 0.5, one without a finite σ 0.5), the
+    pair's errors correlated ``rho``, shape (n − 1,)."""
     gap = np.diff(x_m)
-    sd = np.hypot(sigma_m[:-1], sigma_m[1:])
+    a, b = sigma_m[:-1], sigma_m[1:]
+    if rho > 0.0:
+        with np.errstate(invalid="ignore"):  # an infinite σ stays infinite (0.5 below)
+            sd = np.sqrt(np.maximum(a * a + b * b - 2.0 * rho * a * b, 0.0))
+        sd = np.where(np.isinf(a) | np.isinf(b), np.inf, sd)
+    else:
+        sd = np.hypot(a, b)
     ok = np.isfinite(sd) & (sd > 0) & np.isfinite(gap)
     p = np.full(len(gap), 0.5)
     if ok.any():

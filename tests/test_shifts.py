@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from tagorder import sim
 from tagorder.bench.shifts import (
+    SET_DISTANCES_M,
     apparent_shifts,
     cross_set_correlation,
     independent_shift_exact,
@@ -99,8 +100,9 @@ def _run(tags, free, known=None):
 
 def test_tag_persistence_separates_a_tag_s_own_shift_from_run_noise():
     """Four tags, each with a shift of its own (sd 3 cm) plus run-to-run noise (sd 1 cm)
-    over 30 runs: the intra-tag correlation is near 0.9; with the tags' labels shuffled
-    from run to run (no shift stays with a tag) near 0; a NaN shift is left out."""
+    over 300 runs: the intra-tag correlation is near 0.9; with the tags' labels shuffled
+    from run to run (no shift stays with a tag) near 0; a NaN shift is left out; one run
+    (no tag seen twice) says nothing."""
     rng = np.random.default_rng(3)
     own = rng.normal(0, 0.03, 4)
     tags = ["A", "B", "C", "D"]
@@ -111,19 +113,35 @@ def test_tag_persistence_separates_a_tag_s_own_shift_from_run_noise():
     assert tag_persistence(shuffled)["free"]["icc"] < 0.1
     runs[0]["shift_known_m"] = [float("nan"), 0.0, 0.0, 0.0]
     assert tag_persistence(runs)["known"]["values"] == 4 * 300 - 1
+    one = tag_persistence(runs[1:2])
+    assert one["free"]["icc"] is None and one["free"]["values"] == 4
 
 
 def test_cross_set_correlation_pairs_tags_by_epc_across_sets():
-    """Two sets holding the same three tags in other orders, and a third sharing two:
-    one pair, correlated by tag (not by position in the row); too few in common, none."""
-    a = [_run(["T1", "T2", "T3"], [0.02, 0.0, -0.02]), _run(["T1", "T2", "T3"], [0.03, 0.0, -0.01])]
-    b = [_run(["T3", "T1", "T2"], [-0.02, 0.025, 0.001])]
-    c = [_run(["T1", "T2", "T9"], [0.0, 0.01, 0.02])]
+    """Two sets holding the same five tags in other orders, and a third sharing four (too
+    few): one pair, correlated by tag (not by position in the row), per depth with the
+    tags it is over."""
+    tags = ["T1", "T2", "T3", "T4", "T5"]
+    own = [0.02, 0.0, -0.02, 0.01, -0.005]
+    a = [_run(tags, own), _run(tags, [v + 0.001 for v in own])]
+    order = [2, 0, 4, 1, 3]
+    b = [_run([tags[i] for i in order], [own[i] + 0.002 for i in order])]
+    c = [_run(["T1", "T2", "T3", "T4", "T9"], [0.0, 0.01, 0.02, 0.0, 0.0])]
     rows = cross_set_correlation({"A": a, "B": b, "C": c})
-    assert [r["sets"] for r in rows] == [["A", "B"]] and rows[0]["tags"] == 3
-    assert rows[0]["free"] > 0.99
-    flipped = cross_set_correlation({"A": a, "B": [_run(["T3", "T1", "T2"], [0.02, -0.025, 0.0])]})
-    assert flipped[0]["free"] < -0.9
+    assert [r["sets"] for r in rows] == [["A", "B"]]
+    assert rows[0]["free"]["tags"] == 5 and rows[0]["free"]["corr"] > 0.99
+    b[0]["shift_known_m"] = [float("nan")] + b[0]["shift_known_m"][1:]
+    rows = cross_set_correlation({"A": a, "B": b})
+    assert rows[0]["known"]["tags"] == 4 and rows[0]["free"]["tags"] == 5
+    flipped = [_run([tags[i] for i in order], [-own[i] for i in order])]
+    assert cross_set_correlation({"A": a, "B": flipped})[0]["free"]["corr"] < -0.99
+
+
+def test_bench_shifts_help_names_the_simulated_sets_distances():
+    r = CliRunner().invoke(app, ["bench", "shifts", "--help"], terminal_width=200)
+    assert r.exit_code == 0
+    text = " ".join(r.output.split())
+    assert all(f"{d:g}" in text for d in SET_DISTANCES_M) and "--set-seeds" in text
 
 
 def test_bench_shifts_command(tmp_path, free_bundle):
@@ -147,9 +165,10 @@ def test_bench_shifts_command(tmp_path, free_bundle):
     assert "tagorder bench shifts --data DATA" in md and "| SET-A | 2 | free |" in md
     # one set of the same tags twice: the set and each simulated room get a persistence row
     assert set(rep["persistence"]) == {"SET-A", "sim matched", "sim prevalent", "sim cluttered"}
-    assert rep["persistence"]["sim matched"]["free"]["tags"] >= 4  # the seed's row, keyed by seed
+    # the seed's row, its tags keyed by seed: each tag once a distance
+    sm = rep["persistence"]["sim matched"]["free"]
+    assert sm["tags"] == 8 and sm["values"] == 8 * len(SET_DISTANCES_M)
     assert "## Is the shift the tag's own?" in md and "| sim matched |" in md
-    assert rep["cross_set"] == []  # one real set: nothing to pair
 
 
 def test_bench_shifts_command_refuses_a_missing_set(tmp_path):

@@ -114,9 +114,9 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
         robot_seeds: Annotated[int, typer.Option(help="Scenes per simulated robot "
                                                       "setting.")] = 20,
         set_seeds: Annotated[int, typer.Option(help="Simulated sets per room (one seed at "
-                                                    "4 distances) for the share of the "
-                                                    "shift that is the tag's own; 0: "
-                                                    "none.")] = 6,
+                                                    "0.5, 0.6, 0.7 and 0.8 m) for the share "
+                                                    "of the shift that stays with the tag; "
+                                                    "0: none.")] = 6,
         out: Annotated[Path, typer.Option(help="Results folder.")] = Path("bench/results"),
         workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     ) -> None:
@@ -139,10 +139,14 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
                               f"{r['known']['rms_cm']:5.2f})  independent shifts: "
                               + "  ".join(f"{k} {v:.3f}" for k, v in q["independent"].items())
                               + f"  default {r['exact_method']:.3f}")
+        def num(v: float | None) -> str:
+            return "–" if v is None else f"{v:.2f}"
+
         for name, p in rep["persistence"].items():
-            console.print(f"{name:18s} the tag's own share of its shift (ICC): free "
-                          f"{p['free']['icc']}, known {p['known']['icc']}")
+            console.print(f"{name:18s} share of the shift that stays with the tag (ICC): "
+                          f"free {num(p['free']['icc'])}, known {num(p['known']['icc'])}")
         for row in rep["cross_set"]:
-            console.print(f"{' / '.join(row['sets']):18s} {row['tags']} tags re-placed: "
-                          f"their shifts correlate {row['free']} (depth known {row['known']})")
+            console.print(f"{' / '.join(row['sets']):18s} {row['free']['tags']} tags in both: "
+                          f"their shifts correlate {num(row['free']['corr'])} (depth known "
+                          f"{num(row['known']['corr'])})")
         console.print(f"written: {out / 'shifts.md'}, {out / 'shifts.json'}")

@@ -73,10 +73,11 @@ ROOMS = ("matched", "prevalent", "cluttered")
 SET_DISTANCES_M = (0.5, 0.6, 0.7, 0.8)
 """Distances of a simulated *set*: one seed (one row of tags, their phase patterns, the
 shelf's reflectors) recorded again at each, as a real set is one row of physical tags
-recorded run after run at 0.45–0.8 m (:func:`tag_persistence`)."""
+recorded run after run at 0.45–0.9 m (:func:`tag_persistence`)."""
 
-MIN_COMMON_TAGS = 3
-"""Fewest physical tags two real sets share for the correlation of their shifts."""
+MIN_COMMON_TAGS = 5
+"""Fewest physical tags two real sets share for the correlation of their shifts (with 3, a
+correlation of ±0.96 comes by chance one time in five)."""
 
 
 def apparent_shifts(bundle: Bundle, *, depth: str = "free") -> np.ndarray:
@@ -229,13 +230,26 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """How much of the shift is the physical tag's own, over the runs of one set.
+    """How much of the shift stays with the physical tag over the runs of one set.
 
     A set's runs hold the same physical tags (by ``tags``: EPCs for a real set, seed and
-    EPC for a simulated one). Per depth: the shifts' intra-tag correlation (one-way ANOVA,
-    :func:`tagorder.score.cluster_icc`: the share of their variance that stays with the
-    tag from run to run), their sd and the tags counted. An ICC near 1 is a shift no
-    repeated pass at another distance averages out.
+    EPC for a simulated one), in the same order and at about the same places, recorded at
+    several distances. An ICC near 1 is a shift that no repeated pass at another distance
+    averages out (whether it is the tag's own or its place's, one set cannot tell:
+    :func:`cross_set_correlation`).
+
+    Parameters
+    ----------
+    runs : list of dict
+        :func:`bundle_stats` results, each with ``tags`` and the two depths' shifts (m).
+
+    Returns
+    -------
+    dict
+        Per depth (``'free'``, ``'known'``): ``icc`` the shifts' intra-tag correlation
+        (one-way ANOVA, :func:`tagorder.score.cluster_icc`; None where no tag has two
+        finite shifts, or there is one tag), ``sd_cm`` their sd (cm), ``tags`` and
+        ``values`` counted.
     """
     from tagorder.score import cluster_icc
 
@@ -249,7 +263,8 @@ def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
                     vals.append(v)
         names, label = np.unique(np.asarray(keys, dtype=object).astype(str),
                                  return_inverse=True)
-        icc = cluster_icc(np.asarray(vals, dtype=float), label) if vals else float("nan")
+        repeated = bool(vals) and int(np.bincount(label).max()) >= 2
+        icc = cluster_icc(np.asarray(vals, dtype=float), label) if repeated else float("nan")
         out[d] = {"icc": None if not math.isfinite(icc) else round(icc, 3),
                   "sd_cm": round(100 * float(np.std(vals)), 2) if vals else None,
                   "tags": int(len(names)), "values": len(vals)}
@@ -258,10 +273,27 @@ def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 def cross_set_correlation(per_set: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """For each pair of real sets sharing at least :data:`MIN_COMMON_TAGS` physical tags
-    (EPCs; the recordings re-placed the same tags on other days, at other positions and
-    spacings): the correlation, over those tags, of each tag's mean shift in one set with
-    its mean shift in the other, per depth. A tag's shift that follows it from placement to
-    placement is the tag's own (its phase response), not the placement's."""
+    (EPCs): the correlation, over those tags, of each tag's mean shift in one set with its
+    mean shift in the other, per depth.
+
+    The recordings hold the same tags in the same order on other days; D2 train and D2
+    test at about the same places, D3 train at other spacings (4–10 cm against 8) and so
+    other places. A shift that stays with a tag from set to set is not one day's hand
+    placement; it is the tag's own or that of its mounting and neighbours, which the same
+    order in every set cannot separate.
+
+    Parameters
+    ----------
+    per_set : dict
+        Set name -> its runs' :func:`bundle_stats` results.
+
+    Returns
+    -------
+    list of dict
+        Per pair: ``sets`` (the two names), and per depth (``'free'``, ``'known'``)
+        ``{"corr": …, "tags": …}`` (the correlation, None with fewer than 3 tags or no
+        spread, and the tags it is over).
+    """
     means: dict[str, dict[str, dict[str, float]]] = {}
     for name, runs in per_set.items():
         means[name] = {}
@@ -279,11 +311,12 @@ def cross_set_correlation(per_set: dict[str, list[dict[str, Any]]]) -> list[dict
             common = sorted(set(means[a]["free"]) & set(means[b]["free"]))
             if len(common) < MIN_COMMON_TAGS:
                 continue
-            row: dict[str, Any] = {"sets": [a, b], "tags": len(common)}
+            row: dict[str, Any] = {"sets": [a, b]}
             for d in ("free", "known"):
                 ca = [k for k in common if k in means[a][d] and k in means[b][d]]
-                row[d] = _corr(np.array([means[a][d][k] for k in ca]),
-                               np.array([means[b][d][k] for k in ca]))
+                row[d] = {"corr": _corr(np.array([means[a][d][k] for k in ca]),
+                                        np.array([means[b][d][k] for k in ca])),
+                          "tags": len(ca)}
             out.append(row)
     return out
 
@@ -443,7 +476,7 @@ def markdown(rep: dict[str, Any]) -> str:
                   "several distances), the share of the shifts' variance that stays with "
                   "the tag: their intra-tag correlation (one-way ANOVA, "
                   "`tag_persistence`), and their sd (cm). A simulated set is one seed "
-                  f"(`adarf-d2`) at {d_list} m.\n",
+                  f"(`adarf-d2`: its tags, patterns and reflectors) at {d_list} m.\n",
                   "| set | tags | shifts | ICC free | ICC known | sd free | sd known |",
                   "|---|---|---|---|---|---|---|"]
         for name, p in rep["persistence"].items():
@@ -451,12 +484,13 @@ def markdown(rep: dict[str, Any]) -> str:
                          f"{_f(p['free']['icc'], 2)} | {_f(p['known']['icc'], 2)} | "
                          f"{_f(p['free']['sd_cm'], 2)} | {_f(p['known']['sd_cm'], 2)} |")
     if rep.get("cross_set"):
-        lines += ["\nThe same physical tags (EPCs) re-placed in other real sets (other days, "
-                  "other positions in the row, other spacings): the correlation over them of "
-                  "each tag's mean shift in one set with its mean shift in the other "
-                  "(`cross_set_correlation`).\n",
-                  "| sets | common tags | corr free | corr known |", "|---|---|---|---|"]
+        lines += ["\nThe same physical tags (EPCs) in other real sets, sharing at least "
+                  f"{MIN_COMMON_TAGS}: other days, the same order; D2 train and D2 test at "
+                  "about the same places, D3 train at other spacings (4-10 cm) and so other "
+                  "places. The correlation over them of each tag's mean shift in one set "
+                  "with its mean shift in the other (`cross_set_correlation`).\n",
+                  "| sets | tags | corr free | corr known |", "|---|---|---|---|"]
         for row in rep["cross_set"]:
-            lines.append(f"| {row['sets'][0]} / {row['sets'][1]} | {row['tags']} | "
-                         f"{_f(row['free'], 2)} | {_f(row['known'], 2)} |")
+            lines.append(f"| {row['sets'][0]} / {row['sets'][1]} | {row['free']['tags']} | "
+                         f"{_f(row['free']['corr'], 2)} | {_f(row['known']['corr'], 2)} |")
     return "\n".join(lines) + "\n"

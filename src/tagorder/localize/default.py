@@ -228,16 +228,22 @@ order. So:
     √(σ₁² + σ₂² − 2ρσ₁σ₂) with ρ that correlation, at most :data:`GAP_RHO_MAX`
     (:func:`gap_rho`; ``info["gap_rho"]``; :func:`~tagorder.localize.grouped.
     order_confidence`, ``rho``). Only the confidence changes; no placement, σ or
-    misplaced test. Those surveys were far too unsure: dev seeds 100-105, the
-    ``prevalent-1m`` group's worst reliability bin 0.107 → 0.019 ([0.8, 0.95): 67 tags
-    stated 0.89, all right), the ``baseline`` group's 0.303 → 0.279; every other
-    group unchanged (no survey passes), and so is every real run (their correlations
-    reach 0.64 at most: D3 train, 24 runs; ``bench/results/README.md``, "Session 23").
-    With every survey's correlation counted, ungated, the real pooled table's
-    [0.5, 0.8) went 0.116 → 0.07 under-confident, but only because D3 train's became
-    0.08 too sure, and the simulated hard rooms grew surer than they are (pooled
-    [0.5, 0.8) 0.654 / 0.656 → 0.657 / 0.607): the real neighbours' residuals
-    correlate 0.1-0.3 where their errors do not (``bench/results/shifts.md``, *adj.*).
+    misplaced test. The own-depth model that judges the order (item 12) takes the same
+    ρ: its coherent rows are the first pass's, so its neighbour test is the same. The
+    spacing prior's variance (item 11) is still fitted with independent errors, tighter
+    than with ρ; the surveys concerned place their tags right at ≥ 0.99 either way.
+    Those surveys were far too unsure: dev seeds 100-105, worst reliability bin of at
+    least 30 tags, the ``prevalent-1m`` group's 0.107 → 0.019 ([0.8, 0.95): 67 tags
+    stated 0.89, all right, move to ≥ 0.99), the ``baseline`` group's 0.303 → 0.279;
+    ``cluttered`` (whose surveys pass too), ``low-1m``, ``matched`` and ``misplaced``
+    within 0.003, and every real run unchanged (none passes: their correlations reach
+    0.64 at most, D3 train; ``bench/results/README.md``, "Session 23"). With every
+    survey's correlation counted, ungated, the real pooled table's [0.5, 0.8) went
+    0.116 → 0.07 under-confident, but only because D3 train's became 0.08 too sure, and
+    the simulated hard rooms grew surer than they are (pooled [0.5, 0.8) 0.654 / 0.656
+    → 0.657 / 0.607): the real neighbours' coherent residuals correlate −0.08 to 0.26
+    (median run of a set) where their apparent shifts do not (``bench/results/
+    shifts.md``, *adj.*, −0.48 to +0.01 but D1 train's known-depth 0.64).
 
 Dropped from ``tagorder-grouped`` because the real recordings showed no gain: IRLS, and
 the joint refinement of neighbours everywhere (the real tags' residual curves correlate
@@ -375,7 +381,8 @@ GAP_RHO_MAX = 0.8
 σ keeps an sd of at least 0.63 σ (√(2·(1 − 0.8))). Where surveys of the bench's rooms
 pass item 10's test their residual correlations are 0.75-0.98 and their adjacent tags'
 placement errors correlate 0.77-0.94 (median per setting, dev seeds 100-105): the cap
-keeps the confidence's correlation at or below the errors'."""
+keeps the confidence's correlation below the errors' in every such setting but the
+cluttered room at 3-6 cm (errors 0.77)."""
 
 MIN_SHIFT_TAGS = 5
 """Fewest tags with a long placement for :func:`long_sigma` to take out their common shift
@@ -1129,6 +1136,8 @@ class DefaultLocalizer(HologramLocalizer):
             # judges the order the shared depth gives
             self._survey_choices(owns)
             judge_by = {o.epc: o for o in owns}
+        # item 14: one ρ for both depth models (the own-depth one's coherent rows are the
+        # first pass's, so its neighbour test is the same)
         rho = gap_rho(ests, self.coherent_rho) if self.neighbour_gaps else 0.0
         if rho > 0.0:
             for e in ests:
@@ -1508,19 +1517,48 @@ def widen_unbanded(ests: list[TagEstimate]) -> None:
 
 def neighbours_agree(rho: float, n_rho: int, n_rows: int, min_rho: float = COHERENT_RHO
                      ) -> bool:
-    """Item 10's test: the median correlation ``rho`` of adjacent tags' coherent residuals
-    (:func:`neighbour_rho`, over ``n_rho`` adjacent pairs of a survey of ``n_rows`` tags
-    with a coherent placement) reaches ``min_rho`` (< 1), from at least
-    ``MIN_SHIFT_TAGS - 1`` pairs and at least half the survey's gaps."""
+    """Item 10's test.
+
+    Parameters
+    ----------
+    rho : float
+        The median correlation of adjacent tags' coherent residuals
+        (:func:`neighbour_rho`).
+    n_rho : int
+        The adjacent pairs it is over.
+    n_rows : int
+        The survey's tags with a coherent placement.
+    min_rho : float
+        The least ``rho`` that passes (< 1; 1: nothing passes).
+
+    Returns
+    -------
+    bool
+        ``rho`` reaches ``min_rho`` over at least ``MIN_SHIFT_TAGS - 1`` pairs and at least
+        half the survey's gaps.
+    """
     return (min_rho < 1 and n_rho >= max(MIN_SHIFT_TAGS - 1, (n_rows - 1) / 2)
             and rho >= min_rho)
 
 
 def gap_rho(ests: list[TagEstimate], min_rho: float = COHERENT_RHO) -> float:
     """The correlation the confidence gives two neighbours' errors (module docstring,
-    item 14): the survey's ``neighbour_test`` correlation (:func:`choose_coherent`) where
-    it passes item 10's test (:func:`neighbours_agree`), at most :data:`GAP_RHO_MAX`;
-    else 0 (independent errors)."""
+    item 14).
+
+    Parameters
+    ----------
+    ests : list of TagEstimate
+        One survey's estimates after :func:`choose_coherent` (``info["neighbour_test"]``,
+        ``info["rows"]``).
+    min_rho : float
+        Item 10's threshold (:func:`neighbours_agree`).
+
+    Returns
+    -------
+    float
+        The survey's ``neighbour_test`` correlation where it passes the test, at most
+        :data:`GAP_RHO_MAX`; else 0 (independent errors).
+    """
     test = next((e.info["neighbour_test"] for e in ests
                  if e.info.get("neighbour_test") is not None), None)
     if test is None:

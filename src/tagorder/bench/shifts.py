@@ -229,6 +229,17 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _tag_shifts(runs: list[dict[str, Any]], depth: str) -> dict[str, list[float]]:
+    """Each tag's finite shifts (m) over ``runs`` (:func:`bundle_stats` results) at
+    ``depth`` (``'free'`` or ``'known'``), by its key in ``tags``."""
+    out: dict[str, list[float]] = {}
+    for r in runs:
+        for k, v in zip(r["tags"], r[f"shift_{depth}_m"], strict=True):
+            if v is not None and math.isfinite(v):
+                out.setdefault(str(k), []).append(v)
+    return out
+
+
 def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """How much of the shift stays with the physical tag over the runs of one set.
 
@@ -255,12 +266,9 @@ def tag_persistence(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     for d in ("free", "known"):
-        keys, vals = [], []
-        for r in runs:
-            for k, v in zip(r["tags"], r[f"shift_{d}_m"], strict=True):
-                if v is not None and math.isfinite(v):
-                    keys.append(k)
-                    vals.append(v)
+        by_tag = _tag_shifts(runs, d)
+        keys = [k for k, v in by_tag.items() for _ in v]
+        vals = [x for v in by_tag.values() for x in v]
         names, label = np.unique(np.asarray(keys, dtype=object).astype(str),
                                  return_inverse=True)
         repeated = bool(vals) and int(np.bincount(label).max()) >= 2
@@ -298,12 +306,7 @@ def cross_set_correlation(per_set: dict[str, list[dict[str, Any]]]) -> list[dict
     for name, runs in per_set.items():
         means[name] = {}
         for d in ("free", "known"):
-            acc: dict[str, list[float]] = {}
-            for r in runs:
-                for k, v in zip(r["tags"], r[f"shift_{d}_m"], strict=True):
-                    if v is not None and math.isfinite(v):
-                        acc.setdefault(str(k), []).append(v)
-            means[name][d] = {k: float(np.mean(v)) for k, v in acc.items()}
+            means[name][d] = {k: float(np.mean(v)) for k, v in _tag_shifts(runs, d).items()}
     out = []
     names = sorted(per_set)
     for i, a in enumerate(names):

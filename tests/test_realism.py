@@ -178,6 +178,7 @@ def test_cli_writes_side_by_side(tmp_path, free_sims):
     assert r.exit_code == 0, r.output
     md = (tmp_path / "out" / "realism.md").read_text()
     assert "real fake" in md and "sim free" in md and "residual rms" in md
+    assert "sim free as fake" in md  # the simulated scenes laid out as the real runs
     assert "viewing angle" in md
     r = CliRunner().invoke(app, ["bench", "realism", "--data", str(tmp_path / "data"),
                                  "--set", "nope", "--out", str(tmp_path / "out")])
@@ -277,3 +278,71 @@ def test_a_rerun_keeps_the_rooms_fits_and_notes(tmp_path):
     md = markdown({"command": "new", "stats": {}, "seconds": 1.0, "sim_seeds": 1,
                    "notes": ["n"], "history_from": "old"})
     assert "kept from an earlier run: `old`" in md
+
+
+def test_run_geometry_lays_a_simulated_run_out_as_the_real_one():
+    """A run's geometry (tags, spacing, distance, channels, aperture) read back from a
+    bundle reproduces the scene that made it, and a 6-tag row on a 1 m rail keeps the
+    1 m aperture (the preset's margin is for 8 tags: a 0.84 m one)."""
+    from tagorder.bench.realism import run_geometry
+
+    chans = sim.presets.ADARF_CHANNELS_HZ[:2]
+    b = sim.simulate("adarf-d2", seed=3, environment="free", n_tags=6,
+                     spacing_min_m=0.06, spacing_max_m=0.06, shelf_distance_m=0.57,
+                     frequencies_hz=chans, path_margin_m=0.35, stop_dwell_s=0.1)
+    g = run_geometry(b)
+    assert g["n_tags"] == 6 and g["spacing_min_m"] == g["spacing_max_m"] == 0.06
+    assert g["shelf_distance_m"] == 0.57 and g["frequencies_hz"] == tuple(chans)
+    assert g["path_margin_m"] == pytest.approx(0.35, abs=0.011)
+    again = run_geometry(sim.simulate("adarf-d2", seed=4, environment="free", **g,
+                                      stop_dwell_s=0.1))
+    assert again == g
+    # the preset's own margin on 6 tags: a shorter rail than the recordings'
+    short = run_geometry(sim.simulate("adarf-d2", seed=3, environment="free", n_tags=6,
+                                      stop_dwell_s=0.1))
+    assert short["path_margin_m"] < 0.25
+
+
+def test_real_geometries_are_distinct_sorted_and_capped(tmp_path, monkeypatch):
+    """Distinct run geometries, sorted by spacing then distance, at most the cap (evenly
+    spaced, the first and last kept); ``mirrored`` cycles its seeds through them."""
+    import tagorder.bench.realism as realism
+
+    runs = [(sp, d) for sp in (0.04, 0.08) for d in (0.5, 0.6, 0.7)] + [(0.04, 0.5)]
+    fake = [sim.simulate("adarf-d2", seed=i, environment="free", n_tags=3,
+                         spacing_min_m=sp, spacing_max_m=sp, shelf_distance_m=d,
+                         frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:1],
+                         path_margin_m=0.2, stop_dwell_s=0.1)
+            for i, (sp, d) in enumerate(runs)]
+    monkeypatch.setattr(realism, "load_set", lambda data, name: fake)
+    g = realism.real_geometries(tmp_path, "x")
+    assert [(v["spacing_min_m"], v["shelf_distance_m"]) for v in g] == sorted(set(runs))
+    g3 = realism.real_geometries(tmp_path, "x", max_geometries=3)
+    assert len(g3) == 3 and g3[0] == g[0] and g3[-1] == g[-1]
+    bs = realism.mirrored(tmp_path, "x", 7, "free")
+    assert [realism.run_geometry(b) for b in bs] == [g[s % len(g)] for s in range(7)]
+
+
+def test_by_spacing_tables_real_and_simulated_exact_per_spacing(tmp_path):
+    """A real set with two spacings gets the exact order per spacing, real and simulated
+    (per room, laid out as its runs); a set with one spacing gets none."""
+    from tagorder.bench.realism import by_spacing, markdown
+    from tagorder.io import write_bundle
+
+    data = tmp_path / "data"
+    for i, sp in enumerate((0.05, 0.05, 0.10)):
+        b = sim.simulate("adarf-d2", seed=i, environment="free", n_tags=4,
+                         spacing_min_m=sp, spacing_max_m=sp, stop_dwell_s=0.1,
+                         frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:2])
+        write_bundle(b, data / "two" / f"run{i}")
+        if sp == 0.05:
+            write_bundle(b, data / "one" / f"run{i}")
+    bs = by_spacing(data, "two", 1, ["free"], methods=["default"], workers=1)
+    assert bs["spacings_m"] == [0.05, 0.10] and bs["real_runs"] == 3
+    for v in bs["real"]["default"] + bs["sim"]["free"]["default"]:
+        assert 0.0 <= v <= 1.0
+    assert by_spacing(data, "one", 1, ["free"], methods=["default"], workers=1) is None
+    md = markdown({"command": "x", "seconds": 1.0, "sim_seeds": 1, "stats": {},
+                   "by_spacing": [bs]})
+    assert "Exact order per tag spacing" in md and "| default | sim free |" in md
+    assert "5 cm" in md and "10 cm" in md

@@ -356,7 +356,9 @@ def markdown(rep: dict[str, Any]) -> str:
              "Statistics of the phase error at the true tag positions (definitions: "
              "`src/tagorder/bench/realism.py`). Real: converted AdaRF recordings "
              "(aggregates only). Simulated: preset `adarf-d2` (the D2 geometry), seeds "
-             f"0–{rep['sim_seeds'] - 1}, per environment.", "",
+             f"0–{rep['sim_seeds'] - 1}, per environment; a column *sim ENV as SET* lays "
+             "each seed out as one of the real set's runs (its tag count, spacing, "
+             "distance, channels and aperture: `mirrored`).", "",
              "| statistic | " + " | ".join(cols) + " |",
              "|---|" + "---|" * len(cols)]
     for label, key in STAT_ROWS:
@@ -377,39 +379,11 @@ def markdown(rep: dict[str, Any]) -> str:
             lines.append(f"| {U_EDGES[k]:g}–{U_EDGES[k + 1]:g} | " + " | ".join(
                 f"{_f(rep['stats'][c]['residual_by_u'][k])} / "
                 f"{_f(rep['stats'][c]['step_by_u'][k])}" for c in cols) + " |")
-    if rep.get("accuracy"):
-        acc = rep["accuracy"]
-        n_sets = acc.get("sim_sets", acc.get("sim_seeds"))
-        lines += ["", "## Exact-order accuracy, real vs simulated D2 geometry", "",
-                  f"Real: `{acc['real_set']}` ({acc['real_runs']} runs, every method on "
-                  f"every run). Simulated: `adarf-d2`, environment `{acc['environment']}`"]
-        if "distances_m" in acc:
-            lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags "
-                          "at the real set's distances ("
-                          + ", ".join(f"{d:g}" for d in acc["distances_m"]) + " m). A real "
-                          "set is one row of physical tags recorded again at each "
-                          "distance, so its accuracy is one draw of a row: \"sets 10/50/90 "
-                          "%\" is the spread of the simulated rows' accuracies, \"sets ≤ "
-                          "real\" the share of them at or below the real figure. Exact / "
-                          "±1 order accuracy pooled over tags.")
-        else:
-            lines[-1] += f", {n_sets} seeds. Exact / ±1 order accuracy pooled over tags."
-        sets_cols = "distances_m" in acc
-        lines += ["", "| method | real exact | sim exact | difference | "
-                  + ("sim sets 10/50/90 % | sets ≤ real | " if sets_cols else "")
-                  + "real ±1 | sim ±1 |",
-                  "|---|---|---|---|" + ("---|---|" if sets_cols else "") + "---|---|"]
-        for m, r in acc["methods"].items():
-            d = (r["sim_exact"] - r["real_exact"]
-                 if r["sim_exact"] is not None and r["real_exact"] is not None else None)
-            extra = ""
-            if sets_cols:
-                q = r["sim_set_q"]
-                extra = (f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} | "
-                         f"{_f(r['sim_sets_at_or_below_real'])} | ")
-            lines.append(f"| {m} | {_f(r['real_exact'])} | {_f(r['sim_exact'])} | "
-                         f"{'–' if d is None else f'{d:+.3f}'} | {extra}"
-                         f"{_f(r['real_within1'])} | {_f(r['sim_within1'])} |")
+    accs = rep.get("accuracy") or []
+    for acc in [accs] if isinstance(accs, dict) else accs:
+        lines += _accuracy_lines(acc)
+    for bs in rep.get("by_spacing") or []:
+        lines += _spacing_lines(bs)
     for i, fit in enumerate(rep.get("fits", [])):
         lines += ["", f"## Fit of the matched room, round {i + 1} (on {fit['set']})", "",
                   f"`{fit.get('command', 'tagorder bench realism --fit')}`; seeds "
@@ -432,6 +406,70 @@ def markdown(rep: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _accuracy_lines(acc: dict[str, Any]) -> list[str]:
+    """One real set's accuracy table (:func:`accuracy`) as markdown lines."""
+    n_sets = acc.get("sim_sets", acc.get("sim_seeds"))
+    lines = ["", f"## Exact-order accuracy, real `{acc['real_set']}` vs simulated "
+             f"(`{acc['environment']}`)", "",
+             f"Real: `{acc['real_set']}` ({acc['real_runs']} runs, every method on every "
+             f"run). Simulated: `adarf-d2`, environment `{acc['environment']}`"]
+    geoms = acc.get("geometries")
+    if geoms:
+        spacings = sorted({g["spacing_min_m"] for g in geoms})
+        lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags laid "
+                      f"out as each of {len(geoms)} of the real set's run geometries ("
+                      f"{sorted({g['n_tags'] for g in geoms})} tags, spacing "
+                      + ", ".join(f"{100 * v:g}" for v in spacings) + " cm, "
+                      + ", ".join(f"{d:g}" for d in acc["distances_m"]) + " m, "
+                      f"{sorted({g['channels'] for g in geoms})} channels, the real "
+                      "aperture).")
+    elif "distances_m" in acc:
+        lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags at the "
+                      "real set's distances (" + ", ".join(f"{d:g}" for d in
+                                                          acc["distances_m"]) + " m).")
+    else:
+        lines[-1] += f", {n_sets} seeds."
+    sets_cols = "distances_m" in acc
+    if sets_cols:
+        lines[-1] += (" A real set is one row of physical tags recorded again and again, so "
+                      "its accuracy is one draw of a row: \"sim sets 10/50/90 %\" is the "
+                      "spread of the simulated rows' accuracies, \"sets ≤ real\" the share "
+                      "of them at or below the real figure.")
+    lines[-1] += " Exact / ±1 order accuracy pooled over tags."
+    lines += ["", "| method | real exact | sim exact | difference | "
+              + ("sim sets 10/50/90 % | sets ≤ real | " if sets_cols else "")
+              + "real ±1 | sim ±1 |",
+              "|---|---|---|---|" + ("---|---|" if sets_cols else "") + "---|---|"]
+    for m, r in acc["methods"].items():
+        d = (r["sim_exact"] - r["real_exact"]
+             if r["sim_exact"] is not None and r["real_exact"] is not None else None)
+        extra = ""
+        if sets_cols:
+            q = r["sim_set_q"]
+            extra = (f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} | "
+                     f"{_f(r['sim_sets_at_or_below_real'])} | ")
+        lines.append(f"| {m} | {_f(r['real_exact'])} | {_f(r['sim_exact'])} | "
+                     f"{'–' if d is None else f'{d:+.3f}'} | {extra}"
+                     f"{_f(r['real_within1'])} | {_f(r['sim_within1'])} |")
+    return lines
+
+
+def _spacing_lines(bs: dict[str, Any]) -> list[str]:
+    """:func:`by_spacing`'s table as markdown lines."""
+    sp = bs["spacings_m"]
+    lines = ["", f"## Exact order per tag spacing, real `{bs['real_set']}` vs simulated", "",
+             f"Real: {bs['real_runs']} of `{bs['real_set']}`'s runs (evenly spaced), every "
+             f"method on each; simulated: {bs['sim_sets']} sets laid out as its runs, per "
+             "room (`by_spacing`). Exact order pooled over the tags of each spacing.", "",
+             "| method | data | " + " | ".join(f"{100 * v:g} cm" for v in sp) + " |",
+             "|---|---|" + "---|" * len(sp)]
+    for m, vals in bs["real"].items():
+        rows = [("real", vals)] + [(f"sim {e}", bs["sim"][e][m]) for e in bs["sim"]]
+        for label, v in rows:
+            lines.append(f"| {m} | {label} | " + " | ".join(_f(x) for x in v) + " |")
+    return lines
+
+
 def keep_history(rep: dict[str, Any], previous: Path) -> None:
     """Carry the room's fits and the notes of an earlier ``realism.json`` into ``rep``
     where this run made none (a rerun of the statistics and accuracies must not drop the
@@ -446,6 +484,69 @@ def keep_history(rep: dict[str, Any], previous: Path) -> None:
         if old.get(key):
             rep[key] = old[key]
     rep["history_from"] = old.get("history_from") or old.get("command", "")
+
+
+def real_distances(data: Path, real_set: str) -> list[float]:
+    """The distinct tag-row distances from the antenna track of a real set's runs (m,
+    rounded to 1 cm; the median truth depth of each run)."""
+    from tagorder.io import load_truth
+
+    folder = Path(data) / real_set
+    out = set()
+    for p in sorted(folder.iterdir()):
+        if (p / "truth.json").is_file():
+            t = load_truth(p / "truth.json")
+            out.add(round(float(np.median(np.asarray(t.xyz_m)[:, 1])), 2))
+    if not out:
+        raise ValueError(f"no bundles with truth.json under {folder}")
+    return sorted(out)
+
+
+MAX_GEOMETRIES = 16
+"""At most this many distinct run geometries of a real set are mirrored by each simulated
+set (evenly spaced in their sorted order): D3 train has 37."""
+
+
+def run_geometry(bundle: Bundle) -> dict[str, Any]:
+    """``adarf-d2`` overrides that lay a simulated run out as the real run ``bundle``.
+
+    Its tag count; its spacing (the median gap of its true x, to 5 mm: the recordings
+    space their rows evenly); its row's distance (the median true depth, to 1 cm); its
+    channels; and its aperture: the rail's length is the antennas' span of x, and the
+    simulated row sits centred on it (``path_margin_m``: half of the rail beyond the
+    row, at least 5 cm). The preset draws its margin for an 8-tag row 8 cm apart, so a
+    6-tag row on the same 1 m rail would get a 0.84 m aperture and see smaller angles,
+    where the matched room's error is smaller (``bench/results/README.md``, session 24).
+    """
+    t = np.asarray(bundle.truth.xyz_m, dtype=np.float64)
+    x = np.sort(t[:, 0])
+    if bundle.reads.antenna_xyz_m is not None:
+        ax = np.asarray(bundle.reads.antenna_xyz_m[:, 0], dtype=np.float64)
+    else:
+        ax = np.asarray(bundle.poses.x_m, dtype=np.float64)
+    spacing = round(float(np.median(np.diff(x))) * 200) / 200 if len(x) > 1 else 0.08
+    row = spacing * (len(x) - 1)
+    return {"n_tags": len(x), "spacing_min_m": spacing, "spacing_max_m": spacing,
+            "shelf_distance_m": round(float(np.median(t[:, 1])), 2),
+            "frequencies_hz": tuple(float(f) for f in bundle.survey.frequencies_hz),
+            "path_margin_m": round(max((float(np.ptp(ax)) - row) / 2, 0.05), 2)}
+
+
+def real_geometries(data: Path, real_set: str, max_geometries: int = MAX_GEOMETRIES
+                    ) -> list[dict[str, Any]]:
+    """The distinct run geometries (:func:`run_geometry`) of a real set, sorted by
+    spacing, then distance; at most ``max_geometries``, evenly spaced in that order."""
+    bundles = load_set(data, real_set)
+    seen: dict[tuple, dict[str, Any]] = {}
+    for b in bundles:
+        g = run_geometry(b)
+        seen.setdefault(tuple(sorted(g.items())), g)
+    out = sorted(seen.values(), key=lambda g: (g["spacing_min_m"], g["shelf_distance_m"],
+                                               g["n_tags"], g["path_margin_m"]))
+    if len(out) > max_geometries:
+        keep = np.unique(np.linspace(0, len(out) - 1, max_geometries).round().astype(int))
+        out = [out[i] for i in keep]
+    return out
 
 
 def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> dict:
@@ -465,25 +566,10 @@ def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> 
 ACCURACY_METHODS = ["default", "adarf-l1", "mobitagbot-mf", "mobitagbot", "tagoram-dah", "stpp"]
 
 
-def real_distances(data: Path, real_set: str) -> list[float]:
-    """The distinct tag-row distances from the antenna track of a real set's runs (m,
-    rounded to 1 cm; the median truth depth of each run)."""
-    from tagorder.io import load_truth
-
-    folder = Path(data) / real_set
-    out = set()
-    for p in sorted(folder.iterdir()):
-        if (p / "truth.json").is_file():
-            t = load_truth(p / "truth.json")
-            out.add(round(float(np.median(np.asarray(t.xyz_m)[:, 1])), 2))
-    if not out:
-        raise ValueError(f"no bundles with truth.json under {folder}")
-    return sorted(out)
-
-
 def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
              methods: list[str] | None = None, workers: int = 2,
-             real_json: Path | None = None) -> dict[str, Any]:
+             real_json: Path | None = None,
+             max_geometries: int = MAX_GEOMETRIES) -> dict[str, Any]:
     """Each method's exact / ±1 accuracy on the real set and on ``sim_sets`` simulated
     *sets* of ``adarf-d2`` in ``environment``.
 
@@ -491,11 +577,12 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
     of D2 test holds the same 8 tags in the same order, and a tag's error is its own and
     much the same in every run (``bench/results/realism.md``). So its accuracy is one
     draw of a row of tags, not an average over independent ones. A simulated set is the
-    same: one seed (one row: its tags' phase patterns, the shelf's reflectors) at each of
-    the real set's distances (:func:`real_distances`). The report gives the accuracy
-    pooled over all simulated sets, the spread of the sets' accuracies (10th, 50th and
-    90th percentiles) and the share of simulated sets at or below the real one, so a real
-    figure can be read against the room's spread of rows rather than against its mean.
+    same: one seed (one row: its tags' phase patterns, the shelf's reflectors) laid out
+    as each of the real set's runs is (:func:`real_geometries`: its tag count, spacing,
+    distance, channels and aperture). The report gives the accuracy pooled over all
+    simulated sets, the spread of the sets' accuracies (10th, 50th and 90th percentiles)
+    and the share of simulated sets at or below the real one, so a real figure can be
+    read against the room's spread of rows rather than against its mean.
 
     ``real_json``: take the real numbers from this ``tagorder bench real`` output (it must
     hold ``real_set`` and every method) instead of running the methods on the set again.
@@ -518,15 +605,15 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
         rr = real.run(Path("."), Path(data), methods=methods, sets=[real_set],
                       workers=workers, write=False)
     agg = rr["sets"][real_set]
-    dists = real_distances(data, real_set)
-    jobs = [(("adarf-d2", methods, {"environment": environment, "shelf_distance_m": d}), s)
-            for s in range(sim_sets) for d in dists]
+    geoms = real_geometries(data, real_set, max_geometries)
+    jobs = [(("adarf-d2", methods, dict(g, environment=environment)), s)
+            for s in range(sim_sets) for g in geoms]
     rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
     out: dict[str, Any] = {}
     for m in methods:
-        # jobs run seed by seed, each over every distance: one row per set
+        # jobs run seed by seed, each over every geometry: one row per set
         ex, w1, n = np.array([r[m] for r in rows], dtype=np.float64).reshape(
-            sim_sets, len(dists), 3).sum(axis=1).T
+            sim_sets, len(geoms), 3).sum(axis=1).T
         per_set = ex / np.maximum(n, 1)
         real_exact = agg[m]["exact"]
         out[m] = {"real_exact": real_exact, "real_within1": agg[m]["within1"],
@@ -538,47 +625,153 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
                       None if real_exact is None
                       else float(np.mean(per_set <= real_exact + 1e-9)))}
     return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_sets": sim_sets,
-            "distances_m": dists, "environment": environment, "methods": out}
+            "distances_m": sorted({g["shelf_distance_m"] for g in geoms}),
+            "geometries": [{k: v for k, v in g.items() if k != "frequencies_hz"}
+                           | {"channels": len(g["frequencies_hz"])} for g in geoms],
+            "environment": environment, "methods": out}
+
+
+SPACING_METHODS = ["default", "adarf-l1", "mobitagbot-mf"]
+"""The methods of :func:`by_spacing` (the fast ones: it runs each on every real run)."""
+
+
+def _real_run_job(job: tuple[str, list[str]], _seed: int) -> dict[str, Any]:
+    from tagorder.io import load_bundle
+    from tagorder.pipeline import locate_bundle
+    from tagorder.score import score_result
+
+    path, methods = job
+    b = load_bundle(path)
+    out: dict[str, Any] = {"spacing_m": run_geometry(b)["spacing_min_m"]}
+    for m in methods:
+        sc = score_result(locate_bundle(b, m).to_json(), b.truth)
+        out[m] = (sc.exact * sc.n_tags, sc.n_tags)
+    return out
+
+
+def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str], *,
+               methods: list[str] | None = None, max_runs: int | None = 24,
+               workers: int = 2) -> dict[str, Any]:
+    """Exact order per tag spacing, on a real set whose runs space their rows
+    differently (AdaRF's D3 train: 4, 6, 8 and 10 cm) and on ``sim_sets`` simulated sets
+    laid out as its runs (:func:`real_geometries`) in each of ``environments``.
+
+    The real runs are ``max_runs`` of the set's, evenly spaced (``bench real``'s
+    ``--max-runs``), every one of ``methods`` (default :data:`SPACING_METHODS`) on each.
+    Returns {"spacings_m", "real": {method: [exact per spacing]}, "sim": {environment:
+    {method: [...]}}, "real_runs"}; None where the set has one spacing only.
+    """
+    from tagorder.bench._pool import run_scenes
+    from tagorder.bench.real import evenly_spaced
+
+    methods = methods or SPACING_METHODS
+    geoms = real_geometries(data, real_set)
+    spacings = sorted({g["spacing_min_m"] for g in geoms})
+    if len(spacings) < 2:
+        return None
+    folder = Path(data) / real_set
+    runs = evenly_spaced(sorted(p for p in folder.iterdir() if (p / "truth.json").is_file()),
+                         max_runs)
+    real_rows = run_scenes(_real_run_job, [((str(p), methods), 0) for p in runs],
+                           workers=workers)
+
+    def per_spacing(rows: list[dict[str, Any]], spacing_of: list[float]) -> dict[str, list]:
+        out = {}
+        for m in methods:
+            vals = []
+            for sp in spacings:
+                got = [r[m] for r, s in zip(rows, spacing_of, strict=True) if s == sp]
+                n = sum(c[1] for c in got)
+                vals.append(sum(c[0] for c in got) / n if n else None)
+            out[m] = vals
+        return out
+
+    res: dict[str, Any] = {"real_set": real_set, "spacings_m": spacings,
+                           "real_runs": len(runs), "sim_sets": sim_sets,
+                           "real": per_spacing(real_rows,
+                                               [r["spacing_m"] for r in real_rows]),
+                           "sim": {}}
+    for env in environments:
+        jobs = [(("adarf-d2", methods, dict(g, environment=env)), s)
+                for s in range(sim_sets) for g in geoms]
+        rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
+        res["sim"][env] = per_spacing(rows, [j[0][2]["spacing_min_m"] for j in jobs])
+    return res
+
+
+def mirrored(data: Path, real_set: str, seeds: int, environment: str) -> list[Bundle]:
+    """``seeds`` simulated ``adarf-d2`` bundles in ``environment`` laid out as the real
+    set's runs (:func:`real_geometries`), seed ``s`` as geometry ``s`` modulo their
+    number."""
+    from tagorder import sim
+
+    geoms = real_geometries(data, real_set)
+    return [sim.simulate("adarf-d2", seed=s, environment=environment,
+                         **geoms[s % len(geoms)]) for s in range(seeds)]
 
 
 def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
         environments: list[str] | None = None, with_accuracy: bool = False,
         accuracy_seeds: int = 20, workers: int = 2, real_json: Path | None = None,
-        with_fit: bool = False, write: bool = True) -> dict[str, Any]:
+        with_fit: bool = False, write: bool = True,
+        accuracy_sets: list[str] | None = None,
+        accuracy_environments: list[str] | None = None) -> dict[str, Any]:
     """Real sets beside simulated ``adarf-d2`` scenes; write realism.md / realism.json.
 
     Parameters
     ----------
     sets : list of str
-        Real sets under ``data`` (the last one is the accuracy comparison's).
+        Real sets under ``data``. Each gets a column of its own statistics and one of
+        simulated scenes laid out as its runs (:func:`mirrored`) per room of the accuracy
+        comparison (the first environment's without one).
     sim_seeds : int
         Simulated scenes per environment (seeds 0 ... sim_seeds - 1).
     environments : list of str
-        Environments of the simulated columns; the first is the accuracy comparison's.
+        Environments of the simulated columns (``adarf-d2`` as the preset lays it out);
+        the first is the accuracy comparison's unless ``accuracy_environments`` says.
     with_accuracy, accuracy_seeds, real_json
         Also compare each method's accuracy (:func:`accuracy`).
+    accuracy_sets : list of str, optional
+        The real sets of the accuracy comparison, one table each; default the last of
+        ``sets``.
+    accuracy_environments : list of str, optional
+        The rooms of the accuracy comparison, one table per set each; default the first
+        of ``environments``.
     with_fit : bool
         Also run the room's grid search (:func:`fit_room`) and record it.
     """
     t0 = time.time()
     envs = environments or ["matched", "prevalent", "cluttered"]
+    acc_sets = accuracy_sets or sets[-1:]
+    acc_envs = accuracy_environments or envs[:1]
     stats: dict[str, dict[str, Any]] = {}
     for s in sets:
         stats[f"real {s}"] = pooled_stats(load_set(data, s)).as_dict()
+        for env in (acc_envs if with_accuracy else envs[:1]):
+            stats[f"sim {env} as {s}"] = pooled_stats(
+                mirrored(data, s, sim_seeds, env)).as_dict()
     for env in envs:
         stats[f"sim {env}"] = pooled_stats(simulated("adarf-d2", sim_seeds,
                                                      environment=env)).as_dict()
     cmd = ("tagorder bench realism --data DATA" + "".join(f" --set {s}" for s in sets)
            + f" --sim-seeds {sim_seeds}" + "".join(f" --environment {e}" for e in envs)
            + (f" --accuracy --accuracy-seeds {accuracy_seeds}" if with_accuracy else "")
+           + ("".join(f" --accuracy-set {s}" for s in acc_sets)
+              if with_accuracy and accuracy_sets else "")
+           + ("".join(f" --accuracy-environment {e}" for e in acc_envs)
+              if with_accuracy and accuracy_environments else "")
            + (" --real-json REAL_JSON" if with_accuracy and real_json else "")
            + (" --fit" if with_fit else ""))
     rep: dict[str, Any] = {"command": cmd, "sim_seeds": sim_seeds, "stats": stats}
     if with_fit:
         rep["fits"] = [fit_room(data)]
     if with_accuracy:
-        rep["accuracy"] = accuracy(data, sets[-1], accuracy_seeds, envs[0], workers=workers,
-                                   real_json=real_json)
+        rep["accuracy"] = [accuracy(data, s, accuracy_seeds, env, workers=workers,
+                                    real_json=real_json)
+                           for env in acc_envs for s in acc_sets]
+        spaced = [by_spacing(data, s, accuracy_seeds, acc_envs, workers=workers)
+                  for s in acc_sets]
+        rep["by_spacing"] = [b for b in spaced if b is not None]
     rep["seconds"] = time.time() - t0
     if write:
         out = Path(out)
@@ -611,22 +804,16 @@ no growth, reflectors of 0.06-0.09 m), so their commands do not reproduce on thi
 
 
 def _fit_geometry(bundles: list[Bundle]) -> dict[str, Any]:
-    """Overrides making ``adarf-d2`` look like the fitted set: its tag count and channels."""
-    b = bundles[0]
-    if b.reads.antenna_xyz_m is not None:
-        x = b.reads.antenna_xyz_m[:, 0]
-    else:
-        x = np.asarray(b.poses.x_m, dtype=float)
-    tx = np.asarray(b.truth.xyz_m, dtype=float)[:, 0]
-    aperture = float(x.max() - x.min())
-    row = float(tx.max() - tx.min())
-    return {"n_tags": len(b.truth.epc),
+    """Overrides making ``adarf-d2`` look like the fitted set's first run
+    (:func:`run_geometry`: its tags and aperture) on one channel, shorter dwells."""
+    g = run_geometry(bundles[0])
+    return {"n_tags": g["n_tags"],
             # one channel: the statistics are per (antenna, channel) row, and on adarf-d2
             # seeds 1000-1003 1 and 8 channels gave 1.108 and 1.115 rad
-            "frequencies_hz": (float(b.survey.frequencies_hz[0]),),
+            "frequencies_hz": g["frequencies_hz"][:1],
             "stop_dwell_s": FIT_DWELL_S,
             # the same aperture as the recordings (the preset's margin is for 8 tags)
-            "path_margin_m": round(max((aperture - row) / 2, 0.05), 3)}
+            "path_margin_m": g["path_margin_m"]}
 
 
 def fit_room(data: Path, *, grid: dict[str, tuple] | None = None,

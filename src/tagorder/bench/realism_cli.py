@@ -32,7 +32,14 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
                                "simulated.")] = False,
         accuracy_seeds: Annotated[int, typer.Option(
             help="Simulated sets for the accuracy comparison: each one row of tags (one "
-                 "seed) at every distance of the real set.")] = 20,
+                 "seed) laid out as each of the real set's runs.")] = 20,
+        accuracy_set: Annotated[list[str] | None, typer.Option(
+            "--accuracy-set", help="Real set(s) of the accuracy comparison (repeatable), "
+                                   "one table each; default the last --set.")] = None,
+        accuracy_environment: Annotated[list[str] | None, typer.Option(
+            "--accuracy-environment", help="Room(s) of the accuracy comparison "
+                                           "(repeatable), one table per set each; default "
+                                           "the first --environment.")] = None,
         real_json: Annotated[Path | None, typer.Option(
             help="Take the real accuracy from this `tagorder bench real` real.json.")]
         = None,
@@ -49,7 +56,9 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
         try:
             rep = run(out, data, sets=sets, sim_seeds=sim_seeds, environments=environment,
                       with_accuracy=accuracy, accuracy_seeds=accuracy_seeds,
-                      real_json=real_json, with_fit=fit, workers=workers)
+                      real_json=real_json, with_fit=fit, workers=workers,
+                      accuracy_sets=accuracy_set,
+                      accuracy_environments=accuracy_environment)
         except ValueError as exc:
             fail(exc)
             return
@@ -58,11 +67,15 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
         for label, key in STAT_ROWS:
             console.print(f"{label:58s}" + "".join(
                 f"{rep['stats'][c][key]:16.3f}" for c in cols))
-        for m, r in rep.get("accuracy", {}).get("methods", {}).items():
-            q = r.get("sim_set_q")
-            console.print(f"  {m:14s} exact real {r['real_exact']:.3f}  "
-                          f"sim {r['sim_exact']:.3f}"
-                          + (f"  sets 10/50/90 % {q[0]:.2f}/{q[1]:.2f}/{q[2]:.2f}" if q else ""))
+        for acc in rep.get("accuracy", []):
+            console.print(f"accuracy, real {acc['real_set']} vs simulated "
+                          f"({acc['environment']}):")
+            for m, r in acc["methods"].items():
+                q = r.get("sim_set_q")
+                console.print(f"  {m:14s} exact real {r['real_exact']:.3f}  "
+                              f"sim {r['sim_exact']:.3f}"
+                              + (f"  sets 10/50/90 % {q[0]:.2f}/{q[1]:.2f}/{q[2]:.2f}"
+                                 if q else ""))
         console.print(f"written: {out / 'realism.md'}, {out / 'realism.json'}")
 
     @bench_app.command("transplant")

@@ -38,7 +38,7 @@ from tagorder.sim.inventory import (
 from tagorder.sim.layout import Layout, build_layout
 from tagorder.sim.motion import Kinematics, build_kinematics
 from tagorder.sim.propagation import Environment, build_environment, one_way_channel
-from tagorder.sim.room import tag_phase_pattern
+from tagorder.sim.room import tag_coupling, tag_phase_pattern
 from tagorder.sim.scene import Scene, rng_for
 
 TWO_PI = 2 * np.pi
@@ -213,6 +213,9 @@ def run(scene: Scene) -> Simulation:
     A, bore = kin.antenna_world(t, k)
     T = kin.tags_world(t, layout.xyz_m[tag])
     g, direct, strongest = one_way_channel(A, bore, T, f, t, env)
+    if scene.tag_coupling_rho_m[1] > 0:
+        g = g + tag_coupling(scene, A, bore, T, f, t, tag, kin, layout.xyz_m, env,
+                             rng_for(seed, "coupling"))
     d = np.linalg.norm(T - A, axis=1)
 
     rng_off = rng_for(seed, "offsets")

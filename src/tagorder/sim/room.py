@@ -153,3 +153,91 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
     uc = np.minimum(np.abs(u), GROWTH_U_MAX)
     amp = scene.tag_pattern_phase_rad * (1.0 + scene.tag_pattern_growth * uc * uc)
     return amp * np.sqrt(2.0 / 3.0) * np.cos(arg).sum(axis=1)
+
+
+def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: np.ndarray,
+                 freq_hz: np.ndarray, time_s: np.ndarray, tag: np.ndarray, kin,
+                 tag_xyz_m: np.ndarray, env, rng: np.random.Generator) -> np.ndarray:
+    """The field coupled into each read's tag by its neighbours (one-way, complex).
+
+    Tags a few cm apart are not independent: each tag antenna re-radiates part of the
+    field it receives, and its neighbours pick it up (mutual coupling). On the real
+    recordings the error grows as the tags close up: AdaRF's D3 train holds one row of 8
+    tags at 4, 6, 8 and 10 cm, and there the residual at the true position is 1.07, 1.02,
+    0.94 and 0.75 rad, ``default``'s median error (the run's common shift removed) 3.2,
+    3.6, 1.8 and 1.7 cm and its exact order 0.49, 0.65, 0.89 and 0.94, where the matched
+    room without coupling keeps 1.3-1.8 cm and 0.86-1.00 at every spacing
+    (``bench/results/README.md``, session 24). Modelled as a point scatterer at each other
+    tag j within ``tag_coupling_range_m`` of tag i, with the bistatic law of the room's
+    scatterers (:mod:`tagorder.sim.propagation`: amplitude ``|rho| / (L1 L2)`` times the
+    reader's pattern toward j, ``L1`` reader to j, ``L2`` j to i, phase ``k (L1 + L2) +
+    arg rho``). By reciprocity a pair couples alike both ways: ``rho_ij = rho_ji =
+    sqrt(m_i m_j) exp(i (a_i + a_j))``, each tag's ``m`` uniform in ``tag_coupling_rho_m``
+    and ``a`` uniform. The coupled field at a read is capped at ``tag_coupling_max``
+    times the direct one (the point-scatterer law has no bound as two tags touch; the
+    recordings measure nothing below 4 cm).
+
+    Parameters
+    ----------
+    ant_m, boresight, tag_m : ndarray, shape (n, 3)
+        Each read's antenna phase centre, boresight and tag position (world frame, m).
+    freq_hz, time_s, tag : ndarray, shape (n,)
+        Carrier (Hz), time (s) and tag (layout row) of each read.
+    kin : tagorder.sim.motion.Kinematics
+        Where the tags are at each time (``tags_world``).
+    tag_xyz_m : ndarray, shape (n_tags, 3)
+        Every tag's layout position (survey frame, m).
+    env : tagorder.sim.propagation.Environment
+        The reader antenna's pattern.
+
+    Returns
+    -------
+    ndarray, shape (n,), complex
+        To be added to the one-way channel of each read.
+    """
+    from tagorder import C_M_S
+    from tagorder.sim.propagation import _norm, _pattern_of
+
+    n_t = len(tag_xyz_m)
+    out = np.zeros(len(freq_hz), dtype=np.complex128)
+    lo, hi = scene.tag_coupling_rho_m
+    if hi <= 0 or n_t < 2 or len(freq_hz) == 0:
+        return out
+    strength = rng.uniform(lo, hi, n_t)
+    phase = rng.uniform(0.0, 2 * np.pi, n_t)
+    # each tag's neighbours within range, by x first (a long aisle has thousands of tags)
+    xyz = np.asarray(tag_xyz_m, dtype=np.float64)
+    by_x = np.argsort(xyz[:, 0], kind="stable")
+    xs = xyz[by_x, 0]
+    reach = scene.tag_coupling_range_m
+    pairs = []
+    for pos, i in enumerate(by_x):
+        a, b = np.searchsorted(xs, [xs[pos] - reach, xs[pos] + reach], side="left")
+        js = by_x[a:b]
+        js = js[(js != i) & (np.linalg.norm(xyz[js] - xyz[i], axis=1) < reach)]
+        pairs.append(js)
+    width = max((len(js) for js in pairs), default=0)
+    if width == 0:
+        return out
+    nb = np.full((n_t, width), -1, dtype=np.int64)
+    for i, js in enumerate(pairs):
+        nb[i, :len(js)] = js
+    k = 2 * np.pi * freq_hz / C_M_S
+    scale = C_M_S / freq_hz / (4 * np.pi)
+    direct_len = _norm(tag_m - ant_m)
+    for slot in range(width):
+        j = nb[tag, slot]
+        sel = np.flatnonzero(j >= 0)
+        if len(sel) == 0:
+            continue
+        j = j[sel]
+        i = tag[sel]
+        tj = kin.tags_world(time_s[sel], xyz[j])
+        v1 = tj - ant_m[sel]
+        l1 = _norm(v1)
+        l2 = np.maximum(_norm(tag_m[sel] - tj), 1e-3)
+        rho = np.sqrt(strength[i] * strength[j])
+        rel = np.minimum(rho * direct_len[sel] / (l1 * l2), scene.tag_coupling_max)
+        amp = rel * _pattern_of(v1, l1, boresight[sel], env) * scale[sel] / direct_len[sel]
+        out[sel] += amp * np.exp(1j * (k[sel] * (l1 + l2) + phase[i] + phase[j]))
+    return out

@@ -31,7 +31,7 @@ ENVIRONMENT_FIELDS = (
     "n_scatterers_range", "scatterer_strength_m", "dynamic_multipath",
     "shelf_clutter_per_m", "shelf_reflectors_per_m", "shelf_reflector_rho_m",
     "shelf_reflector_min_distance_m", "tag_pattern_phase_rad", "tag_pattern_cycles",
-    "tag_pattern_axis", "tag_pattern_growth",
+    "tag_pattern_axis", "tag_pattern_growth", "tag_coupling_rho_m",
 )
 
 NO_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=0.0,
@@ -39,8 +39,10 @@ NO_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=0.0,
                                            shelf_reflector_min_distance_m=0.1,
                                            tag_pattern_phase_rad=0.0,
                                            tag_pattern_cycles=(1.0, 2.0),
-                                           tag_pattern_axis="sine", tag_pattern_growth=0.0)
-"""The shelf reflectors and tag phase patterns switched off (all rooms but ``matched``)."""
+                                           tag_pattern_axis="sine", tag_pattern_growth=0.0,
+                                           tag_coupling_rho_m=(0.0, 0.0))
+"""The shelf reflectors, tag phase patterns and tag coupling switched off (all rooms but
+``matched`` and ``coupled``)."""
 
 MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
                                                 shelf_reflector_rho_m=(0.02, 0.04),
@@ -48,7 +50,8 @@ MATCHED_SHELF_REFLECTORS: dict[str, Any] = dict(shelf_reflectors_per_m=15.0,
                                                 tag_pattern_phase_rad=0.25,
                                                 tag_pattern_cycles=(0.6, 1.4),
                                                 tag_pattern_axis="tangent",
-                                                tag_pattern_growth=12.0)
+                                                tag_pattern_growth=12.0,
+                                                tag_coupling_rho_m=(0.0, 0.0))
 """The shelf reflectors and tag phase patterns of the ``matched`` room. Session 8 refit it
 to the real recordings' error *profile over the viewing angle* (``bench/results/
 realism.md``, "The profile over the viewing angle"): there the error is small and slow at
@@ -94,13 +97,17 @@ ENVIRONMENTS: dict[str, dict[str, Any]] = {
                     scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False,
                     shelf_clutter_per_m=2.0, **MATCHED_SHELF_REFLECTORS),
 }
+# The matched room with the tags coupled to their neighbours (tagorder.sim.room.
+# tag_coupling): fitted by hand to real D3 train's exact order per spacing, 4-10 cm
+# (bench/results/README.md, session 24).
+ENVIRONMENTS["coupled"] = dict(ENVIRONMENTS["matched"], tag_coupling_rho_m=(0.01, 0.03))
 """Multipath environments, name -> values of the environment-specific Scene fields."""
 
 MOTIONS = ("continuous", "stop-and-go", "still", "conveyor", "turntable")
 
 STREAMS = {"scene": 1, "layout": 2, "motion": 3, "environment": 4, "offsets": 5,
            "hop": 6, "inventory": 7, "noise": 8, "pi": 9, "rssi": 10, "calibration": 11,
-           "preset": 12, "tag-pattern": 13}
+           "preset": 12, "tag-pattern": 13, "coupling": 14}
 """Independent random streams (so switching one effect off leaves the others' draws alone)."""
 
 
@@ -261,6 +268,15 @@ class Scene:
     tag_pattern_growth : float, resolved
         The pattern's amplitude is ``tag_pattern_phase_rad * (1 + growth * u**2)`` (u the
         sine of the angle): 0 = flat.
+    tag_coupling_rho_m : (float, float), resolved
+        Coupling between neighbouring tags (:func:`tagorder.sim.room.tag_coupling`): each
+        tag's coupling length is drawn uniformly in this range (m) and a pair couples
+        with the geometric mean of its two; (0, 0) = none.
+    tag_coupling_range_m : float
+        Tags further apart than this (m) do not couple.
+    tag_coupling_max : float
+        The coupled field at a tag is never stronger than this times the direct one (the
+        point-scatterer law grows without bound as two tags touch).
     person_strength_m, person_y_m, person_z_m, person_speed_m_s : float
         The person's scattering length, lane (y), torso height and walking speed along +x.
     person_start_s : float or None
@@ -394,6 +410,9 @@ class Scene:
     tag_pattern_cycles: tuple[float, float] | None = None
     tag_pattern_axis: str | None = None
     tag_pattern_growth: float | None = None
+    tag_coupling_rho_m: tuple[float, float] | None = None
+    tag_coupling_range_m: float = 0.25
+    tag_coupling_max: float = 1.0
     person_strength_m: float = 0.3
     person_y_m: float = -0.4
     person_z_m: float = 1.0
@@ -471,7 +490,8 @@ class Scene:
         # tuples, not lists, so the scene stays hashable and comparable
         for name in ("shelf_levels_z_m", "antenna_ports", "speed_drift_range",
                      "track_centre_m", "n_scatterers_range", "scatterer_strength_m",
-                     "shelf_clutter_rho_m", "shelf_reflector_rho_m", "tag_pattern_cycles"):
+                     "shelf_clutter_rho_m", "shelf_reflector_rho_m", "tag_pattern_cycles",
+                     "tag_coupling_rho_m"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         object.__setattr__(self, "antenna_offsets_m",
                            tuple(tuple(float(v) for v in o) for o in self.antenna_offsets_m))
@@ -558,6 +578,14 @@ class Scene:
             raise bad("tag_pattern_axis", "expected 'sine' or 'tangent'")
         if not self.tag_pattern_growth >= 0:
             raise bad("tag_pattern_growth", "must be >= 0")
+        if not (len(self.tag_coupling_rho_m) == 2
+                and 0 <= self.tag_coupling_rho_m[0] <= self.tag_coupling_rho_m[1]
+                and math.isfinite(self.tag_coupling_rho_m[1])):
+            raise bad("tag_coupling_rho_m", "expected (low, high) with 0 <= low <= high")
+        if not (math.isfinite(self.tag_coupling_range_m) and self.tag_coupling_range_m >= 0):
+            raise bad("tag_coupling_range_m", "must be finite and >= 0")
+        if not (math.isfinite(self.tag_coupling_max) and self.tag_coupling_max >= 0):
+            raise bad("tag_coupling_max", "must be finite and >= 0")
         if self.search_y_m is not None and not (len(self.search_y_m) == 2
                                                 and self.search_y_m[0] <= self.search_y_m[1]):
             raise bad("search_y_m", "expected (low, high) with low <= high")

@@ -1,0 +1,93 @@
+"""Coupling between neighbouring tags (tagorder.sim.room.tag_coupling, the ``coupled`` room)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tagorder import sim
+from tagorder.bench.realism import pooled_stats
+
+D3_LIKE = dict(n_tags=8, frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:1], stop_dwell_s=0.2)
+"""A D3-like row: 8 tags, one channel (AdaRF's D3 train), short dwells."""
+
+
+def _row(environment: str, spacing_m: float, seed: int, **kw):
+    margin = (1.0 - 7 * spacing_m) / 2  # the recordings' 1 m rail, the row centred
+    return sim.simulate("adarf-d2", seed=seed, environment=environment,
+                        spacing_min_m=spacing_m, spacing_max_m=spacing_m,
+                        path_margin_m=margin, **D3_LIKE, **kw)
+
+
+def test_coupled_room_is_the_matched_room_plus_the_coupling():
+    """With its coupling off the ``coupled`` room draws exactly the matched room's reads
+    (the coupling has a random stream of its own); with it on, only the phases and RSSI
+    move."""
+    a = _row("matched", 0.05, 3)
+    b = _row("coupled", 0.05, 3, tag_coupling_rho_m=(0.0, 0.0))
+    np.testing.assert_array_equal(a.reads.phase_rad, b.reads.phase_rad)
+    c = _row("coupled", 0.05, 3)
+    assert len(c.reads) == len(a.reads)
+    np.testing.assert_array_equal(a.reads.time_s, c.reads.time_s)
+    dphi = np.angle(np.exp(1j * (c.reads.phase_rad - a.reads.phase_rad)))
+    assert 0.05 < np.sqrt(np.mean(dphi ** 2)) < 1.5
+
+
+def test_coupling_grows_as_the_tags_close_up():
+    """What the real D3 rows show: the residual at the true position grows as the tags
+    close up, where the matched room's does not change with the spacing."""
+    def residual(env, spacing):
+        return pooled_stats([_row(env, spacing, s) for s in range(3)]).residual_rad
+
+    added = {sp: residual("coupled", sp) ** 2 - residual("matched", sp) ** 2
+             for sp in (0.04, 0.10)}
+    assert added[0.04] > 0.1
+    assert added[0.04] > 2 * added[0.10]
+
+
+def test_coupling_is_reciprocal_bounded_and_local():
+    """Two tags couple alike both ways (a reader midway sees the same coupled field at
+    either), never more strongly than ``tag_coupling_max`` times the direct field, and
+    not at all beyond ``tag_coupling_range_m`` or for a lone tag."""
+    from tagorder.sim.room import tag_coupling
+
+    class Still:
+        def tags_world(self, t, xyz):
+            return np.asarray(xyz, dtype=np.float64)
+
+    class Env:
+        pattern_exponent = 0.0
+        pattern_floor = 1.0
+
+    def field(xyz, reads_of, **kw):
+        scene = sim.scene_for("adarf-d2", 0, environment="coupled", **kw)
+        xyz = np.asarray(xyz, dtype=np.float64)
+        tag = np.asarray(reads_of)
+        n = len(tag)
+        ant = np.tile([0.5, 0.0, 0.8], (n, 1))
+        bore = np.tile([0.0, 1.0, 0.0], (n, 1))
+        return ant, tag_coupling(scene, ant, bore, xyz[tag], np.full(n, 9.2e8), np.zeros(n),
+                                 tag, Still(), xyz, Env(), np.random.default_rng(1))
+
+    pair = [[0.48, 0.6, 0.8], [0.52, 0.6, 0.8]]
+    ant, g = field(pair, [0, 1])
+    assert abs(g[0]) > 0 and g[0] == pytest.approx(g[1])
+    # relative to the direct field (lambda / 4 pi L)
+    lam = 3e8 / 9.2e8
+    direct = lam / (4 * np.pi) / np.linalg.norm(np.asarray(pair) - ant, axis=1)
+    assert np.all(np.abs(g) / direct <= 0.03 / 0.04 * 1.01)
+    _, g_cap = field(pair, [0, 1], tag_coupling_max=0.1)
+    assert np.all(np.abs(g_cap) / direct <= 0.1 + 1e-9)
+    _, g_far = field(pair, [0, 1], tag_coupling_range_m=0.03)
+    assert np.all(g_far == 0)
+    _, g_one = field(pair[:1], [0])
+    assert np.all(g_one == 0)
+
+
+@pytest.mark.parametrize("bad", [dict(tag_coupling_rho_m=(0.03, 0.01)),
+                                 dict(tag_coupling_rho_m=(-0.01, 0.01)),
+                                 dict(tag_coupling_range_m=float("nan")),
+                                 dict(tag_coupling_max=-1.0)])
+def test_bad_coupling_parameters_are_refused(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        sim.scene_for("adarf-d2", 0, environment="coupled", **bad)

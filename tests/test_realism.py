@@ -317,10 +317,32 @@ def test_real_geometries_are_distinct_sorted_and_capped(tmp_path, monkeypatch):
     monkeypatch.setattr(realism, "load_set", lambda data, name: fake)
     g = realism.real_geometries(tmp_path, "x")
     assert [(v["spacing_min_m"], v["shelf_distance_m"]) for v in g] == sorted(set(runs))
+    # capped: shared out among the spacings, each keeping its nearest and farthest
+    g4 = realism.real_geometries(tmp_path, "x", max_geometries=4)
+    assert [(v["spacing_min_m"], v["shelf_distance_m"]) for v in g4] == [
+        (0.04, 0.5), (0.04, 0.7), (0.08, 0.5), (0.08, 0.7)]
     g3 = realism.real_geometries(tmp_path, "x", max_geometries=3)
-    assert len(g3) == 3 and g3[0] == g[0] and g3[-1] == g[-1]
+    assert [(v["spacing_min_m"], v["shelf_distance_m"]) for v in g3] == [
+        (0.04, 0.5), (0.08, 0.5)]
     bs = realism.mirrored(tmp_path, "x", 7, "free")
     assert [realism.run_geometry(b) for b in bs] == [g[s % len(g)] for s in range(7)]
+    # fewer seeds than geometries: spread through them, not the first few
+    bs = realism.mirrored(tmp_path, "x", 3, "free")
+    assert [realism.run_geometry(b) for b in bs] == [g[0], g[2], g[4]]
+
+
+def test_run_geometry_needs_a_moving_reader():
+    """A recording whose antennas never move along x (a reader beside a belt) has no rail
+    to lay a simulated row along: refused, not laid out on a made-up 10 cm one."""
+    from tagorder.bench.realism import run_geometry
+    from tagorder.model import Poses
+
+    b = sim.simulate("adarf-d2", seed=0, environment="free", n_tags=3, stop_dwell_s=0.1)
+    xyz = b.reads.antenna_xyz_m
+    still = replace(b.reads, antenna_xyz_m=None if xyz is None else
+                    np.column_stack([np.zeros(len(xyz)), xyz[:, 1:]]))
+    with pytest.raises(ValueError, match="never move"):
+        run_geometry(replace(b, reads=still, poses=Poses.still()))
 
 
 def test_by_spacing_tables_real_and_simulated_exact_per_spacing(tmp_path):
@@ -346,3 +368,41 @@ def test_by_spacing_tables_real_and_simulated_exact_per_spacing(tmp_path):
                    "by_spacing": [bs]})
     assert "Exact order per tag spacing" in md and "| default | sim free |" in md
     assert "5 cm" in md and "10 cm" in md
+
+
+def test_by_spacing_groups_the_runs_by_their_spacing(tmp_path, monkeypatch):
+    """Real and simulated rows are pooled per spacing, each under its own spacing: stub
+    scorers whose counts depend on the spacing tell a wrong grouping apart."""
+    import tagorder.bench._pool as pool
+    from tagorder.bench.realism import by_spacing
+    from tagorder.io import write_bundle
+
+    data = tmp_path / "data"
+    for i, sp in enumerate((0.05, 0.10, 0.05)):
+        b = sim.simulate("adarf-d2", seed=i, environment="free", n_tags=4,
+                         spacing_min_m=sp, spacing_max_m=sp, stop_dwell_s=0.1,
+                         shelf_distance_m=0.5 + 0.1 * i,
+                         frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:1])
+        write_bundle(b, data / "two" / f"run{i}")
+
+    def stub(fn, jobs, *, workers, progress_every=0):
+        out = []
+        for job, seed in jobs:
+            if isinstance(job[0], str) and job[0] != "adarf-d2":  # a real run
+                from tagorder.bench.realism import run_geometry
+                from tagorder.io import load_bundle
+
+                sp = run_geometry(load_bundle(job[0]))["spacing_min_m"]
+                out.append({"spacing_m": sp, "default": (10 * sp, 10)})
+            else:  # a simulated one: exact count by spacing and seed
+                sp = job[2]["spacing_min_m"]
+                out.append({"default": (round(50 * sp) + seed, 10)})
+        return out
+
+    monkeypatch.setattr(pool, "run_scenes", stub)
+    bs = by_spacing(data, "two", 2, ["free"], methods=["default"], workers=1)
+    assert bs["spacings_m"] == [0.05, 0.10]
+    assert bs["real"]["default"] == pytest.approx([0.05, 0.10])
+    # spacing 0.05: two geometries x seeds 0, 1 -> (2 + 0) + (2 + 1) + (2 + 0) + (2 + 1)
+    # exact of 40; spacing 0.10: one geometry -> (5 + 0) + (5 + 1) of 20
+    assert bs["sim"]["free"]["default"] == pytest.approx([10 / 40, 11 / 20])

@@ -59,29 +59,44 @@ def test_coupling_is_reciprocal_bounded_and_local():
         pattern_exponent = 0.0
         pattern_floor = 1.0
 
-    def field(xyz, reads_of, **kw):
+    lam = 3e8 / 9.2e8
+
+    def field(xyz, reads_of, ant_x=0.5, env=None, **kw):
         scene = sim.scene_for("adarf-d2", 0, environment="coupled", **kw)
         xyz = np.asarray(xyz, dtype=np.float64)
         tag = np.asarray(reads_of)
         n = len(tag)
-        ant = np.tile([0.5, 0.0, 0.8], (n, 1))
+        ant = np.column_stack([np.broadcast_to(ant_x, n), np.zeros(n), np.full(n, 0.8)])
         bore = np.tile([0.0, 1.0, 0.0], (n, 1))
-        return ant, tag_coupling(scene, ant, bore, xyz[tag], np.full(n, 9.2e8), np.zeros(n),
-                                 tag, Still(), xyz, Env(), np.random.default_rng(1))
+        dist = np.linalg.norm(xyz[tag] - ant, axis=1)
+        direct = lam / (4 * np.pi) / dist  # the direct path's amplitude (flat pattern)
+        g = tag_coupling(scene, ant, bore, xyz[tag], np.full(n, 9.2e8), np.zeros(n), tag,
+                         Still(), xyz, env or Env(), direct, np.random.default_rng(1))
+        return direct, g
 
     pair = [[0.48, 0.6, 0.8], [0.52, 0.6, 0.8]]
-    ant, g = field(pair, [0, 1])
+    direct, g = field(pair, [0, 1])
     assert abs(g[0]) > 0 and g[0] == pytest.approx(g[1])
-    # relative to the direct field (lambda / 4 pi L)
-    lam = 3e8 / 9.2e8
-    direct = lam / (4 * np.pi) / np.linalg.norm(np.asarray(pair) - ant, axis=1)
+    # one neighbour 4 cm away with a coupling length of at most 3 cm
     assert np.all(np.abs(g) / direct <= 0.03 / 0.04 * 1.01)
-    _, g_cap = field(pair, [0, 1], tag_coupling_max=0.1)
-    assert np.all(np.abs(g_cap) / direct <= 0.1 + 1e-9)
     _, g_far = field(pair, [0, 1], tag_coupling_range_m=0.03)
     assert np.all(g_far == 0)
     _, g_one = field(pair[:1], [0])
     assert np.all(g_one == 0)
+    # the cap holds for the sum over every neighbour: 8 tags 2 cm apart, read from along
+    # the rail with a real beam
+    row = [[0.43 + 0.02 * i, 0.6, 0.8] for i in range(8)]
+    reads_of = np.repeat(np.arange(8), 21)
+    ant_x = np.tile(np.linspace(0.0, 1.0, 21), 8)
+
+    class Beam:
+        pattern_exponent = 2.0
+        pattern_floor = 0.05
+
+    direct, g_sum = field(row, reads_of, ant_x=ant_x, env=Beam(), tag_coupling_max=0.3)
+    assert np.max(np.abs(g_sum) / direct) == pytest.approx(0.3)
+    _, g_free = field(row, reads_of, ant_x=ant_x, env=Beam(), tag_coupling_max=10.0)
+    assert np.max(np.abs(g_free) / direct) > 0.3  # so the cap above did bite
 
 
 @pytest.mark.parametrize("bad", [dict(tag_coupling_rho_m=(0.03, 0.01)),

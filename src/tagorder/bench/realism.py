@@ -418,11 +418,12 @@ def _accuracy_lines(acc: dict[str, Any]) -> list[str]:
         spacings = sorted({g["spacing_min_m"] for g in geoms})
         lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags laid "
                       f"out as each of {len(geoms)} of the real set's run geometries ("
-                      f"{sorted({g['n_tags'] for g in geoms})} tags, spacing "
+                      + "/".join(str(v) for v in sorted({g['n_tags'] for g in geoms}))
+                      + " tags, spacing "
                       + ", ".join(f"{100 * v:g}" for v in spacings) + " cm, "
                       + ", ".join(f"{d:g}" for d in acc["distances_m"]) + " m, "
-                      f"{sorted({g['channels'] for g in geoms})} channels, the real "
-                      "aperture).")
+                      + "/".join(str(v) for v in sorted({g['channels'] for g in geoms}))
+                      + " channels, the real aperture).")
     elif "distances_m" in acc:
         lines[-1] += (f", {n_sets} sets (seeds 0–{n_sets - 1}), each one row of tags at the "
                       "real set's distances (" + ", ".join(f"{d:g}" for d in
@@ -504,7 +505,8 @@ def real_distances(data: Path, real_set: str) -> list[float]:
 
 MAX_GEOMETRIES = 16
 """At most this many distinct run geometries of a real set are mirrored by each simulated
-set (evenly spaced in their sorted order): D3 train has 37."""
+set (shared out among its spacings, each spacing's evenly spaced by distance): D3 train
+has 32."""
 
 
 def run_geometry(bundle: Bundle) -> dict[str, Any]:
@@ -524,6 +526,9 @@ def run_geometry(bundle: Bundle) -> dict[str, Any]:
         ax = np.asarray(bundle.reads.antenna_xyz_m[:, 0], dtype=np.float64)
     else:
         ax = np.asarray(bundle.poses.x_m, dtype=np.float64)
+    if not np.ptp(ax) > 0:
+        raise ValueError(f"{bundle.path or 'bundle'}: the antennas never move along x; "
+                         "run_geometry lays out a reader passing a row")
     spacing = round(float(np.median(np.diff(x))) * 200) / 200 if len(x) > 1 else 0.08
     row = spacing * (len(x) - 1)
     return {"n_tags": len(x), "spacing_min_m": spacing, "spacing_max_m": spacing,
@@ -535,7 +540,10 @@ def run_geometry(bundle: Bundle) -> dict[str, Any]:
 def real_geometries(data: Path, real_set: str, max_geometries: int = MAX_GEOMETRIES
                     ) -> list[dict[str, Any]]:
     """The distinct run geometries (:func:`run_geometry`) of a real set, sorted by
-    spacing, then distance; at most ``max_geometries``, evenly spaced in that order."""
+    spacing, then distance. At most ``max_geometries`` (but one a spacing at least):
+    shared out among the spacings in proportion to their geometries (rounded down), each
+    spacing's evenly spaced in distance, its nearest and farthest kept where it keeps two
+    or more."""
     bundles = load_set(data, real_set)
     seen: dict[tuple, dict[str, Any]] = {}
     for b in bundles:
@@ -543,10 +551,18 @@ def real_geometries(data: Path, real_set: str, max_geometries: int = MAX_GEOMETR
         seen.setdefault(tuple(sorted(g.items())), g)
     out = sorted(seen.values(), key=lambda g: (g["spacing_min_m"], g["shelf_distance_m"],
                                                g["n_tags"], g["path_margin_m"]))
-    if len(out) > max_geometries:
-        keep = np.unique(np.linspace(0, len(out) - 1, max_geometries).round().astype(int))
-        out = [out[i] for i in keep]
-    return out
+    if len(out) <= max_geometries:
+        return out
+    groups: dict[float, list[dict[str, Any]]] = {}
+    for g in out:
+        groups.setdefault(g["spacing_min_m"], []).append(g)
+    kept = []
+    for grp in groups.values():
+        quota = max(1, max_geometries * len(grp) // len(out))
+        idx = np.unique(np.linspace(0, len(grp) - 1, min(quota, len(grp))).round()
+                        .astype(int))
+        kept += [grp[i] for i in idx]
+    return kept
 
 
 def _sim_accuracy_job(job: tuple[str, list[str], dict[str, Any]], seed: int) -> dict:
@@ -701,13 +717,15 @@ def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str]
 
 def mirrored(data: Path, real_set: str, seeds: int, environment: str) -> list[Bundle]:
     """``seeds`` simulated ``adarf-d2`` bundles in ``environment`` laid out as the real
-    set's runs (:func:`real_geometries`), seed ``s`` as geometry ``s`` modulo their
-    number."""
+    set's runs (:func:`real_geometries`): seed ``s`` as geometry ``s`` modulo their number,
+    or, with fewer seeds than geometries, as geometries evenly spread through them."""
     from tagorder import sim
 
     geoms = real_geometries(data, real_set)
-    return [sim.simulate("adarf-d2", seed=s, environment=environment,
-                         **geoms[s % len(geoms)]) for s in range(seeds)]
+    pick = ([s % len(geoms) for s in range(seeds)] if seeds >= len(geoms)
+            else [s * len(geoms) // seeds for s in range(seeds)])
+    return [sim.simulate("adarf-d2", seed=s, environment=environment, **geoms[i])
+            for s, i in enumerate(pick)]
 
 
 def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
@@ -730,7 +748,9 @@ def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
         Environments of the simulated columns (``adarf-d2`` as the preset lays it out);
         the first is the accuracy comparison's unless ``accuracy_environments`` says.
     with_accuracy, accuracy_seeds, real_json
-        Also compare each method's accuracy (:func:`accuracy`).
+        Also compare each method's accuracy (:func:`accuracy`) and, for a real set whose
+        runs differ in spacing, the exact order per spacing (:func:`by_spacing`, which
+        runs its methods on the real runs again whatever ``real_json``).
     accuracy_sets : list of str, optional
         The real sets of the accuracy comparison, one table each; default the last of
         ``sets``.

@@ -26,10 +26,12 @@ def register(bench_app: typer.Typer, console: Console, fail: Callable[[Exception
         = 16,
         environment: Annotated[list[str] | None, typer.Option(
             help="Simulated environment(s) (repeatable); the first is the accuracy "
-                 "comparison's. Default: matched, prevalent, cluttered.")] = None,
+                 "comparison's unless --accuracy-environment says. Default: matched, "
+                 "prevalent, cluttered.")] = None,
         accuracy: Annotated[bool, typer.Option(
             "--accuracy", help="Also compare each method's exact accuracy, real vs "
-                               "simulated.")] = False,
+                               "simulated (and, on a set whose runs differ in spacing, "
+                               "per spacing).")] = False,
         accuracy_seeds: Annotated[int, typer.Option(
             help="Simulated sets for the accuracy comparison: each one row of tags (one "
                  "seed) laid out as each of the real set's runs.")] = 20,

@@ -214,7 +214,7 @@ def run(scene: Scene) -> Simulation:
     T = kin.tags_world(t, layout.xyz_m[tag])
     g, direct, strongest = one_way_channel(A, bore, T, f, t, env)
     if scene.tag_coupling_rho_m[1] > 0:
-        g = g + tag_coupling(scene, A, bore, T, f, t, tag, kin, layout.xyz_m, env,
+        g = g + tag_coupling(scene, A, bore, T, f, t, tag, kin, layout.xyz_m, env, direct,
                              rng_for(seed, "coupling"))
     d = np.linalg.norm(T - A, axis=1)
 

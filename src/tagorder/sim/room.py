@@ -157,7 +157,8 @@ def tag_phase_pattern(scene: Scene, tag_to_reader_m: np.ndarray, tag: np.ndarray
 
 def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: np.ndarray,
                  freq_hz: np.ndarray, time_s: np.ndarray, tag: np.ndarray, kin,
-                 tag_xyz_m: np.ndarray, env, rng: np.random.Generator) -> np.ndarray:
+                 tag_xyz_m: np.ndarray, env, direct: np.ndarray,
+                 rng: np.random.Generator) -> np.ndarray:
     """The field coupled into each read's tag by its neighbours (one-way, complex).
 
     Tags a few cm apart are not independent: each tag antenna re-radiates part of the
@@ -173,9 +174,10 @@ def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: 
     reader's pattern toward j, ``L1`` reader to j, ``L2`` j to i, phase ``k (L1 + L2) +
     arg rho``). By reciprocity a pair couples alike both ways: ``rho_ij = rho_ji =
     sqrt(m_i m_j) exp(i (a_i + a_j))``, each tag's ``m`` uniform in ``tag_coupling_rho_m``
-    and ``a`` uniform. The coupled field at a read is capped at ``tag_coupling_max``
-    times the direct one (the point-scatterer law has no bound as two tags touch; the
-    recordings measure nothing below 4 cm).
+    and ``a`` uniform. Where the coupled field at a read, summed over its neighbours, is
+    stronger than ``tag_coupling_max`` times the direct path's, it is scaled down to that
+    (the point-scatterer law has no bound as two tags touch; the recordings measure
+    nothing below 4 cm).
 
     Parameters
     ----------
@@ -189,6 +191,8 @@ def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: 
         Every tag's layout position (survey frame, m).
     env : tagorder.sim.propagation.Environment
         The reader antenna's pattern.
+    direct : ndarray, shape (n,), complex
+        Each read's direct path (:func:`tagorder.sim.propagation.one_way_channel`).
 
     Returns
     -------
@@ -224,7 +228,6 @@ def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: 
         nb[i, :len(js)] = js
     k = 2 * np.pi * freq_hz / C_M_S
     scale = C_M_S / freq_hz / (4 * np.pi)
-    direct_len = _norm(tag_m - ant_m)
     for slot in range(width):
         j = nb[tag, slot]
         sel = np.flatnonzero(j >= 0)
@@ -237,7 +240,9 @@ def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: 
         l1 = _norm(v1)
         l2 = np.maximum(_norm(tag_m[sel] - tj), 1e-3)
         rho = np.sqrt(strength[i] * strength[j])
-        rel = np.minimum(rho * direct_len[sel] / (l1 * l2), scene.tag_coupling_max)
-        amp = rel * _pattern_of(v1, l1, boresight[sel], env) * scale[sel] / direct_len[sel]
+        amp = rho * _pattern_of(v1, l1, boresight[sel], env) * scale[sel] / (l1 * l2)
         out[sel] += amp * np.exp(1j * (k[sel] * (l1 + l2) + phase[i] + phase[j]))
+    limit = scene.tag_coupling_max * np.abs(direct)
+    big = np.abs(out) > limit
+    out[big] *= limit[big] / np.abs(out[big])
     return out

@@ -97,11 +97,12 @@ ENVIRONMENTS: dict[str, dict[str, Any]] = {
                     scatterer_strength_m=(0.003, 0.010), dynamic_multipath=False,
                     shelf_clutter_per_m=2.0, **MATCHED_SHELF_REFLECTORS),
 }
+"""Multipath environments, name -> values of the environment-specific Scene fields."""
+
 # The matched room with the tags coupled to their neighbours (tagorder.sim.room.
 # tag_coupling): fitted by hand to real D3 train's exact order per spacing, 4-10 cm
 # (bench/results/README.md, session 24).
 ENVIRONMENTS["coupled"] = dict(ENVIRONMENTS["matched"], tag_coupling_rho_m=(0.01, 0.03))
-"""Multipath environments, name -> values of the environment-specific Scene fields."""
 
 MOTIONS = ("continuous", "stop-and-go", "still", "conveyor", "turntable")
 
@@ -275,8 +276,9 @@ class Scene:
     tag_coupling_range_m : float
         Tags further apart than this (m) do not couple.
     tag_coupling_max : float
-        The coupled field at a tag is never stronger than this times the direct one (the
-        point-scatterer law grows without bound as two tags touch).
+        The coupled field at a read (summed over the tag's neighbours) is never stronger
+        than this times the direct path's (the point-scatterer law grows without bound as
+        two tags touch).
     person_strength_m, person_y_m, person_z_m, person_speed_m_s : float
         The person's scattering length, lane (y), torso height and walking speed along +x.
     person_start_s : float or None

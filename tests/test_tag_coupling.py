@@ -106,3 +106,46 @@ def test_coupling_is_reciprocal_bounded_and_local():
 def test_bad_coupling_parameters_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         sim.scene_for("adarf-d2", 0, environment="coupled", **bad)
+
+
+def test_coupling_follows_the_tags_not_the_layout_order():
+    """A layout whose rows are not in x order (a shelf with misplaced books) couples each
+    tag to its own neighbours: the coupled field of each read is the same whatever order
+    the layout lists the tags in."""
+    from tagorder.sim.room import tag_coupling
+
+    class Still:
+        def tags_world(self, t, xyz):
+            return np.asarray(xyz, dtype=np.float64)
+
+    class Beam:
+        pattern_exponent = 2.0
+        pattern_floor = 0.05
+
+    scene = sim.scene_for("adarf-d2", 0, environment="coupled")
+    xyz = np.array([[0.40 + 0.03 * i, 0.6, 0.8] for i in range(6)])
+    perm = np.array([3, 0, 5, 1, 4, 2])  # layout row r holds tag perm[r]
+    tag = np.repeat(np.arange(6), 11)
+    n = len(tag)
+    ant = np.column_stack([np.tile(np.linspace(0.0, 1.0, 11), 6), np.zeros(n),
+                           np.full(n, 0.8)])
+    bore = np.tile([0.0, 1.0, 0.0], (n, 1))
+    f, t, direct = np.full(n, 9.2e8), np.zeros(n), np.full(n, 10.0 + 0j)
+
+    def run(layout_xyz, read_rows, strength_order):
+        # the same coupling strengths per physical tag whatever its layout row
+        rng = np.random.default_rng(5)
+        m = rng.uniform(0.01, 0.03, 6)
+        a = rng.uniform(0, 2 * np.pi, 6)
+
+        class Fixed:
+            def uniform(self, lo, hi, size):
+                return (m if lo > 0 else a)[strength_order]
+
+        return tag_coupling(scene, ant, bore, layout_xyz[read_rows], f, t, read_rows,
+                            Still(), layout_xyz, Beam(), direct, Fixed())
+
+    sorted_field = run(xyz, tag, np.arange(6))
+    inv = np.argsort(perm)  # tag -> layout row
+    shuffled = run(xyz[perm], inv[tag], perm)
+    np.testing.assert_allclose(shuffled, sorted_field, rtol=1e-12, atol=1e-18)

@@ -214,12 +214,11 @@ def tag_coupling(scene: Scene, ant_m: np.ndarray, boresight: np.ndarray, tag_m: 
     by_x = np.argsort(xyz[:, 0], kind="stable")
     xs = xyz[by_x, 0]
     reach = scene.tag_coupling_range_m
-    pairs = []
+    pairs: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * n_t  # by layout row
     for pos, i in enumerate(by_x):
         a, b = np.searchsorted(xs, [xs[pos] - reach, xs[pos] + reach], side="left")
         js = by_x[a:b]
-        js = js[(js != i) & (np.linalg.norm(xyz[js] - xyz[i], axis=1) < reach)]
-        pairs.append(js)
+        pairs[i] = js[(js != i) & (np.linalg.norm(xyz[js] - xyz[i], axis=1) < reach)]
     width = max((len(js) for js in pairs), default=0)
     if width == 0:
         return out

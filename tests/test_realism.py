@@ -190,15 +190,14 @@ def test_accuracy_simulates_sets_at_the_real_distances(tmp_path, free_sims):
     set, and reports the spread of the sets' accuracies beside the pooled figure."""
     import json
 
-    from tagorder.bench.realism import accuracy, markdown, real_distances
+    from tagorder.bench.realism import accuracy, markdown, real_geometries
     from tagorder.io import write_bundle
 
     data = tmp_path / "data"
     for i, s in enumerate(free_sims):
         write_bundle(s.bundle, data / "fake" / f"run{i}")
-    dists = real_distances(data, "fake")
-    want = sorted({round(float(np.median(s.bundle.truth.xyz_m[:, 1])), 2) for s in free_sims})
-    assert dists == want
+    dists = sorted({round(float(np.median(s.bundle.truth.xyz_m[:, 1])), 2)
+                    for s in free_sims})
     real_json = tmp_path / "real.json"
     real_json.write_text(json.dumps({"runs": {"fake": 2}, "sets": {"fake": {
         "default": {"exact": 0.5, "within1": 0.75}}}}))
@@ -217,7 +216,7 @@ def test_accuracy_simulates_sets_at_the_real_distances(tmp_path, free_sims):
     assert "sim sets 10/50/90 %" in md and "sets ≤ real" in md
     (data / "empty").mkdir()
     with pytest.raises(ValueError, match="no bundles"):
-        real_distances(data, "empty")
+        real_geometries(data, "empty")
 
 
 def test_accuracy_sets_pool_each_seed_over_its_distances(tmp_path, monkeypatch, free_sims):
@@ -227,13 +226,14 @@ def test_accuracy_sets_pool_each_seed_over_its_distances(tmp_path, monkeypatch, 
     import json
 
     import tagorder.bench._pool as pool
-    from tagorder.bench.realism import accuracy, real_distances
+    from tagorder.bench.realism import accuracy
     from tagorder.io import write_bundle
 
     data = tmp_path / "data"
     for i, s in enumerate(free_sims):
         write_bundle(s.bundle, data / "fake" / f"run{i}")
-    dists = real_distances(data, "fake")
+    dists = sorted({round(float(np.median(s.bundle.truth.xyz_m[:, 1])), 2)
+                    for s in free_sims})
     assert len(dists) == 2
 
     def stub(fn, jobs, *, workers, progress_every=0):

@@ -12,6 +12,27 @@ D3_LIKE = dict(n_tags=8, frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:1], stop_
 """A D3-like row: 8 tags, one channel (AdaRF's D3 train), short dwells."""
 
 
+class _Still:
+    """Kinematics whose tags never move."""
+
+    def tags_world(self, t, xyz):
+        return np.asarray(xyz, dtype=np.float64)
+
+
+class _Flat:
+    """A reader antenna with the same gain every way."""
+
+    pattern_exponent = 0.0
+    pattern_floor = 1.0
+
+
+class _Beam:
+    """A reader antenna with a real beam (cos² and a floor)."""
+
+    pattern_exponent = 2.0
+    pattern_floor = 0.05
+
+
 def _row(environment: str, spacing_m: float, seed: int, **kw):
     margin = (1.0 - 7 * spacing_m) / 2  # the recordings' 1 m rail, the row centred
     return sim.simulate("adarf-d2", seed=seed, environment=environment,
@@ -51,14 +72,6 @@ def test_coupling_is_reciprocal_bounded_and_local():
     not at all beyond ``tag_coupling_range_m`` or for a lone tag."""
     from tagorder.sim.room import tag_coupling
 
-    class Still:
-        def tags_world(self, t, xyz):
-            return np.asarray(xyz, dtype=np.float64)
-
-    class Env:
-        pattern_exponent = 0.0
-        pattern_floor = 1.0
-
     lam = 3e8 / 9.2e8
 
     def field(xyz, reads_of, ant_x=0.5, env=None, **kw):
@@ -71,7 +84,7 @@ def test_coupling_is_reciprocal_bounded_and_local():
         dist = np.linalg.norm(xyz[tag] - ant, axis=1)
         direct = lam / (4 * np.pi) / dist  # the direct path's amplitude (flat pattern)
         g = tag_coupling(scene, ant, bore, xyz[tag], np.full(n, 9.2e8), np.zeros(n), tag,
-                         Still(), xyz, env or Env(), direct, np.random.default_rng(1))
+                         _Still(), xyz, env or _Flat(), direct, np.random.default_rng(1))
         return direct, g
 
     pair = [[0.48, 0.6, 0.8], [0.52, 0.6, 0.8]]
@@ -88,14 +101,9 @@ def test_coupling_is_reciprocal_bounded_and_local():
     row = [[0.43 + 0.02 * i, 0.6, 0.8] for i in range(8)]
     reads_of = np.repeat(np.arange(8), 21)
     ant_x = np.tile(np.linspace(0.0, 1.0, 21), 8)
-
-    class Beam:
-        pattern_exponent = 2.0
-        pattern_floor = 0.05
-
-    direct, g_sum = field(row, reads_of, ant_x=ant_x, env=Beam(), tag_coupling_max=0.3)
+    direct, g_sum = field(row, reads_of, ant_x=ant_x, env=_Beam(), tag_coupling_max=0.3)
     assert np.max(np.abs(g_sum) / direct) == pytest.approx(0.3)
-    _, g_free = field(row, reads_of, ant_x=ant_x, env=Beam(), tag_coupling_max=10.0)
+    _, g_free = field(row, reads_of, ant_x=ant_x, env=_Beam(), tag_coupling_max=10.0)
     assert np.max(np.abs(g_free) / direct) > 0.3  # so the cap above did bite
 
 
@@ -113,14 +121,6 @@ def test_coupling_follows_the_tags_not_the_layout_order():
     tag to its own neighbours: the coupled field of each read is the same whatever order
     the layout lists the tags in."""
     from tagorder.sim.room import tag_coupling
-
-    class Still:
-        def tags_world(self, t, xyz):
-            return np.asarray(xyz, dtype=np.float64)
-
-    class Beam:
-        pattern_exponent = 2.0
-        pattern_floor = 0.05
 
     scene = sim.scene_for("adarf-d2", 0, environment="coupled")
     xyz = np.array([[0.40 + 0.03 * i, 0.6, 0.8] for i in range(6)])
@@ -143,7 +143,7 @@ def test_coupling_follows_the_tags_not_the_layout_order():
                 return (m if lo > 0 else a)[strength_order]
 
         return tag_coupling(scene, ant, bore, layout_xyz[read_rows], f, t, read_rows,
-                            Still(), layout_xyz, Beam(), direct, Fixed())
+                            _Still(), layout_xyz, _Beam(), direct, Fixed())
 
     sorted_field = run(xyz, tag, np.arange(6))
     inv = np.argsort(perm)  # tag -> layout row

@@ -487,22 +487,6 @@ def keep_history(rep: dict[str, Any], previous: Path) -> None:
     rep["history_from"] = old.get("history_from") or old.get("command", "")
 
 
-def real_distances(data: Path, real_set: str) -> list[float]:
-    """The distinct tag-row distances from the antenna track of a real set's runs (m,
-    rounded to 1 cm; the median truth depth of each run)."""
-    from tagorder.io import load_truth
-
-    folder = Path(data) / real_set
-    out = set()
-    for p in sorted(folder.iterdir()):
-        if (p / "truth.json").is_file():
-            t = load_truth(p / "truth.json")
-            out.add(round(float(np.median(np.asarray(t.xyz_m)[:, 1])), 2))
-    if not out:
-        raise ValueError(f"no bundles with truth.json under {folder}")
-    return sorted(out)
-
-
 MAX_GEOMETRIES = 16
 """At most this many distinct run geometries of a real set are mirrored by each simulated
 set (shared out among its spacings, each spacing's evenly spaced by distance): D3 train

@@ -394,9 +394,9 @@ def test_by_spacing_groups_the_runs_by_their_spacing(tmp_path, monkeypatch):
 
                 sp = run_geometry(load_bundle(job[0]))["spacing_min_m"]
                 out.append({"spacing_m": sp, "default": (10 * sp, 10)})
-            else:  # a simulated one: exact count by spacing and seed
+            else:  # a simulated one (exact, within ±1, tags): exact by spacing and seed
                 sp = job[2]["spacing_min_m"]
-                out.append({"default": (round(50 * sp) + seed, 10)})
+                out.append({"default": (round(50 * sp) + seed, 9, 10)})
         return out
 
     monkeypatch.setattr(pool, "run_scenes", stub)
@@ -406,3 +406,35 @@ def test_by_spacing_groups_the_runs_by_their_spacing(tmp_path, monkeypatch):
     # spacing 0.05: two geometries x seeds 0, 1 -> (2 + 0) + (2 + 1) + (2 + 0) + (2 + 1)
     # exact of 40; spacing 0.10: one geometry -> (5 + 0) + (5 + 1) of 20
     assert bs["sim"]["free"]["default"] == pytest.approx([10 / 40, 11 / 20])
+
+
+def test_by_spacing_pools_the_accuracy_comparisons_scenes(tmp_path, monkeypatch):
+    """Given the accuracy comparison's results for the set, ``by_spacing`` pools their
+    counts per geometry and simulates nothing again."""
+    import tagorder.bench._pool as pool
+    from tagorder.bench.realism import by_spacing, real_geometries
+    from tagorder.io import write_bundle
+
+    data = tmp_path / "data"
+    for i, sp in enumerate((0.05, 0.10)):
+        b = sim.simulate("adarf-d2", seed=i, environment="free", n_tags=4,
+                         spacing_min_m=sp, spacing_max_m=sp, stop_dwell_s=0.1,
+                         frequencies_hz=sim.presets.ADARF_CHANNELS_HZ[:1])
+        write_bundle(b, data / "two" / f"run{i}")
+
+    def stub(fn, jobs, *, workers, progress_every=0):
+        out = []
+        for job, _ in jobs:
+            assert job[0] != "adarf-d2", "simulated again"
+            out.append({"spacing_m": 0.05 if "run0" in job[0] else 0.10,
+                        "default": (1, 4)})
+        return out
+
+    monkeypatch.setattr(pool, "run_scenes", stub)
+    assert len(real_geometries(data, "two")) == 2
+    acc = {"real_set": "two", "sim_sets": 3, "environment": "free",
+           "methods": {"default": {"sim_geometry_counts": [[6, 12], [3, 12]]}}}
+    bs = by_spacing(data, "two", 3, ["free"], methods=["default"], workers=1,
+                    accuracies=[acc])
+    assert bs["sim"]["free"]["default"] == pytest.approx([0.5, 0.25])
+    assert bs["real"]["default"] == pytest.approx([0.25, 0.25])

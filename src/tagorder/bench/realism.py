@@ -612,8 +612,9 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
     out: dict[str, Any] = {}
     for m in methods:
         # jobs run seed by seed, each over every geometry: one row per set
-        ex, w1, n = np.array([r[m] for r in rows], dtype=np.float64).reshape(
-            sim_sets, len(geoms), 3).sum(axis=1).T
+        counts = np.array([r[m] for r in rows], dtype=np.float64).reshape(
+            sim_sets, len(geoms), 3)
+        ex, w1, n = counts.sum(axis=1).T
         per_set = ex / np.maximum(n, 1)
         real_exact = agg[m]["exact"]
         out[m] = {"real_exact": real_exact, "real_within1": agg[m]["within1"],
@@ -623,7 +624,9 @@ def accuracy(data: Path, real_set: str, sim_sets: int, environment: str, *,
                   "sim_set_q": [float(np.percentile(per_set, q)) for q in (10, 50, 90)],
                   "sim_sets_at_or_below_real": (
                       None if real_exact is None
-                      else float(np.mean(per_set <= real_exact + 1e-9)))}
+                      else float(np.mean(per_set <= real_exact + 1e-9))),
+                  # exact and tags per geometry, over every set (by_spacing's)
+                  "sim_geometry_counts": counts[:, :, [0, 2]].sum(axis=0).tolist()}
     return {"real_set": real_set, "real_runs": rr["runs"][real_set], "sim_sets": sim_sets,
             "distances_m": sorted({g["shelf_distance_m"] for g in geoms}),
             "geometries": [{k: v for k, v in g.items() if k != "frequencies_hz"}
@@ -651,7 +654,8 @@ def _real_run_job(job: tuple[str, list[str]], _seed: int) -> dict[str, Any]:
 
 def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str], *,
                methods: list[str] | None = None, max_runs: int | None = 24,
-               workers: int = 2) -> dict[str, Any]:
+               workers: int = 2, accuracies: list[dict[str, Any]] | None = None
+               ) -> dict[str, Any]:
     """Exact order per tag spacing, on a real set whose runs space their rows
     differently (AdaRF's D3 train: 4, 6, 8 and 10 cm) and on ``sim_sets`` simulated sets
     laid out as its runs (:func:`real_geometries`) in each of ``environments``.
@@ -660,6 +664,9 @@ def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str]
     ``--max-runs``), every one of ``methods`` (default :data:`SPACING_METHODS`) on each.
     Returns {"spacings_m", "real": {method: [exact per spacing]}, "sim": {environment:
     {method: [...]}}, "real_runs"}; None where the set has one spacing only.
+    ``accuracies``: :func:`accuracy`'s results for this set, one per environment, whose
+    simulated scenes are these (the same sets and geometries): their counts per geometry
+    are pooled instead of simulating the scenes again.
     """
     from tagorder.bench._pool import run_scenes
     from tagorder.bench.real import evenly_spaced
@@ -680,8 +687,10 @@ def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str]
         for m in methods:
             vals = []
             for sp in spacings:
+                # (exact, tags) or the accuracy job's (exact, within ±1, tags): the
+                # tags are the last count
                 got = [r[m] for r, s in zip(rows, spacing_of, strict=True) if s == sp]
-                n = sum(c[1] for c in got)
+                n = sum(c[-1] for c in got)
                 vals.append(sum(c[0] for c in got) / n if n else None)
             out[m] = vals
         return out
@@ -691,7 +700,15 @@ def by_spacing(data: Path, real_set: str, sim_sets: int, environments: list[str]
                            "real": per_spacing(real_rows,
                                                [r["spacing_m"] for r in real_rows]),
                            "sim": {}}
+    done = {a["environment"]: a for a in accuracies or []
+            if a["real_set"] == real_set and a["sim_sets"] == sim_sets
+            and all("sim_geometry_counts" in a["methods"].get(m, {}) for m in methods)}
     for env in environments:
+        if env in done:  # the accuracy comparison's scenes, counted per geometry
+            rows = [{m: done[env]["methods"][m]["sim_geometry_counts"][k] for m in methods}
+                    for k in range(len(geoms))]
+            res["sim"][env] = per_spacing(rows, [g["spacing_min_m"] for g in geoms])
+            continue
         jobs = [(("adarf-d2", methods, dict(g, environment=env)), s)
                 for s in range(sim_sets) for g in geoms]
         rows = run_scenes(_sim_accuracy_job, jobs, workers=workers)
@@ -773,8 +790,8 @@ def run(out: Path, data: Path, *, sets: list[str], sim_seeds: int = 16,
         rep["accuracy"] = [accuracy(data, s, accuracy_seeds, env, workers=workers,
                                     real_json=real_json)
                            for env in acc_envs for s in acc_sets]
-        spaced = [by_spacing(data, s, accuracy_seeds, acc_envs, workers=workers)
-                  for s in acc_sets]
+        spaced = [by_spacing(data, s, accuracy_seeds, acc_envs, workers=workers,
+                             accuracies=rep["accuracy"]) for s in acc_sets]
         rep["by_spacing"] = [b for b in spaced if b is not None]
     rep["seconds"] = time.time() - t0
     if write:
